@@ -1,0 +1,26 @@
+//! The boundary between the things that produce or consume signals on a shaker rig and the
+//! daemon that controls it.
+//!
+//! The daemon is written against three small traits; a real instrument on a serial port, a
+//! virtual instrument on a pseudo-terminal and the in-process simulated plant all implement
+//! them, so the control path is the same on the rig and in a test.
+//!
+//! - [`drive`]: the drive output (a function generator's sine amplitude).
+//! - [`samples`]: the sample source (a DAQ streaming the accelerometer and the phase reference).
+//! - [`trigger`]: the trigger output (the camera trigger box) and its fired-trigger reports.
+//! - [`error`]: the error kinds every device error exposes.
+//!
+//! Time on the device side is the DAQ's clock: sample index × sample period, in seconds from
+//! the start of the stream. Triggers are armed and reported on that same clock.
+#![warn(missing_docs)]
+#![forbid(unsafe_code)]
+
+pub mod drive;
+pub mod error;
+pub mod samples;
+pub mod trigger;
+
+pub use drive::DriveOutput;
+pub use error::{Error, ErrorKind};
+pub use samples::{ChannelInfo, ChannelRole, SampleBatch, SampleSource, StreamInfo};
+pub use trigger::{FiredTrigger, TriggerOutput, TriggerPattern};
