@@ -1,0 +1,3 @@
+//! `cellsim`: the paper's simulation protocols from the command line.
+
+fn main() {}
