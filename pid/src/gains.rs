@@ -15,10 +15,11 @@ use crate::error::PidError;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gains {
     /// Proportional gain, output units per measurement unit (V per unit of Γ).
-    /// Typical Γ loop: 0.3 V.
+    /// Typical Γ loop: 0.35 V on a shaker that gives ≈ 1.1 Γ per volt (about 0.4 divided by
+    /// the plant's static gain).
     pub kp: f64,
     /// Integral time, in s; `f64::INFINITY` switches integral action off.
-    /// Typical Γ loop: 0.3 s (a few updates).
+    /// Typical Γ loop: 0.12 s, close to the shaker's amplitude time constant (a few updates).
     pub ti: f64,
     /// Derivative time, in s; 0 switches derivative action off. The Γ estimate is noisy at
     /// the cycle rate, so the Γ loop normally runs as PI: typical 0.
@@ -34,7 +35,7 @@ pub struct Gains {
     pub c: f64,
     /// Tracking time of the back-calculation anti-windup, in s (> 0). The integrator follows
     /// the applied output with this time constant while the output is limited. Rule of thumb:
-    /// between `√(ti·td)` and `ti`. Typical Γ loop: 0.3 s.
+    /// between `√(ti·td)` and `ti`. Typical Γ loop: 0.12 s (= `ti` for a PI).
     pub tt: f64,
     /// Lowest output, in output units (V). Typical Γ loop: 0 V.
     pub out_min: f64,
