@@ -9,18 +9,29 @@
 //! - [`samples`]: the sample source (a DAQ streaming the accelerometer and the phase reference).
 //! - [`trigger`]: the trigger output (the camera trigger box) and its fired-trigger reports.
 //! - [`error`]: the error kinds every device error exposes.
+//! - [`link`]: what the byte-stream drivers share: [`LinkError`], line I/O with deadlines.
+//! - [`scpi`]: a SCPI function generator (serial or raw TCP socket) as the drive output.
+//! - [`daq`]: a framed binary ADC stream as the sample source.
+//! - [`trigger_box`]: a text-protocol camera trigger box as the trigger output.
+//!
+//! The byte-level protocols of the DAQ and the trigger box are specified in `PROTOCOLS.md`.
 //!
 //! Time on the device side is the DAQ's clock: sample index × sample period, in seconds from
 //! the start of the stream. Triggers are armed and reported on that same clock.
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod daq;
 pub mod drive;
 pub mod error;
+pub mod link;
 pub mod samples;
+pub mod scpi;
 pub mod trigger;
+pub mod trigger_box;
 
 pub use drive::DriveOutput;
 pub use error::{Error, ErrorKind};
+pub use link::LinkError;
 pub use samples::{ChannelInfo, ChannelRole, SampleBatch, SampleSource, StreamInfo};
 pub use trigger::{FiredTrigger, TriggerOutput, TriggerPattern};
