@@ -241,3 +241,9 @@ fn an_unplugged_daq_is_a_disconnection() {
         ErrorKind::Disconnected
     );
 }
+
+#[test]
+fn the_crc_is_the_one_protocols_md_specifies() {
+    // PROTOCOLS.md §1.2: CRC-32/ISO-HDLC, check value 0xCBF43926.
+    assert_eq!(crc32fast::hash(b"123456789"), 0xCBF4_3926);
+}
