@@ -1,0 +1,304 @@
+//! The loop that serves the virtual instruments from one backend (the plant), paced to the
+//! wall clock: each turn it answers the commands that arrived, lets the plant catch up with
+//! real time, streams the DAQ blocks and trigger reports that are due, and writes what the
+//! ports accept (keeping the rest).
+
+use std::io::{self, Read, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use drivers::{DriveOutput, SampleBatch, SampleSource, TriggerOutput};
+
+use super::daq::VirtualDaq;
+use super::generator::VirtualGenerator;
+use super::trigger_box::VirtualTriggerBox;
+
+/// A byte stream an instrument is served on (a pty master, a socket, a pipe). Reads must not
+/// block for long: the server multiplexes all ports on one thread.
+pub trait Stream: Read + Write + Send {}
+impl<T: Read + Write + Send> Stream for T {}
+
+/// Longest command line accepted, bytes; longer lines are dropped and counted.
+const MAX_LINE: usize = 1024;
+
+/// A port with its line assembly and its output backlog.
+pub struct Port {
+    name: String,
+    io: Box<dyn Stream>,
+    line: Vec<u8>,
+    out: Vec<u8>,
+    /// Lines dropped because they were too long.
+    pub overlong_lines: u64,
+    /// Bytes written.
+    pub written: u64,
+}
+
+impl std::fmt::Debug for Port {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Port")
+            .field("name", &self.name)
+            .field("backlog", &self.out.len())
+            .finish()
+    }
+}
+
+/// Why serving stopped with an error.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ServeError {
+    /// A port failed.
+    #[error("instrument port {port}: {source}")]
+    Port {
+        /// Which instrument.
+        port: String,
+        /// The error.
+        #[source]
+        source: io::Error,
+    },
+    /// The backend (the plant) failed.
+    #[error("plant: {0}")]
+    Backend(String),
+}
+
+impl Port {
+    /// Serve on `io`; `name` is used in errors.
+    pub fn new(name: impl Into<String>, io: Box<dyn Stream>) -> Port {
+        Port {
+            name: name.into(),
+            io,
+            line: Vec::new(),
+            out: Vec::new(),
+            overlong_lines: 0,
+            written: 0,
+        }
+    }
+
+    fn error(&self, source: io::Error) -> ServeError {
+        ServeError::Port {
+            port: self.name.clone(),
+            source,
+        }
+    }
+
+    /// Read what is available and append complete lines to `lines`.
+    fn read_lines(&mut self, lines: &mut Vec<String>) -> Result<bool, ServeError> {
+        let mut chunk = [0u8; 1024];
+        let n = match self.io.read(&mut chunk) {
+            Ok(n) => n,
+            Err(e) if would_block(&e) => return Ok(false),
+            Err(e) => return Err(self.error(e)),
+        };
+        for &b in &chunk[..n] {
+            match b {
+                b'\n' => {
+                    if self.line.len() <= MAX_LINE {
+                        let text = String::from_utf8_lossy(&self.line);
+                        lines.push(text.trim_end_matches('\r').to_owned());
+                    }
+                    self.line.clear();
+                }
+                _ if self.line.len() > MAX_LINE => {}
+                _ => {
+                    self.line.push(b);
+                    if self.line.len() > MAX_LINE {
+                        self.overlong_lines += 1;
+                    }
+                }
+            }
+        }
+        Ok(n > 0)
+    }
+
+    /// Write as much of the backlog as the port takes now.
+    fn write_out(&mut self) -> Result<bool, ServeError> {
+        if self.out.is_empty() {
+            return Ok(false);
+        }
+        match self.io.write(&self.out) {
+            Ok(n) => {
+                self.out.drain(..n);
+                self.written += n as u64;
+                Ok(n > 0)
+            }
+            Err(e) if would_block(&e) => Ok(false),
+            Err(e) => Err(self.error(e)),
+        }
+    }
+}
+
+fn would_block(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+    )
+}
+
+/// What was served, for the report at the end.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ServeStats {
+    /// Sample frames the plant produced.
+    pub frames: u64,
+    /// Generator commands handled.
+    pub generator_commands: u64,
+    /// Trigger reports sent.
+    pub trigger_reports: u64,
+    /// Bytes written to the DAQ port.
+    pub daq_bytes: u64,
+}
+
+/// The virtual instruments around one backend.
+pub struct InstrumentServer<B> {
+    backend: B,
+    rate_hz: f64,
+    frequency_hz: f64,
+    generator: Option<(VirtualGenerator, Port)>,
+    daq: Option<(VirtualDaq, Port)>,
+    trigger: Option<(VirtualTriggerBox, Port)>,
+    batch: SampleBatch,
+    next_index: u64,
+    stats: ServeStats,
+}
+
+impl<B> InstrumentServer<B>
+where
+    B: SampleSource + DriveOutput + TriggerOutput,
+{
+    /// A server for `backend`, whose drive runs at `frequency_hz`; attach ports next.
+    pub fn new(backend: B, frequency_hz: f64) -> InstrumentServer<B> {
+        let rate_hz = backend.stream_info().sample_rate_hz;
+        InstrumentServer {
+            backend,
+            rate_hz,
+            frequency_hz,
+            generator: None,
+            daq: None,
+            trigger: None,
+            batch: SampleBatch::default(),
+            next_index: 0,
+            stats: ServeStats::default(),
+        }
+    }
+
+    /// Serve the function generator on `io`.
+    pub fn with_generator(mut self, io: Box<dyn Stream>) -> Self {
+        self.generator = Some((
+            VirtualGenerator::new(self.frequency_hz),
+            Port::new("generator", io),
+        ));
+        self
+    }
+
+    /// Serve the DAQ on `io`.
+    pub fn with_daq(mut self, io: Box<dyn Stream>) -> Self {
+        let channels = self.backend.stream_info().channels.len();
+        self.daq = Some((
+            VirtualDaq::new(self.rate_hz, channels),
+            Port::new("daq", io),
+        ));
+        self
+    }
+
+    /// Serve the trigger box on `io`.
+    pub fn with_trigger_box(mut self, io: Box<dyn Stream>) -> Self {
+        self.trigger = Some((
+            VirtualTriggerBox::new(self.rate_hz),
+            Port::new("trigger box", io),
+        ));
+        self
+    }
+
+    /// The backend, e.g. for its ground truth.
+    pub fn backend(&self) -> &B {
+        &self.backend
+    }
+
+    /// What was served so far.
+    pub fn stats(&self) -> ServeStats {
+        self.stats
+    }
+
+    /// One turn of the loop with the plant brought up to `due` sample frames of its clock.
+    /// Returns whether anything happened, and `false` in the second place when the plant's
+    /// stream has ended.
+    pub fn turn(&mut self, due: u64) -> Result<(bool, bool), ServeError> {
+        let mut busy = false;
+        let mut lines = Vec::new();
+        let backend_error = |e: &dyn std::fmt::Display| ServeError::Backend(e.to_string());
+
+        if let Some((device, port)) = &mut self.generator {
+            busy |= port.read_lines(&mut lines)?;
+            for line in lines.drain(..) {
+                if let Some(reply) = device.handle(&line, &mut self.backend) {
+                    port.out.extend_from_slice(reply.as_bytes());
+                }
+                self.stats.generator_commands += 1;
+            }
+            busy |= port.write_out()?;
+        }
+
+        let origin = self.daq.as_ref().map_or(0, |(d, _)| d.origin());
+        if let Some((device, port)) = &mut self.daq {
+            busy |= port.read_lines(&mut lines)?;
+            for line in lines.drain(..) {
+                device.handle(&line, self.next_index, &mut port.out);
+            }
+        }
+        if let Some((device, port)) = &mut self.trigger {
+            busy |= port.read_lines(&mut lines)?;
+            for line in lines.drain(..) {
+                let reply = device.handle(&line, origin, &mut self.backend);
+                port.out.extend_from_slice(reply.as_bytes());
+            }
+        }
+
+        // The plant catches up with the clock, streaming what the DAQ has started.
+        let mut alive = true;
+        while self.next_index < due {
+            if !self
+                .backend
+                .read_batch(&mut self.batch)
+                .map_err(|e| backend_error(&e))?
+            {
+                alive = false;
+                break;
+            }
+            self.next_index = self.batch.first_index + self.batch.frames() as u64;
+            self.stats.frames += self.batch.frames() as u64;
+            if let Some((device, port)) = &mut self.daq {
+                device.take(&self.batch, &mut port.out);
+            }
+            busy = true;
+        }
+
+        if let Some((device, port)) = &mut self.trigger {
+            device
+                .poll(origin, &mut self.backend, &mut port.out)
+                .map_err(|e| backend_error(&e))?;
+            self.stats.trigger_reports = device.reported;
+            busy |= port.write_out()?;
+        }
+        if let Some((_, port)) = &mut self.daq {
+            busy |= port.write_out()?;
+            self.stats.daq_bytes = port.written;
+        }
+        Ok((busy, alive))
+    }
+
+    /// Serve until `shutdown` is set or the plant's stream ends, keeping the plant on the
+    /// wall clock (each turn brings it to the frames due since the start).
+    pub fn run(&mut self, shutdown: &AtomicBool) -> Result<ServeStats, ServeError> {
+        let start = Instant::now();
+        let first = self.next_index;
+        while !shutdown.load(Ordering::Relaxed) {
+            let due = first + (start.elapsed().as_secs_f64() * self.rate_hz) as u64;
+            let (busy, alive) = self.turn(due)?;
+            if !alive {
+                break;
+            }
+            if !busy {
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        }
+        Ok(self.stats)
+    }
+}

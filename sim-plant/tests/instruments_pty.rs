@@ -1,0 +1,226 @@
+//! The rig's serial drivers (from `drivers`) against the virtual instruments on real
+//! pseudo-terminals: the SCPI set-up and amplitude reach the backend with the output-load
+//! correction, the DAQ streams every sample in order, the trigger box fires the armed
+//! pattern on the DAQ clock, and a vanished instrument is detected.
+//!
+//! The backend here is a tone whose amplitude follows the drive, so the protocols are tested
+//! on their own; the HIL test against the plant lives in the workspace `tests/`.
+
+use std::convert::Infallible;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread;
+use std::time::Duration;
+
+use drivers::daq::{DaqConfig, DaqStream};
+use drivers::scpi::{FunctionGenerator, GeneratorConfig, Load};
+use drivers::trigger_box::TriggerBox;
+use drivers::{
+    ChannelInfo, ChannelRole, DriveOutput, Error, ErrorKind, FiredTrigger, SampleBatch,
+    SampleSource, StreamInfo, TriggerOutput, TriggerPattern,
+};
+use sim_plant::instruments::pty::Pty;
+use sim_plant::instruments::server::InstrumentServer;
+
+const RATE: f64 = 20_000.0;
+const DRIVE_HZ: f64 = 70.0;
+
+/// A 70 Hz tone on channel 0 with the drive's amplitude, the unit phase reference on
+/// channel 1, and a trigger output that fires each armed pulse when the clock passes it.
+struct Tone {
+    info: StreamInfo,
+    index: u64,
+    amplitude: f64,
+    pattern: Option<(TriggerPattern, u32)>,
+    fired: Vec<FiredTrigger>,
+}
+
+fn channels() -> Vec<ChannelInfo> {
+    let channel = |name: &str, role| ChannelInfo {
+        name: name.into(),
+        role,
+        unit: "V".into(),
+    };
+    vec![
+        channel("accel", ChannelRole::Acceleration),
+        channel("ref", ChannelRole::PhaseReference),
+    ]
+}
+
+impl Tone {
+    fn new() -> Tone {
+        Tone {
+            info: StreamInfo {
+                sample_rate_hz: RATE,
+                channels: channels(),
+            },
+            index: 0,
+            amplitude: 0.0,
+            pattern: None,
+            fired: Vec::new(),
+        }
+    }
+}
+
+impl SampleSource for Tone {
+    type Error = Infallible;
+    fn stream_info(&self) -> &StreamInfo {
+        &self.info
+    }
+    fn read_batch(&mut self, batch: &mut SampleBatch) -> Result<bool, Infallible> {
+        batch.first_index = self.index;
+        batch.channels = 2;
+        batch.lost_before = 0;
+        batch.data.clear();
+        for k in 0..200 {
+            let t = (self.index + k) as f64 / RATE;
+            let s = (2.0 * std::f64::consts::PI * DRIVE_HZ * t).sin();
+            batch.data.extend([(self.amplitude * s) as f32, s as f32]);
+        }
+        self.index += 200;
+        let now = self.index as f64 / RATE;
+        if let Some((p, next)) = &mut self.pattern {
+            while *next < p.pulses() && p.pulse_time(*next) <= now {
+                self.fired.push(FiredTrigger {
+                    pulse: *next,
+                    device_time_s: p.pulse_time(*next),
+                });
+                *next += 1;
+            }
+        }
+        Ok(true)
+    }
+}
+
+impl DriveOutput for Tone {
+    type Error = Infallible;
+    fn set_amplitude(&mut self, volts_peak: f64) -> Result<(), Infallible> {
+        self.amplitude = volts_peak;
+        Ok(())
+    }
+}
+
+impl TriggerOutput for Tone {
+    type Error = Infallible;
+    fn arm(&mut self, pattern: &TriggerPattern) -> Result<(), Infallible> {
+        self.pattern = Some((*pattern, 0));
+        Ok(())
+    }
+    fn disarm(&mut self) -> Result<(), Infallible> {
+        self.pattern = None;
+        Ok(())
+    }
+    fn poll_fired(&mut self, out: &mut Vec<FiredTrigger>) -> Result<(), Infallible> {
+        out.append(&mut self.fired);
+        Ok(())
+    }
+}
+
+fn daq_config() -> DaqConfig {
+    DaqConfig {
+        sample_rate_hz: RATE,
+        channels: channels(),
+        range_v: 5.0,
+        block_frames: 100,
+        reply_timeout: Duration::from_secs(2),
+        data_timeout: Duration::from_millis(500),
+    }
+}
+
+#[test]
+fn serial_drivers_run_the_virtual_instruments_over_ptys() {
+    let (gen_pty, daq_pty, trig_pty) = (
+        Pty::open(None).unwrap(),
+        Pty::open(None).unwrap(),
+        Pty::open(None).unwrap(),
+    );
+    let (gen_path, daq_path, trig_path) = (gen_pty.path(), daq_pty.path(), trig_pty.path());
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let stop = Arc::clone(&shutdown);
+    let server = thread::spawn(move || {
+        let (gen_pty, daq_pty, trig_pty) = (gen_pty, daq_pty, trig_pty);
+        let mut server = InstrumentServer::new(Tone::new(), DRIVE_HZ)
+            .with_generator(Box::new(gen_pty.master.try_clone_native().unwrap()))
+            .with_daq(Box::new(daq_pty.master.try_clone_native().unwrap()))
+            .with_trigger_box(Box::new(trig_pty.master.try_clone_native().unwrap()));
+        let stats = server.run(&stop).unwrap();
+        drop(server);
+        drop((gen_pty, daq_pty, trig_pty));
+        stats
+    });
+
+    // The virtual generator powers up set for 50 Ω, like a 33220A; the driver is told so,
+    // and programs half the voltage it wants at the amplifier's high-Z input.
+    let config = GeneratorConfig {
+        load_setting: Load::Ohms50,
+        reset: true,
+        min_update_interval: Duration::ZERO,
+        ..GeneratorConfig::default()
+    };
+    let mut generator = FunctionGenerator::open_serial(&gen_path, 115_200, config).unwrap();
+    assert!(generator.identity().contains("virtual"));
+    generator.set_amplitude(1.5).unwrap();
+
+    let mut daq = DaqStream::open_serial(&daq_path, 921_600, daq_config()).unwrap();
+    let mut trig =
+        TriggerBox::open_serial(&trig_path, 115_200, RATE, Duration::from_secs(2)).unwrap();
+    let pattern = TriggerPattern {
+        start_s: 0.1,
+        pair_spacing_s: 0.004,
+        period_s: 0.05,
+        pairs: 4,
+    };
+    trig.arm(&pattern).unwrap();
+
+    let mut batch = SampleBatch::default();
+    let mut expected_index = 0;
+    let mut peak: f32 = 0.0;
+    while expected_index < (0.4 * RATE) as u64 {
+        assert!(daq.read_batch(&mut batch).unwrap());
+        assert_eq!(
+            batch.first_index, expected_index,
+            "samples in order, none lost"
+        );
+        assert_eq!(batch.lost_before, 0);
+        expected_index += batch.frames() as u64;
+        peak = batch.channel(0).fold(peak, |m, v| m.max(v.abs()));
+    }
+    assert!(
+        (f64::from(peak) - 1.5).abs() < 0.01,
+        "tone amplitude {peak} V, drive 1.5 V"
+    );
+    assert_eq!(daq.stats().lost_samples, 0);
+    assert_eq!(daq.stats().corrupt_frames, 0);
+
+    let mut fired = Vec::new();
+    for _ in 0..50 {
+        trig.poll_fired(&mut fired).unwrap();
+        if fired.len() == 8 {
+            break;
+        }
+        thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(fired.len(), 8, "{fired:?}");
+    for f in &fired {
+        assert!(
+            (f.device_time_s - pattern.pulse_time(f.pulse)).abs() < 1.0 / RATE,
+            "{f:?}"
+        );
+    }
+
+    generator.make_safe().unwrap();
+    shutdown.store(true, Ordering::Relaxed);
+    let stats = server.join().unwrap();
+    assert!(stats.frames >= expected_index);
+    // The instruments are gone: the drivers say so instead of hanging.
+    let err = daq.read_batch(&mut batch).unwrap_err();
+    assert!(
+        matches!(err.kind(), ErrorKind::Disconnected | ErrorKind::Timeout),
+        "{err}"
+    );
+    let err = generator.set_amplitude(1.0).unwrap_err();
+    assert!(
+        matches!(err.kind(), ErrorKind::Disconnected | ErrorKind::Timeout),
+        "{err}"
+    );
+}
