@@ -1,1 +1,79 @@
-//! (being written)
+//! Function generator, amplifier, shaker and sensors around the cell: the simulated rig.
+//!
+//! - [`generator`]: the sine source, its amplitude updates and output-load setting.
+//! - [`amplifier`]: voltage mode and constant-RMS-power mode.
+//! - [`shaker`]: the lumped voice-coil shaker and its parabola-exact step.
+//! - [`coupling`]: the [`CellLoad`] trait the shaker drives, test loads, MD units.
+//! - [`accelerometer`]: the sensor on the cell base.
+//! - [`daq`]: anti-alias filters, sampling, quantisation.
+//! - [`camera`]: frames of grain positions on trigger pulses.
+//! - [`config`]: the `[plant]` TOML table.
+//! - [`rig`]: the [`Plant`] that ties them and implements the `drivers` traits.
+//!
+//! For the daemon: `Plant::from_config(&PlantConfig::from_toml_str(text)?, seed)?`, then use
+//! the plant directly (it implements [`drivers::DriveOutput`], [`drivers::SampleSource`] and
+//! [`drivers::TriggerOutput`]) or `plant.into_shared()` and its `drive()`, `samples()`,
+//! `trigger()` handles.
+
+pub mod accelerometer;
+pub mod amplifier;
+pub mod camera;
+pub mod config;
+pub mod coupling;
+pub mod daq;
+pub mod generator;
+pub mod rig;
+pub mod shaker;
+
+pub use config::{PlantConfig, PlantFaults};
+pub use coupling::{CellLoad, EmptyCell, LoadError, MdUnits, RigidMass};
+pub use rig::{CellState, GroundTruth, Plant, PlantDrive, PlantSamples, PlantTrigger, SharedPlant};
+
+use drivers::ErrorKind;
+
+/// Everything that can go wrong in the plant.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlantError {
+    /// The configuration is not valid TOML or does not match the schema.
+    #[error("plant config: {0}")]
+    Parse(String),
+    /// A configuration value is out of range.
+    #[error("plant config: `{field}` {reason}")]
+    Config {
+        /// The offending field, dotted from `[plant]`.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A command's argument is out of range.
+    #[error("plant: invalid argument: {0}")]
+    InvalidArgument(String),
+    /// The sensor is disconnected (fault injection).
+    #[error("plant: sensor disconnected at t = {at_s} s")]
+    Disconnected {
+        /// Plant time of the disconnection, in s.
+        at_s: f64,
+    },
+    /// The cell load failed.
+    #[error("plant: cell load failed at t = {time_s} s: {source}")]
+    Load {
+        /// Plant time of the failing piece's start, in s.
+        time_s: f64,
+        /// The load's error.
+        source: LoadError,
+    },
+    /// An earlier error stopped the plant.
+    #[error("plant stopped by an earlier error: {0}")]
+    Failed(String),
+}
+
+impl drivers::Error for PlantError {
+    fn kind(&self) -> ErrorKind {
+        match self {
+            PlantError::InvalidArgument(_) => ErrorKind::InvalidArgument,
+            PlantError::Disconnected { .. } => ErrorKind::Disconnected,
+            _ => ErrorKind::Other,
+        }
+    }
+}
