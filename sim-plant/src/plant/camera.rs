@@ -37,7 +37,11 @@ pub struct Frame {
 /// `None` unless both frames hold the same, non-zero number of grains and `b` is later.
 pub fn measured_kinetic_energy(a: &Frame, b: &Frame, grain_mass_kg: f64) -> Option<f64> {
     let dt = b.time_s - a.time_s;
-    if a.positions_m.len() != b.positions_m.len() || a.positions_m.is_empty() || dt.is_nan() || dt <= 0.0 {
+    if a.positions_m.len() != b.positions_m.len()
+        || a.positions_m.is_empty()
+        || dt.is_nan()
+        || dt <= 0.0
+    {
         return None;
     }
     let sum: f64 = a

@@ -17,6 +17,10 @@
 //! is the price of an explicit coupling with an MD that cannot be rewound; it turns a little
 //! of the grains' coherent reaction from inertia into damping, by `1 − cos(ωh) ≈ 2.4 %` of
 //! itself at the default step.
+//!
+//! The parabolic step is second order: at `n` steps per drive period the shaker's steady
+//! response is `(ωh)²/12 = π²/(3n²)` smaller than the continuous lumped model's (0.38 % at the
+//! default 29.3 steps per period), the same for every load, so Γ per volt is that much lower.
 
 use crate::wall::{PlateImpulse, WallPiece};
 
