@@ -9,6 +9,7 @@
 //! - [`camera`]: frames of grain positions on trigger pulses.
 //! - [`config`]: the `[plant]` TOML table.
 //! - [`rig`]: the [`Plant`] that ties them and implements the `drivers` traits.
+//! - [`stages`]: fluid and absorbing stages from ground truth, and the Γ drop.
 //!
 //! For the daemon: `Plant::from_config(&PlantConfig::from_toml_str(text)?, seed)?`, then use
 //! the plant directly (it implements [`drivers::DriveOutput`], [`drivers::SampleSource`] and
@@ -24,6 +25,7 @@ pub mod daq;
 pub mod generator;
 pub mod rig;
 pub mod shaker;
+pub mod stages;
 
 pub use config::{PlantConfig, PlantFaults};
 pub use coupling::{CellLoad, EmptyCell, LoadError, MdUnits, RigidMass};

@@ -1,0 +1,184 @@
+//! `cellsim plant`: the simulated rig at a constant drive voltage (open loop).
+//!
+//! Runs the plant through its sample source (so the DAQ chain is part of the cost), splits
+//! the ground truth into fluid and absorbing stages and prints Γ in each, the transitions,
+//! the mean Γ drop and the real-time factor. `--trace` writes one CSV row per drive period.
+
+use anyhow::{bail, Context};
+use clap::Args;
+use drivers::{DriveOutput, SampleBatch, SampleSource};
+use sim_plant::plant::stages::stages;
+use sim_plant::plant::{GroundTruth, Plant, PlantConfig};
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `cellsim plant`.
+#[derive(Args, Debug)]
+pub struct PlantArgs {
+    /// TOML document with a `[plant]` table (default: the embedded configs/sim.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Hold the drive voltage constant (the only mode here; closed loop is shakerd's job).
+    #[arg(long)]
+    open_loop: bool,
+    /// Simulated duration, in s.
+    #[arg(long, default_value_t = 60.0)]
+    duration: f64,
+    /// Drive amplitude V_s at the amplifier input, in volts peak (default: the config's).
+    #[arg(long)]
+    amplitude: Option<f64>,
+    /// Seed of every random draw.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Write Γ, V_s, K(t) per drive period as CSV.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Smoothing window of the stage detection, in drive periods.
+    #[arg(long, default_value_t = 35)]
+    window: usize,
+    /// Periods skipped at the start of each stage before Γ is averaged.
+    #[arg(long, default_value_t = 105)]
+    settle: usize,
+    /// Periods discarded at the start of the run (start-up transient).
+    #[arg(long, default_value_t = 140)]
+    warmup: usize,
+}
+
+/// Run `cellsim plant`.
+pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
+    if !args.open_loop {
+        bail!("only --open-loop is implemented in cellsim; the closed loop runs in shakerd");
+    }
+    if !(args.duration.is_finite() && args.duration > 0.0) {
+        bail!("--duration must be a positive number of seconds");
+    }
+    let cfg = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            PlantConfig::from_toml_str(&text).with_context(|| format!("in {}", path.display()))?
+        }
+        None => PlantConfig::embedded_default()?,
+    };
+    let mut plant = Plant::from_config(&cfg, args.seed)?;
+    if let Some(v) = args.amplitude {
+        plant.set_amplitude(v)?;
+    }
+    let mut trace = match &args.trace {
+        Some(path) => {
+            let f = std::fs::File::create(path)
+                .with_context(|| format!("creating {}", path.display()))?;
+            let mut w = std::io::BufWriter::new(f);
+            writeln!(
+                w,
+                "time_s,gamma,drive_amplitude_v,k_normalised,k_j,state,electrical_power_w,\
+                 power_into_grains_w,amplifier_gain"
+            )?;
+            Some(w)
+        }
+        None => None,
+    };
+    let mut batch = SampleBatch::default();
+    let mut records: Vec<GroundTruth> = Vec::new();
+    let mut fresh = Vec::new();
+    let started = Instant::now();
+    let frames_total = (args.duration * cfg.daq.sample_rate_hz).ceil() as u64;
+    let mut frames = 0u64;
+    while frames < frames_total {
+        if !plant.read_batch(&mut batch)? {
+            break;
+        }
+        frames += batch.frames() as u64;
+        plant.drain_truth(&mut fresh);
+        if let Some(w) = trace.as_mut() {
+            for r in &fresh {
+                writeln!(
+                    w,
+                    "{},{},{},{},{},{:?},{},{},{}",
+                    r.end_time_s,
+                    r.gamma,
+                    r.drive_amplitude_v,
+                    r.kinetic_energy_normalised,
+                    r.kinetic_energy_j,
+                    r.state,
+                    r.electrical_power_w,
+                    r.power_into_grains_w,
+                    r.amplifier_gain
+                )?;
+            }
+        }
+        records.append(&mut fresh);
+    }
+    let wall = started.elapsed().as_secs_f64();
+    if let Some(mut w) = trace {
+        w.flush()?;
+    }
+    let simulated = frames as f64 / cfg.daq.sample_rate_hz;
+    let analysed = &records[args.warmup.min(records.len())..];
+    let summary = stages(
+        analysed,
+        cfg.truth.absorbing_below_kn,
+        args.window,
+        args.settle,
+    );
+    let report = serde_json::json!({
+        "seed": args.seed,
+        "simulated_s": simulated,
+        "wall_s": wall,
+        "real_time_factor": simulated / wall,
+        "grains": plant.load().grains(),
+        "amplifier_mode": cfg.amplifier.mode,
+        "drive_amplitude_v": plant.drive_amplitude_v(),
+        "daq_rate_hz": cfg.daq.sample_rate_hz,
+        "coupling_step_s": cfg.step_s(),
+        "warmup_cycles": args.warmup,
+        "gamma_fluid": summary.gamma_fluid,
+        "gamma_absorbing": summary.gamma_absorbing,
+        "transitions_to_absorbing": summary.transitions_to_absorbing,
+        "refluidizations": summary.refluidizations,
+        "drops_percent": summary.drops_percent,
+        "mean_drop_percent": summary.mean_drop_percent,
+        "absorbing_fraction": summary.absorbing_fraction,
+        "power_into_grains_fluid_w": summary.power_into_grains_fluid_w,
+        "power_into_grains_absorbing_w": summary.power_into_grains_absorbing_w,
+        "electrical_power_w": analysed.last().map(|r| r.electrical_power_w),
+        "stages": summary.stages.iter().map(|s| serde_json::json!({
+            "absorbing": s.absorbing,
+            "start_s": analysed.get(s.start).map(|r| r.end_time_s),
+            "periods": s.end - s.start,
+            "gamma": s.gamma.mean,
+        })).collect::<Vec<_>>(),
+    });
+    // Write errors (a closed pipe) are errors, not panics.
+    let mut out = std::io::stdout().lock();
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
+    } else {
+        writeln!(
+            out,
+            "{simulated:.1} s simulated in {wall:.1} s ({:.1}× real time), {} grains",
+            simulated / wall,
+            plant.load().grains()
+        )?;
+        writeln!(
+            out,
+            "Γ fluid {:.4} ± {:.4} ({} periods), absorbing {:.4} ± {:.4} ({} periods)",
+            summary.gamma_fluid.mean,
+            summary.gamma_fluid.sd,
+            summary.gamma_fluid.n,
+            summary.gamma_absorbing.mean,
+            summary.gamma_absorbing.sd,
+            summary.gamma_absorbing.n
+        )?;
+        writeln!(
+            out,
+            "{} transitions to absorbing, {} refluidizations, mean drop {:.2} %",
+            summary.transitions_to_absorbing, summary.refluidizations, summary.mean_drop_percent
+        )?;
+    }
+    Ok(())
+}

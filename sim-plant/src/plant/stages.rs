@@ -1,0 +1,193 @@
+//! Fluid and absorbing stages from per-period ground truth, and the Γ drop between them.
+//!
+//! The per-period normalised kinetic energy `K_n` is smoothed by a centred moving average of
+//! `window_cycles` periods; the state switches to absorbing when the smoothed value falls
+//! below `threshold` and back to fluid when it rises above `2·threshold` (hysteresis, so the
+//! noise of a fluid near the threshold does not count as transitions). Γ statistics of a
+//! stage skip its first `settle_cycles` periods (the amplifier's power loop and the grains
+//! need them to settle). The drop of a transition is `1 − ⟨Γ⟩_absorbing/⟨Γ⟩_fluid` between a
+//! fluid stage and the absorbing stage that follows it, both long enough to have settled.
+
+use super::rig::GroundTruth;
+use serde::Serialize;
+
+/// Mean and standard deviation of a sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct MeanSd {
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation (0 for fewer than two values).
+    pub sd: f64,
+    /// Number of values.
+    pub n: usize,
+}
+
+impl MeanSd {
+    /// Statistics of `values`.
+    pub fn of(values: impl Iterator<Item = f64>) -> MeanSd {
+        let (mut n, mut s, mut s2) = (0usize, 0.0, 0.0);
+        for v in values {
+            n += 1;
+            s += v;
+            s2 += v * v;
+        }
+        if n == 0 {
+            return MeanSd::default();
+        }
+        let mean = s / n as f64;
+        let var = if n > 1 {
+            ((s2 - s * mean) / (n - 1) as f64).max(0.0)
+        } else {
+            0.0
+        };
+        MeanSd {
+            mean,
+            sd: var.sqrt(),
+            n,
+        }
+    }
+}
+
+/// One stage.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Stage {
+    /// Absorbing (true) or fluid.
+    pub absorbing: bool,
+    /// First period index (into the records).
+    pub start: usize,
+    /// One past the last period index.
+    pub end: usize,
+    /// Γ over the stage after settling.
+    pub gamma: MeanSd,
+}
+
+/// The stages of a run and what they say about the Γ drop.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StageSummary {
+    /// Periods analysed.
+    pub cycles: usize,
+    /// The stages in time order.
+    pub stages: Vec<Stage>,
+    /// Fluid → absorbing transitions.
+    pub transitions_to_absorbing: usize,
+    /// Absorbing → fluid refluidizations.
+    pub refluidizations: usize,
+    /// Γ over every settled fluid period.
+    pub gamma_fluid: MeanSd,
+    /// Γ over every settled absorbing period.
+    pub gamma_absorbing: MeanSd,
+    /// Relative Γ drop of each transition with settled stages on both sides, in %.
+    pub drops_percent: Vec<f64>,
+    /// Mean of `drops_percent`, in % (NaN-free: 0 when there is none).
+    pub mean_drop_percent: f64,
+    /// Mean power into the grains over fluid / absorbing periods, in W.
+    pub power_into_grains_fluid_w: f64,
+    /// See `power_into_grains_fluid_w`.
+    pub power_into_grains_absorbing_w: f64,
+    /// Fraction of periods in absorbing stages.
+    pub absorbing_fraction: f64,
+}
+
+/// Split `records` into stages (see the module doc).
+pub fn stages(
+    records: &[GroundTruth],
+    threshold: f64,
+    window_cycles: usize,
+    settle_cycles: usize,
+) -> StageSummary {
+    let n = records.len();
+    let half = window_cycles / 2;
+    let mut prefix = vec![0.0; n + 1];
+    for (i, r) in records.iter().enumerate() {
+        prefix[i + 1] = prefix[i] + r.kinetic_energy_normalised;
+    }
+    let mut stages: Vec<Stage> = Vec::new();
+    let mut absorbing = false;
+    let mut start = 0;
+    for i in 0..n {
+        let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
+        let s = (prefix[b] - prefix[a]) / (b - a) as f64;
+        let next = if i == 0 {
+            s < threshold
+        } else if absorbing {
+            s <= 2.0 * threshold
+        } else {
+            s < threshold
+        };
+        if i > 0 && next != absorbing {
+            stages.push(stage(records, absorbing, start, i, settle_cycles));
+            start = i;
+        }
+        absorbing = next;
+    }
+    if n > 0 {
+        stages.push(stage(records, absorbing, start, n, settle_cycles));
+    }
+    let settled = |want: bool| {
+        stages
+            .iter()
+            .filter(move |s| s.absorbing == want)
+            .flat_map(move |s| records[(s.start + settle_cycles).min(s.end)..s.end].iter())
+    };
+    let gamma_fluid = MeanSd::of(settled(false).map(|r| r.gamma));
+    let gamma_absorbing = MeanSd::of(settled(true).map(|r| r.gamma));
+    let power_fluid = MeanSd::of(settled(false).map(|r| r.power_into_grains_w)).mean;
+    let power_abs = MeanSd::of(settled(true).map(|r| r.power_into_grains_w)).mean;
+    let mut drops = Vec::new();
+    for w in stages.windows(2) {
+        if !w[0].absorbing && w[1].absorbing && w[0].gamma.n > 0 && w[1].gamma.n > 0 {
+            drops.push(100.0 * (1.0 - w[1].gamma.mean / w[0].gamma.mean));
+        }
+    }
+    let abs_cycles: usize = stages
+        .iter()
+        .filter(|s| s.absorbing)
+        .map(|s| s.end - s.start)
+        .sum();
+    StageSummary {
+        cycles: n,
+        transitions_to_absorbing: stages
+            .windows(2)
+            .filter(|w| !w[0].absorbing && w[1].absorbing)
+            .count(),
+        refluidizations: stages
+            .windows(2)
+            .filter(|w| w[0].absorbing && !w[1].absorbing)
+            .count(),
+        gamma_fluid,
+        gamma_absorbing,
+        mean_drop_percent: if drops.is_empty() {
+            0.0
+        } else {
+            drops.iter().sum::<f64>() / drops.len() as f64
+        },
+        drops_percent: drops,
+        power_into_grains_fluid_w: power_fluid,
+        power_into_grains_absorbing_w: power_abs,
+        absorbing_fraction: if n > 0 {
+            abs_cycles as f64 / n as f64
+        } else {
+            0.0
+        },
+        stages,
+    }
+}
+
+fn stage(
+    records: &[GroundTruth],
+    absorbing: bool,
+    start: usize,
+    end: usize,
+    settle: usize,
+) -> Stage {
+    Stage {
+        absorbing,
+        start,
+        end,
+        gamma: MeanSd::of(
+            records[(start + settle).min(end)..end]
+                .iter()
+                .map(|r| r.gamma),
+        ),
+    }
+}
