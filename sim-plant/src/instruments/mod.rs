@@ -13,9 +13,11 @@
 //! - [`trigger_box`]: camera trigger box (`drivers/PROTOCOLS.md` §2).
 //! - [`server`]: the loop that ties them to one backend and to their ports.
 //! - [`pty`]: pseudo-terminal pairs (and symlinks at configured paths) for the ports.
+//! - [`tcp`]: a loopback TCP port for the SCPI generator (the LAN instruments' raw socket).
 
 pub mod daq;
 pub mod generator;
 pub mod pty;
 pub mod server;
+pub mod tcp;
 pub mod trigger_box;

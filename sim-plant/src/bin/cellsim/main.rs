@@ -3,6 +3,7 @@
 //! The plant command lives in `plant.rs`.
 
 mod plant;
+mod serve;
 
 use std::process::ExitCode;
 
@@ -20,12 +21,15 @@ struct Cli {
 enum Command {
     /// The whole simulated rig (generator, amplifier, shaker, cell, sensors) in open loop.
     Plant(plant::PlantArgs),
+    /// The simulated rig behind virtual instruments on pseudo-terminals, for HIL runs.
+    Serve(serve::ServeArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Plant(a) => plant::plant(a),
+        Command::Serve(a) => serve::serve(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

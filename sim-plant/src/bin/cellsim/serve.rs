@@ -1,0 +1,146 @@
+//! `cellsim serve`: the simulated rig behind virtual instruments on pseudo-terminals (and the
+//! SCPI generator optionally on a loopback TCP port), paced to the wall clock, for
+//! hardware-in-the-loop runs of `shakerd` through its serial drivers.
+//!
+//! The config is a TOML document with the `[plant]` table (as in `configs/sim.toml`) and,
+//! optionally, the device paths of a `[devices]` table as `shakerd` reads it
+//! (`devices.generator.path`, `devices.daq.path`, `devices.trigger.path`): each is made a
+//! symlink to its pseudo-terminal, so daemon and instruments agree on one file. Without a
+//! path the pty's own name is printed.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::Args;
+use sim_plant::instruments::pty::Pty;
+use sim_plant::instruments::server::InstrumentServer;
+use sim_plant::instruments::tcp::TcpEndpoint;
+use sim_plant::plant::{Plant, PlantConfig};
+
+/// Arguments of `cellsim serve`.
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// TOML document with a `[plant]` table and optionally `[devices]` paths (default: the
+    /// embedded configs/sim.toml, pty names printed).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seed of the plant's random draws.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Serve the SCPI generator on this loopback TCP port instead of a pty (5025 is the
+    /// instruments' port; 0 picks a free one).
+    #[arg(long)]
+    scpi_tcp_port: Option<u16>,
+    /// Print the device names (and the final counters) as JSON lines.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The `[devices]` paths, read leniently: the rest of that table is the daemon's business.
+fn device_path(doc: &toml::Table, device: &str) -> Option<PathBuf> {
+    doc.get("devices")?
+        .get(device)?
+        .get("path")?
+        .as_str()
+        .map(PathBuf::from)
+}
+
+/// Run `cellsim serve`.
+pub fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    let (cfg, doc) = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let cfg = PlantConfig::from_toml_str(&text)
+                .with_context(|| format!("in {}", path.display()))?;
+            let doc: toml::Table =
+                toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+            (cfg, doc)
+        }
+        None => (PlantConfig::embedded_default()?, toml::Table::new()),
+    };
+    if let Some(d) = args.duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration must be a positive number of seconds"
+        );
+    }
+    let frequency_hz = cfg.generator.frequency_hz;
+    let plant = Plant::from_config(&cfg, args.seed)?;
+
+    let open = |device: &str| -> anyhow::Result<Pty> {
+        let link = device_path(&doc, device);
+        Pty::open(link.as_deref().map(Path::new))
+            .with_context(|| format!("opening the {device} pseudo-terminal"))
+    };
+    let daq = open("daq")?;
+    let trigger = open("trigger")?;
+    let mut server = InstrumentServer::new(plant, frequency_hz)
+        .with_daq(Box::new(daq.master.try_clone_native()?))
+        .with_trigger_box(Box::new(trigger.master.try_clone_native()?));
+    let mut generator_pty = None;
+    let generator_name = match args.scpi_tcp_port {
+        Some(port) => {
+            let endpoint = TcpEndpoint::bind(([127, 0, 0, 1], port).into())
+                .context("binding the SCPI port")?;
+            let name = endpoint.local_addr()?.to_string();
+            server = server.with_generator(Box::new(endpoint));
+            name
+        }
+        None => {
+            let pty = open("generator")?;
+            server = server.with_generator(Box::new(pty.master.try_clone_native()?));
+            let name = pty.path();
+            generator_pty = Some(pty);
+            name
+        }
+    };
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({"generator": generator_name, "daq": daq.path(), "trigger": trigger.path(), "sample_rate_hz": cfg.daq.sample_rate_hz})
+        );
+    } else {
+        println!(
+            "generator {generator_name}\ndaq {}\ntrigger {}",
+            daq.path(),
+            trigger.path()
+        );
+    }
+
+    let shutdown = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&shutdown))
+            .context("installing the signal handler")?;
+    }
+    if let Some(d) = args.duration {
+        let stop = Arc::clone(&shutdown);
+        std::thread::spawn(move || {
+            let end = Instant::now() + Duration::from_secs_f64(d);
+            while Instant::now() < end && !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            stop.store(true, Ordering::Relaxed);
+        });
+    }
+    let stats = server.run(&shutdown)?;
+    drop((daq, trigger, generator_pty));
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({"frames": stats.frames, "generator_commands": stats.generator_commands, "trigger_reports": stats.trigger_reports, "daq_bytes": stats.daq_bytes})
+        );
+    } else {
+        eprintln!(
+            "served {} sample frames, {} generator commands, {} trigger reports",
+            stats.frames, stats.generator_commands, stats.trigger_reports
+        );
+    }
+    Ok(())
+}
