@@ -1,0 +1,194 @@
+//! The positivity-preserving split step of Dornic, Chaté and Muñoz (Phys. Rev. Lett. 94,
+//! 100601, 2005), adapted to this model.
+//!
+//! One step of length Δt is the composition of three sub-steps, each of which maps K ≥ 0 to
+//! K ≥ 0 and K = 0 to K = 0 at a site without diffusive inflow:
+//! 1. **Diffusion**, D∇²K alone, integrated exactly in Fourier space: K̂ ← K̂ e^{−DΔtλ}. With
+//!    the default lattice Laplacian this is the heat semigroup of the 5-point Laplacian, a
+//!    positive kernel, so only FFT round-off (|K| ~ 10⁻¹⁷) can dip below 0; such values are set
+//!    to 0 and counted separately in [`SchemeStats`]. (DCM's original treats diffusion inside
+//!    the linear part with frozen neighbours, which misrepresents diffusion once
+//!    DΔt/Δx² ≳ 1, as at the paper's D = 0.05, Δt = 0.01, Δx = 0.01.)
+//! 2. **Linear decay and noise**, dK = −εK dt + σ√K dW with σ² = Γ_n/Δx², sampled exactly
+//!    (Feller / Cox–Ingersoll–Ross process, no drift at K = 0): n ~ Poisson(λ K e^{−εΔt}),
+//!    K ← Gamma(n, 1)/λ with λ = 2ε / (σ² (1 − e^{−εΔt})); n = 0 gives K = 0 exactly, so the
+//!    absorbing state stays absorbing. See [`LinearNoiseSampler`].
+//! 3. **Remaining local terms**, K² − K³ = K·(K − K²), integrated with the per-capita rate
+//!    frozen at its value K_d after sub-step 1: K ← K e^{Δt (K_d − K_d²)}. This keeps the sign
+//!    and the zero of K, and with sub-step 2's exact e^{−εΔt} it makes the homogeneous states
+//!    K₀, K₁, K₂ exact fixed points of the noiseless step (K₁,₂ − K₁,₂² = ε).
+//!
+//! The splitting error is O(Δt) per unit time, as for the reference scheme.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Gamma, Poisson};
+use serde::{Deserialize, Serialize};
+
+use super::spectral::{diffusion_multiplier, exact_heat_factor, Spectral2d};
+use super::{GlError, Laplacian, Numerics, Params, SchemeStats};
+
+/// Exact sampler of dK = −βK dt + σ√K dW (Itô) over a time `dt`, started at K ≥ 0.
+///
+/// The transition law is a Poisson mixture of Gamma laws: with
+/// λ = 2β / (σ² (1 − e^{−βΔt})), draw n ~ Poisson(λ K₀ e^{−βΔt}) and return Gamma(n, 1)/λ
+/// (0 when n = 0). Its mean is K₀ e^{−βΔt} and its variance
+/// K₀ σ² e^{−βΔt} (1 − e^{−βΔt}) / β, those of the process.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LinearNoiseSampler {
+    decay: f64,
+    lambda: f64,
+}
+
+impl LinearNoiseSampler {
+    /// The sampler for decay rate `beta` (1/time, any sign), noise `sigma2` = σ² (K/time,
+    /// > 0) and step `dt` (time, > 0).
+    pub fn new(beta: f64, sigma2: f64, dt: f64) -> Result<Self, GlError> {
+        if !(sigma2.is_finite() && sigma2 > 0.0) {
+            return Err(GlError::InvalidParameter {
+                name: "noise",
+                value: sigma2,
+                reason: "the exact sampler needs a finite noise intensity > 0",
+            });
+        }
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(GlError::InvalidParameter {
+                name: "dt",
+                value: dt,
+                reason: "must be finite and > 0",
+            });
+        }
+        if !beta.is_finite() {
+            return Err(GlError::InvalidParameter {
+                name: "eps",
+                value: beta,
+                reason: "must be finite",
+            });
+        }
+        let x = beta * dt;
+        // (1 − e^{−βΔt})/β, with its β → 0 limit Δt.
+        let h = if x.abs() < 1e-9 {
+            dt * (1.0 - 0.5 * x)
+        } else {
+            -(-x).exp_m1() / beta
+        };
+        Ok(Self {
+            decay: (-x).exp(),
+            lambda: 2.0 / (sigma2 * h),
+        })
+    }
+
+    /// The mean of K after the step, K₀ e^{−βΔt}.
+    pub fn mean(&self, k0: f64) -> f64 {
+        k0 * self.decay
+    }
+
+    /// The variance of K after the step, 2 K₀ e^{−βΔt} / λ.
+    pub fn variance(&self, k0: f64) -> f64 {
+        2.0 * k0 * self.decay / self.lambda
+    }
+
+    /// The probability that the step ends exactly at K = 0, e^{−λ K₀ e^{−βΔt}}.
+    pub fn extinction_probability(&self, k0: f64) -> f64 {
+        (-self.lambda * k0 * self.decay).exp()
+    }
+
+    /// Draws K after the step from K₀ = `k0` (values ≤ 0 stay 0).
+    pub fn sample<R: Rng + ?Sized>(&self, k0: f64, rng: &mut R) -> f64 {
+        let m = self.lambda * k0 * self.decay;
+        if !(m > 0.0) {
+            return 0.0;
+        }
+        let n = match Poisson::new(m) {
+            Ok(p) => p.sample(rng),
+            // Only a non-finite or astronomically large mean gets here; its law is then a
+            // point mass at the mean to relative precision far below f64's.
+            Err(_) => return self.mean(k0),
+        };
+        if n == 0.0 {
+            return 0.0;
+        }
+        match Gamma::new(n, 1.0) {
+            Ok(g) => g.sample(rng) / self.lambda,
+            Err(_) => n / self.lambda,
+        }
+    }
+}
+
+/// The precomputed coefficients of the positivity-preserving step.
+#[derive(Debug, Clone)]
+pub struct DcmStep {
+    params: Params,
+    dt: f64,
+    decay: f64,
+    sampler: Option<LinearNoiseSampler>,
+    heat: Vec<f64>,
+}
+
+impl DcmStep {
+    /// The step for `params` on the grid of `numerics` (Laplacian lattice unless chosen).
+    pub fn new(params: Params, numerics: Numerics) -> Result<Self, GlError> {
+        let lap = numerics.laplacian.unwrap_or(Laplacian::Lattice);
+        let dx = numerics.dx();
+        let sampler = if params.noise > 0.0 {
+            Some(LinearNoiseSampler::new(
+                params.eps,
+                params.noise / (dx * dx),
+                numerics.dt,
+            )?)
+        } else {
+            None
+        };
+        Ok(Self {
+            params,
+            dt: numerics.dt,
+            decay: (-params.eps * numerics.dt).exp(),
+            sampler,
+            heat: diffusion_multiplier(
+                lap,
+                numerics.n,
+                params.diff * numerics.dt,
+                exact_heat_factor,
+            ),
+        })
+    }
+
+    /// The sampler of sub-step 2, `None` without noise.
+    pub fn sampler(&self) -> Option<&LinearNoiseSampler> {
+        self.sampler.as_ref()
+    }
+
+    /// Advances `k` (N² values, ≥ 0) by one step, counting round-off negatives in `stats`.
+    pub fn step(
+        &self,
+        k: &mut [f64],
+        spectral: &mut Spectral2d,
+        rng: &mut ChaCha8Rng,
+        stats: &mut SchemeStats,
+    ) {
+        let dt = self.dt;
+        if self.params.diff > 0.0 {
+            spectral.apply_multiplier(k, &self.heat);
+        }
+        let mut negatives = 0u64;
+        let mut worst = stats.max_roundoff_negative;
+        for v in k.iter_mut() {
+            let mut kd = *v;
+            if !(kd >= 0.0) {
+                negatives += 1;
+                if kd.is_finite() {
+                    worst = worst.max(-kd);
+                }
+                kd = 0.0;
+            }
+            let lin = match &self.sampler {
+                Some(s) => s.sample(kd, rng),
+                None => kd * self.decay,
+            };
+            *v = lin * (dt * kd * (1.0 - kd)).exp();
+        }
+        stats.steps += 1;
+        stats.roundoff_negatives += negatives;
+        stats.max_roundoff_negative = worst;
+    }
+}

@@ -1,0 +1,102 @@
+//! The N × N field of K on the unit periodic square.
+
+use serde::{Deserialize, Serialize};
+
+use super::GlError;
+
+/// K on an N × N grid: value `(i, j)` (column `i` along x, row `j` along y) sits at
+/// x = i/N, y = j/N and is stored at `data[i + N j]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Field {
+    n: usize,
+    data: Vec<f64>,
+}
+
+impl Field {
+    /// The homogeneous field K ≡ `k`.
+    pub fn uniform(n: usize, k: f64) -> Self {
+        Self {
+            n,
+            data: vec![k; n * n],
+        }
+    }
+
+    /// A field from its values in the layout of [`Field`].
+    pub fn from_vec(n: usize, data: Vec<f64>) -> Result<Self, GlError> {
+        if data.len() != n * n {
+            return Err(GlError::FieldSize { n, got: data.len() });
+        }
+        Ok(Self { n, data })
+    }
+
+    /// A circular nucleus: K = `inside` within periodic (minimum-image) distance `radius`
+    /// (box sides) of the box centre (1/2, 1/2), `outside` elsewhere.
+    pub fn nucleus(n: usize, radius: f64, inside: f64, outside: f64) -> Self {
+        let mut f = Self::uniform(n, outside);
+        let r2 = radius * radius;
+        for j in 0..n {
+            for i in 0..n {
+                let (x, y) = (i as f64 / n as f64 - 0.5, j as f64 / n as f64 - 0.5);
+                let (x, y) = (x - x.round(), y - y.round());
+                if x * x + y * y <= r2 {
+                    f.data[i + n * j] = inside;
+                }
+            }
+        }
+        f
+    }
+
+    /// Grid points per side.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// The values, layout as in [`Field`].
+    pub fn values(&self) -> &[f64] {
+        &self.data
+    }
+
+    /// The values, mutable.
+    pub fn values_mut(&mut self) -> &mut [f64] {
+        &mut self.data
+    }
+
+    /// The spatial mean of K.
+    pub fn mean(&self) -> f64 {
+        self.data.iter().sum::<f64>() / self.data.len() as f64
+    }
+
+    /// The smallest and largest value of K.
+    pub fn min_max(&self) -> (f64, f64) {
+        self.data
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &k| {
+                (lo.min(k), hi.max(k))
+            })
+    }
+
+    /// The spatial variance of K.
+    pub fn variance(&self) -> f64 {
+        let m = self.mean();
+        self.data.iter().map(|k| (k - m) * (k - m)).sum::<f64>() / self.data.len() as f64
+    }
+
+    /// The fraction of grid points where K is exactly 0.
+    pub fn zero_fraction(&self) -> f64 {
+        self.data.iter().filter(|&&k| k == 0.0).count() as f64 / self.data.len() as f64
+    }
+}
+
+/// The fraction of the unit periodic square within distance `radius` of a point: π R² up to
+/// R = 1/2, then the disc clipped by the square, 1 from R = √2/2 on.
+pub fn covered_area_fraction(radius: f64) -> f64 {
+    let r = radius.max(0.0);
+    if r <= 0.5 {
+        std::f64::consts::PI * r * r
+    } else if r >= std::f64::consts::FRAC_1_SQRT_2 {
+        1.0
+    } else {
+        let segment = r * r * (0.5 / r).acos() - 0.5 * (r * r - 0.25).sqrt();
+        std::f64::consts::PI * r * r - 4.0 * segment
+    }
+}
