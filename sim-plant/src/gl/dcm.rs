@@ -96,7 +96,7 @@ impl LinearNoiseSampler {
     /// Draws K after the step from K₀ = `k0` (values ≤ 0 stay 0).
     pub fn sample<R: Rng + ?Sized>(&self, k0: f64, rng: &mut R) -> f64 {
         let m = self.lambda * k0 * self.decay;
-        if !(m > 0.0) {
+        if m.is_nan() || m <= 0.0 {
             return 0.0;
         }
         let n = match Poisson::new(m) {
@@ -174,7 +174,7 @@ impl DcmStep {
         let mut worst = stats.max_roundoff_negative;
         for v in k.iter_mut() {
             let mut kd = *v;
-            if !(kd >= 0.0) {
+            if kd.is_nan() || kd < 0.0 {
                 negatives += 1;
                 if kd.is_finite() {
                     worst = worst.max(-kd);

@@ -135,7 +135,7 @@ impl HomogeneousStates {
     /// The states for bifurcation parameter `eps`.
     pub fn new(eps: f64) -> Self {
         let disc = 1.0 - 4.0 * eps;
-        if !(disc >= 0.0) {
+        if disc.is_nan() || disc < 0.0 {
             return Self {
                 k0: 0.0,
                 k1: None,

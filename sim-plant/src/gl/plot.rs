@@ -29,8 +29,7 @@ pub fn register_fonts() {
             FontStyle::Normal,
             dejavu::sans::regular(),
         );
-        let _ =
-            plotters::style::register_font("sans-serif", FontStyle::Bold, dejavu::sans::bold());
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Bold, dejavu::sans::bold());
     });
 }
 
@@ -70,9 +69,11 @@ fn draw_critical_radius<DB: DrawingBackend>(
     results: &[NucleusResult],
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(s)?;
-    let (lo, hi) = results.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, r| {
-        (a.0.min(r.eps), a.1.max(r.eps))
-    });
+    let (lo, hi) = results
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, r| {
+            (a.0.min(r.eps), a.1.max(r.eps))
+        });
     let (lo, hi) = if lo.is_finite() && hi > lo {
         let pad = 0.05 * (hi - lo);
         (lo - pad, hi + pad)
@@ -140,7 +141,11 @@ fn draw_critical_radius<DB: DrawingBackend>(
         .filter_map(|r| r.area_covered.map(|v| (r.eps, v)))
         .collect();
     chart
-        .draw_secondary_series(covered.iter().map(|&p| Cross::new(p, 5, GREEN.stroke_width(2))))
+        .draw_secondary_series(
+            covered
+                .iter()
+                .map(|&p| Cross::new(p, 5, GREEN.stroke_width(2))),
+        )
         .map_err(s)?
         .label("covered fraction")
         .legend(|(x, y)| Cross::new((x + 10, y), 5, GREEN.stroke_width(2)));
@@ -168,9 +173,11 @@ fn draw_diagram<DB: DrawingBackend>(
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(s)?;
     let fold = |f: fn(&DiagramPoint) -> f64| {
-        points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
-            (a.0.min(f(p)), a.1.max(f(p)))
-        })
+        points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+                (a.0.min(f(p)), a.1.max(f(p)))
+            })
     };
     let (e0, e1) = fold(|p| p.eps);
     let (d0, d1) = fold(|p| p.diff);
@@ -178,7 +185,11 @@ fn draw_diagram<DB: DrawingBackend>(
         return Err("no points to draw".into());
     }
     let pad = |a: f64, b: f64| {
-        let h = if b > a { 0.08 * (b - a) } else { 0.05 * a.abs().max(0.01) };
+        let h = if b > a {
+            0.08 * (b - a)
+        } else {
+            0.05 * a.abs().max(0.01)
+        };
         (a - h, b + h)
     };
     let (e0, e1) = pad(e0, e1);
@@ -215,12 +226,18 @@ fn draw_diagram<DB: DrawingBackend>(
                     }))
                     .map_err(s)?
                     .label("absorbing")
-                    .legend(|(x, y)| Rectangle::new([(x + 5, y - 5), (x + 15, y + 5)], RED.filled()));
+                    .legend(|(x, y)| {
+                        Rectangle::new([(x + 5, y - 5), (x + 15, y + 5)], RED.filled())
+                    });
             }
             let depends = sel(Phase::Depends);
             if !depends.is_empty() {
                 $chart
-                    .draw_series(depends.iter().map(|&c| TriangleMarker::new(c, 8, BLACK.filled())))
+                    .draw_series(
+                        depends
+                            .iter()
+                            .map(|&c| TriangleMarker::new(c, 8, BLACK.filled())),
+                    )
                     .map_err(s)?
                     .label("depends on the realization")
                     .legend(|(x, y)| TriangleMarker::new((x + 10, y), 6, BLACK.filled()));
@@ -249,7 +266,9 @@ fn draw_diagram<DB: DrawingBackend>(
         body!(chart);
     } else {
         let (d0, d1) = pad(d0, d1);
-        let mut chart = builder(root).build_cartesian_2d(e0..e1, d0..d1).map_err(s)?;
+        let mut chart = builder(root)
+            .build_cartesian_2d(e0..e1, d0..d1)
+            .map_err(s)?;
         body!(chart);
     }
     Ok(())
@@ -264,7 +283,11 @@ fn colormap(v: f64) -> RGBColor {
         (248.0, 149.0, 64.0),
         (240.0, 249.0, 33.0),
     ];
-    let v = if v.is_finite() { v.clamp(0.0, 1.0) } else { 0.0 };
+    let v = if v.is_finite() {
+        v.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let x = v * (STOPS.len() - 1) as f64;
     let i = (x.floor() as usize).min(STOPS.len() - 2);
     let f = x - i as f64;
@@ -283,7 +306,15 @@ pub fn plot_snapshots(
     let cols = snapshots.len().clamp(1, 4);
     let rows = snapshots.len().div_ceil(cols).max(1);
     let size = (300 * cols as u32, 300 * rows as u32 + 50);
-    render!(path, size, draw_snapshots, snapshots, k_top, title, (rows, cols))
+    render!(
+        path,
+        size,
+        draw_snapshots,
+        snapshots,
+        k_top,
+        title,
+        (rows, cols)
+    )
 }
 
 fn draw_snapshots<DB: DrawingBackend>(
@@ -294,9 +325,7 @@ fn draw_snapshots<DB: DrawingBackend>(
     grid: (usize, usize),
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(s)?;
-    let root = root
-        .titled(title, ("sans-serif", 22))
-        .map_err(s)?;
+    let root = root.titled(title, ("sans-serif", 22)).map_err(s)?;
     let panels = root.split_evenly(grid);
     for (panel, snap) in panels.iter().zip(snapshots) {
         let n = snap.field.n();
@@ -311,10 +340,7 @@ fn draw_snapshots<DB: DrawingBackend>(
             .draw_series((0..n * n).map(|idx| {
                 let (i, j) = (idx % n, idx / n);
                 let (x, y) = (i as f64 * h, j as f64 * h);
-                Rectangle::new(
-                    [(x, y), (x + h, y + h)],
-                    colormap(v[idx] / k_top).filled(),
-                )
+                Rectangle::new([(x, y), (x + h, y + h)], colormap(v[idx] / k_top).filled())
             }))
             .map_err(s)?;
     }
@@ -358,7 +384,10 @@ fn draw_trace<DB: DrawingBackend>(
     for (i, (name, samples)) in traces.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         chart
-            .draw_series(LineSeries::new(samples.iter().map(|s| (s.t, s.mean)), color))
+            .draw_series(LineSeries::new(
+                samples.iter().map(|s| (s.t, s.mean)),
+                color,
+            ))
             .map_err(s)?
             .label(name.as_str())
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));

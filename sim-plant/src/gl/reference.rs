@@ -77,8 +77,8 @@ impl ReferenceStep {
         let mut clamped = 0u64;
         let mut removed = 0.0;
         for v in k.iter_mut() {
-            // `!(v >= 0)` also catches NaN, which would otherwise poison √K.
-            if !(*v >= 0.0) {
+            // NaN too: it would otherwise poison √K.
+            if v.is_nan() || *v < 0.0 {
                 clamped += 1;
                 if v.is_finite() {
                     removed -= *v;

@@ -87,7 +87,11 @@ impl Solver {
                 got: initial.values().len(),
             });
         }
-        if let Some(&bad) = initial.values().iter().find(|k| !(**k >= 0.0 && k.is_finite())) {
+        if let Some(&bad) = initial
+            .values()
+            .iter()
+            .find(|k| !(**k >= 0.0 && k.is_finite()))
+        {
             return Err(GlError::InvalidParameter {
                 name: "initial K",
                 value: bad,

@@ -50,10 +50,8 @@ impl Spectral2d {
         let col_fwd = cp.plan_fft_forward(n);
         let col_inv = cp.plan_fft_inverse(n);
         let nc = n / 2 + 1;
-        let scratch_row = vec![
-            Complex::default();
-            r2c.get_scratch_len().max(c2r.get_scratch_len())
-        ];
+        let scratch_row =
+            vec![Complex::default(); r2c.get_scratch_len().max(c2r.get_scratch_len())];
         let scratch_col = vec![
             Complex::default();
             col_fwd
@@ -102,7 +100,11 @@ impl Spectral2d {
         for (y, row) in field.chunks_exact(n).enumerate() {
             self.row_real.copy_from_slice(row);
             self.r2c
-                .process_with_scratch(&mut self.row_real, &mut self.row_spec, &mut self.scratch_row)
+                .process_with_scratch(
+                    &mut self.row_real,
+                    &mut self.row_spec,
+                    &mut self.scratch_row,
+                )
                 .expect(PLAN_INVARIANT);
             for kx in 0..nc {
                 self.spec[kx * n + y] = self.row_spec[kx];
@@ -131,7 +133,11 @@ impl Spectral2d {
                 self.row_spec[nc - 1].im = 0.0;
             }
             self.c2r
-                .process_with_scratch(&mut self.row_spec, &mut self.row_real, &mut self.scratch_row)
+                .process_with_scratch(
+                    &mut self.row_spec,
+                    &mut self.row_real,
+                    &mut self.scratch_row,
+                )
                 .expect(PLAN_INVARIANT);
             for (out, v) in row.iter_mut().zip(&self.row_real) {
                 *out = v * norm;

@@ -217,7 +217,10 @@ fn per_scheme(path: &std::path::Path, scheme: Scheme, several: bool) -> PathBuf 
     if !several {
         return path.to_path_buf();
     }
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let name = match path.extension() {
         Some(ext) => format!("{stem}-{}.{}", scheme.name(), ext.to_string_lossy()),
         None => format!("{stem}-{}", scheme.name()),
@@ -258,7 +261,10 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     if let Some(path) = &a.trace {
         let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
         let mut w = BufWriter::new(f);
-        writeln!(w, "scheme,realization,t,mean,min,max,variance,zero_fraction")?;
+        writeln!(
+            w,
+            "scheme,realization,t,mean,min,max,variance,zero_fraction"
+        )?;
         for r in &reports {
             for (i, e) in r.realizations.iter().enumerate() {
                 for s in &e.samples {
@@ -276,7 +282,8 @@ fn cmd_run(a: RunArgs) -> Result<()> {
                 }
             }
         }
-        w.flush().with_context(|| format!("writing {}", path.display()))?;
+        w.flush()
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     let several = reports.len() > 1;
     for r in &reports {
@@ -284,7 +291,10 @@ fn cmd_run(a: RunArgs) -> Result<()> {
             continue;
         };
         if let Some(path) = &a.snapshots_out {
-            write_json(&per_scheme(path, r.config.scheme, several), &first.snapshots)?;
+            write_json(
+                &per_scheme(path, r.config.scheme, several),
+                &first.snapshots,
+            )?;
         }
         if let Some(path) = &a.snapshot_plot {
             plot::plot_snapshots(
@@ -305,10 +315,12 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         let traces: Vec<(String, Vec<_>)> = reports
             .iter()
             .flat_map(|r| {
-                r.realizations
-                    .iter()
-                    .enumerate()
-                    .map(move |(i, e)| (format!("{} #{i}", r.config.scheme.name()), e.samples.clone()))
+                r.realizations.iter().enumerate().map(move |(i, e)| {
+                    (
+                        format!("{} #{i}", r.config.scheme.name()),
+                        e.samples.clone(),
+                    )
+                })
             })
             .collect();
         plot::plot_trace(path, &traces)?;
@@ -323,7 +335,11 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         for r in &reports {
             let clamped: u64 = r.realizations.iter().map(|e| e.stats.clamped_sites).sum();
             let mass: f64 = r.realizations.iter().map(|e| e.stats.clamped_mass).sum();
-            let round: u64 = r.realizations.iter().map(|e| e.stats.roundoff_negatives).sum();
+            let round: u64 = r
+                .realizations
+                .iter()
+                .map(|e| e.stats.roundoff_negatives)
+                .sum();
             let mean_end: f64 = r
                 .realizations
                 .iter()
@@ -485,7 +501,12 @@ fn cmd_diagram(a: DiagramArgs) -> Result<()> {
             plot::plot_diagram(
                 &per_scheme(path, scheme, several),
                 &report.points,
-                &format!("Γn = {}, T = {}, {} scheme", a.noise, a.t_max, scheme.name()),
+                &format!(
+                    "Γn = {}, T = {}, {} scheme",
+                    a.noise,
+                    a.t_max,
+                    scheme.name()
+                ),
             )?;
         }
         if !a.common.json {

@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use super::run::{check_time, evolve, Ending, StopLevels};
 use super::Progress;
-use crate::gl::{Field, GlError, Numerics, Params, Scheme};
 use crate::gl::Solver;
+use crate::gl::{Field, GlError, Numerics, Params, Scheme};
 
 /// What to run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
