@@ -414,3 +414,64 @@ fn a_large_nucleus_takes_over_and_a_small_one_heals() {
         );
     }
 }
+
+#[test]
+fn covered_area_is_continuous_and_reaches_the_whole_box() {
+    use sim_plant::gl::field::covered_area_fraction;
+    let quarter_pi = std::f64::consts::FRAC_PI_4;
+    assert!((covered_area_fraction(0.5) - quarter_pi).abs() < 1e-15);
+    assert!((covered_area_fraction(0.5 + 1e-9) - quarter_pi).abs() < 1e-6);
+    assert!((covered_area_fraction(std::f64::consts::FRAC_1_SQRT_2 - 1e-9) - 1.0).abs() < 1e-4);
+    let mut last = 0.0;
+    for i in 0..=100 {
+        let a = covered_area_fraction(0.0075 * i as f64);
+        assert!(
+            a >= last && a <= 1.0,
+            "not monotone at R = {}",
+            0.0075 * i as f64
+        );
+        last = a;
+    }
+    // The grid nucleus covers that fraction of the sites, to the grid's resolution.
+    let f = Field::nucleus(200, 0.6, 0.0, 1.0);
+    assert!((f.zero_fraction() - covered_area_fraction(0.6)).abs() < 5e-3);
+}
+
+#[test]
+fn bad_input_is_an_error_not_a_panic() {
+    use sim_plant::gl::protocol::Range;
+    let r: Range = "0.14:0.25:12".parse().unwrap();
+    let v = r.values();
+    assert_eq!(v.len(), 12);
+    assert_eq!((v[0], v[11]), (0.14, 0.25));
+    for bad in ["", "a:b:c", "0.1:0.2", "0.1:0.2:0", "0.1:inf:3"] {
+        assert!(bad.parse::<Range>().is_err(), "{bad:?} parsed");
+    }
+    let p = Params {
+        eps: 0.1,
+        diff: 0.05,
+        noise: 0.0,
+    };
+    let num = numerics(8, 0.01);
+    assert!(Solver::new(p, num, Scheme::Dcm, Field::uniform(8, -1.0), 0, 0).is_err());
+    assert!(Solver::new(p, num, Scheme::Dcm, Field::uniform(9, 1.0), 0, 0).is_err());
+    assert!(Solver::new(
+        Params { noise: -1.0, ..p },
+        num,
+        Scheme::Reference,
+        Field::uniform(8, 1.0),
+        0,
+        0
+    )
+    .is_err());
+    assert!(Solver::new(
+        p,
+        numerics(8, 0.0),
+        Scheme::Reference,
+        Field::uniform(8, 1.0),
+        0,
+        0
+    )
+    .is_err());
+    assert!(Params { eps: 0.3, ..p }.states().fluid(0.3).is_err());
+}

@@ -80,6 +80,11 @@ fn draw_critical_radius<DB: DrawingBackend>(
     } else {
         (0.0, 0.25)
     };
+    let area_top = results
+        .iter()
+        .filter_map(|r| r.area_disc)
+        .fold(1.0, f64::max)
+        * 1.05;
     let mut chart = ChartBuilder::on(root)
         .caption("Critical nucleus (Γn = 0)", ("sans-serif", 24))
         .margin(15)
@@ -88,7 +93,7 @@ fn draw_critical_radius<DB: DrawingBackend>(
         .right_y_label_area_size(60)
         .build_cartesian_2d(lo..hi, 0.0..0.75)
         .map_err(s)?
-        .set_secondary_coord(lo..hi, 0.0..1.6);
+        .set_secondary_coord(lo..hi, 0.0..area_top);
     chart
         .configure_mesh()
         .x_desc("ε")
@@ -128,10 +133,7 @@ fn draw_critical_radius<DB: DrawingBackend>(
         .collect();
     chart
         .draw_secondary_series(area.iter().map(|&(x, y)| {
-            Rectangle::new(
-                [(x - 0.0015, y - 0.02), (x + 0.0015, y + 0.02)],
-                RED.stroke_width(2),
-            )
+            EmptyElement::at((x, y)) + Rectangle::new([(-5, -5), (5, 5)], RED.stroke_width(2))
         }))
         .map_err(s)?
         .label("π R_c²")

@@ -14,7 +14,6 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// The continuous Ginzburg–Landau model (Sec. V).
-    #[command(subcommand_required = true)]
     Gl(gl::GlArgs),
 }
 
