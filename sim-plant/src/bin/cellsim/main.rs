@@ -1,7 +1,9 @@
 //! `cellsim`: the paper's simulation protocols from the command line.
 //!
-//! The plant command lives in `plant.rs`.
+//! One file per command group: `gl.rs` (the continuous model), `plant.rs` (the simulated
+//! rig in open loop), `serve.rs` (the rig behind virtual instruments).
 
+mod gl;
 mod plant;
 mod serve;
 
@@ -19,6 +21,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The continuous Ginzburg–Landau model (Sec. V).
+    Gl(gl::GlArgs),
     /// The whole simulated rig (generator, amplifier, shaker, cell, sensors) in open loop.
     Plant(plant::PlantArgs),
     /// The simulated rig behind virtual instruments on pseudo-terminals, for HIL runs.
@@ -28,6 +32,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Gl(a) => gl::main(a),
         Command::Plant(a) => plant::plant(a),
         Command::Serve(a) => serve::serve(a),
     };
