@@ -557,3 +557,39 @@ fn the_config_table_is_strict_inside_and_tolerant_outside() {
     let unknown_kind = text.replace("kind = \"empty\"", "kind = \"sand\"");
     assert!(PlantConfig::from_toml_str(&unknown_kind).is_err());
 }
+
+#[test]
+fn stages_find_the_transitions_and_the_drop() {
+    use sim_plant::plant::stages::stages;
+    use sim_plant::plant::CellState;
+    // 300 fluid periods at Γ = 2.3, 300 absorbing at 2.2, 300 fluid again; noisy K.
+    let rec = |i: usize| {
+        let absorbing = (300..600).contains(&i);
+        let wiggle = ((i * 7919) % 13) as f64 / 13.0 - 0.5;
+        GroundTruth {
+            cycle: i as u64,
+            end_time_s: i as f64 / 70.0,
+            gamma: if absorbing { 2.2 } else { 2.3 } + 0.01 * wiggle,
+            acceleration_phase_rad: 0.0,
+            drive_amplitude_v: 3.5,
+            amplifier_gain: 0.8,
+            electrical_power_w: 2.5,
+            power_into_grains_w: 0.0,
+            kinetic_energy_j: 0.0,
+            kinetic_energy_normalised: if absorbing { 0.01 } else { 0.8 } * (1.0 + wiggle),
+            state: CellState::Fluid,
+        }
+    };
+    let records: Vec<GroundTruth> = (0..900).map(rec).collect();
+    let s = stages(&records, 0.15, 35, 50);
+    assert_eq!(s.transitions_to_absorbing, 1, "{:?}", s.stages);
+    assert_eq!(s.refluidizations, 1);
+    assert_eq!(s.drops_percent.len(), 1);
+    let expected = 100.0 * (1.0 - 2.2 / 2.3);
+    assert!(
+        (s.mean_drop_percent - expected).abs() < 0.05,
+        "drop {} %, expected {expected} %",
+        s.mean_drop_percent
+    );
+    assert!((s.absorbing_fraction - 1.0 / 3.0).abs() < 0.03);
+}

@@ -115,19 +115,31 @@ pub fn stages(
             s < threshold
         };
         if i > 0 && next != absorbing {
-            stages.push(stage(records, absorbing, start, i, settle_cycles));
+            stages.push(stage(
+                records,
+                absorbing,
+                start,
+                i,
+                settle_cycles,
+                window_cycles,
+            ));
             start = i;
         }
         absorbing = next;
     }
     if n > 0 {
-        stages.push(stage(records, absorbing, start, n, settle_cycles));
+        stages.push(stage(records, absorbing, start, n, settle_cycles, 0));
     }
+    let last = stages.len().saturating_sub(1);
     let settled = |want: bool| {
         stages
             .iter()
-            .filter(move |s| s.absorbing == want)
-            .flat_map(move |s| records[(s.start + settle_cycles).min(s.end)..s.end].iter())
+            .enumerate()
+            .filter(move |(_, s)| s.absorbing == want)
+            .flat_map(move |(k, s)| {
+                let tail = if k == last { 0 } else { window_cycles };
+                records[settled_range(s.start, s.end, settle_cycles, tail)].iter()
+            })
     };
     let gamma_fluid = MeanSd::of(settled(false).map(|r| r.gamma));
     let gamma_absorbing = MeanSd::of(settled(true).map(|r| r.gamma));
@@ -173,19 +185,26 @@ pub fn stages(
     }
 }
 
+fn settled_range(start: usize, end: usize, settle: usize, tail: usize) -> std::ops::Range<usize> {
+    let a = (start + settle).min(end);
+    let b = end.saturating_sub(tail).max(a);
+    a..b
+}
+
 fn stage(
     records: &[GroundTruth],
     absorbing: bool,
     start: usize,
     end: usize,
     settle: usize,
+    tail: usize,
 ) -> Stage {
     Stage {
         absorbing,
         start,
         end,
         gamma: MeanSd::of(
-            records[(start + settle).min(end)..end]
+            records[settled_range(start, end, settle, tail)]
                 .iter()
                 .map(|r| r.gamma),
         ),
