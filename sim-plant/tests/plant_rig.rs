@@ -575,6 +575,9 @@ fn stages_find_the_transitions_and_the_drop() {
             amplifier_gain: 0.8,
             electrical_power_w: 2.5,
             power_into_grains_w: 0.0,
+            grain_force_mean_n: 0.0,
+            grain_added_mass_kg: 0.0,
+            grain_damping_n_s_per_m: 0.0,
             kinetic_energy_j: 0.0,
             kinetic_energy_normalised: if absorbing { 0.01 } else { 0.8 } * (1.0 + wiggle),
             state: CellState::Fluid,
@@ -592,4 +595,32 @@ fn stages_find_the_transitions_and_the_drop() {
         s.mean_drop_percent
     );
     assert!((s.absorbing_fraction - 1.0 / 3.0).abs() < 0.03);
+}
+
+#[test]
+fn the_grain_force_diagnostics_see_a_rigid_mass_as_that_mass() {
+    let mut cfg = config();
+    let m = 0.0444;
+    cfg.cell.load = LoadConfig::RigidMass { mass_kg: m };
+    let mut plant = Plant::from_config(&cfg, 1).expect("plant");
+    plant.advance_to(1.0).expect("advance");
+    let t = plant.latest_truth().expect("a period");
+    let wh = TAU * cfg.generator.frequency_hz * cfg.step_s();
+    let w = TAU * cfg.generator.frequency_hz;
+    // The reaction −m·(a + g) arrives one step late: F₁/a₁ = −m·e^{−jωh}.
+    assert!(
+        (t.grain_added_mass_kg / (m * wh.cos()) - 1.0).abs() < 1e-2,
+        "added mass {} kg for {m} kg",
+        t.grain_added_mass_kg
+    );
+    assert!(
+        (t.grain_damping_n_s_per_m / (w * m * wh.sin()) - 1.0).abs() < 2e-2,
+        "lag damping {} N·s/m",
+        t.grain_damping_n_s_per_m
+    );
+    assert!(
+        (t.grain_force_mean_n / (-m * cfg.cell.g_m_per_s2) - 1.0).abs() < 1e-2,
+        "mean force {} N",
+        t.grain_force_mean_n
+    );
 }

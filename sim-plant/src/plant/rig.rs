@@ -68,6 +68,13 @@ pub struct GroundTruth {
     pub electrical_power_w: f64,
     /// Mean mechanical power from the table into the grains, `−⟨F_load·ẋ⟩`, in W.
     pub power_into_grains_w: f64,
+    /// Mean force of the grains on the table over the period (≈ −their weight), in N.
+    pub grain_force_mean_n: f64,
+    /// The grains' reaction at the drive frequency as an added mass, `−Re(F₁/a₁)`, in kg
+    /// (a rigidly attached mass m gives m; the fluid gives little).
+    pub grain_added_mass_kg: f64,
+    /// The same as a viscous damping on the table, `ω·Im(F₁/a₁)`, in N·s/m.
+    pub grain_damping_n_s_per_m: f64,
     /// Horizontal kinetic energy per grain at the period's end, in J.
     pub kinetic_energy_j: f64,
     /// The same normalised by `m(Aω)²` with the period's true `A = Γg/ω²`.
@@ -80,6 +87,9 @@ pub struct GroundTruth {
 struct CycleAccumulator {
     lock_in_re: f64,
     lock_in_im: f64,
+    force_re: f64,
+    force_im: f64,
+    force_j: f64,
     electrical_j: f64,
     grains_j: f64,
     duration_s: f64,
@@ -100,6 +110,7 @@ pub struct Plant {
     h: f64,
     step_index: u64,
     load_force_n: f64,
+    step_force_n: f64,
     rng: ChaCha8Rng,
     stream: StreamInfo,
     buffer: VecDeque<f32>,
@@ -194,6 +205,7 @@ impl Plant {
             h: cfg.step_s(),
             step_index: 0,
             load_force_n: 0.0,
+            step_force_n: 0.0,
             rng: ChaCha8Rng::seed_from_u64(seed),
             stream,
             buffer: VecDeque::new(),
@@ -360,6 +372,7 @@ impl Plant {
             )
         };
         self.last_step = out;
+        self.step_force_n = self.load_force_n;
 
         // Phase 3: the cell on the same parabola, split at camera pulses.
         let impulse = self.advance_load(t0, &out)?;
@@ -494,6 +507,7 @@ impl Plant {
         let period = 1.0 / f;
         let t1 = t0 + self.h;
         let a = out.a_m_per_s2;
+        let force = self.step_force_n;
         // ∫ a·e^{−iωt} dt over [ta, tb] for constant a: a·(e^{−iωtb} − e^{−iωta})/(−iω).
         let lock_in = |ta: f64, tb: f64, acc: &mut CycleAccumulator| {
             let (sa, ca) = (TAU * (f * ta).fract()).sin_cos();
@@ -502,6 +516,9 @@ impl Plant {
             let re = (cb - ca, -(sb - sa));
             acc.lock_in_re += a * (-re.1) / w;
             acc.lock_in_im += a * re.0 / w;
+            acc.force_re += force * (-re.1) / w;
+            acc.force_im += force * re.0 / w;
+            acc.force_j += force * (tb - ta);
             acc.duration_s += tb - ta;
         };
         let boundary = (self.cycle_index + 1) as f64 * period;
@@ -532,6 +549,14 @@ impl Plant {
         let amp = 2.0 / period * acc.lock_in_re.hypot(acc.lock_in_im);
         let phase = (acc.lock_in_re).atan2(-acc.lock_in_im);
         let gamma = amp / g;
+        // F₁/a₁ from the two lock-in sums (the common factor T/2 cancels).
+        let a1 = nalgebra::Complex::new(acc.lock_in_re, acc.lock_in_im);
+        let f1 = nalgebra::Complex::new(acc.force_re, acc.force_im);
+        let ratio = if a1.norm() > 0.0 {
+            f1 / a1
+        } else {
+            nalgebra::Complex::new(0.0, 0.0)
+        };
         let grains = self.load.grains();
         let k = self.load.horizontal_kinetic_energy() * self.units.energy_j();
         let a_omega = amp / w;
@@ -556,6 +581,9 @@ impl Plant {
             amplifier_gain: self.amplifier.gain(),
             electrical_power_w: acc.electrical_j / period,
             power_into_grains_w: acc.grains_j / period,
+            grain_force_mean_n: acc.force_j / acc.duration_s.max(f64::MIN_POSITIVE),
+            grain_added_mass_kg: -ratio.re,
+            grain_damping_n_s_per_m: w * ratio.im,
             kinetic_energy_j: k,
             kinetic_energy_normalised: kn,
             state,

@@ -84,6 +84,10 @@ pub struct StageSummary {
     pub power_into_grains_fluid_w: f64,
     /// See `power_into_grains_fluid_w`.
     pub power_into_grains_absorbing_w: f64,
+    /// Mean added mass of the grains' reaction over fluid / absorbing periods, in kg.
+    pub grain_added_mass_fluid_kg: f64,
+    /// See `grain_added_mass_fluid_kg`.
+    pub grain_added_mass_absorbing_kg: f64,
     /// Fraction of periods in absorbing stages.
     pub absorbing_fraction: f64,
 }
@@ -145,6 +149,8 @@ pub fn stages(
     let gamma_absorbing = MeanSd::of(settled(true).map(|r| r.gamma));
     let power_fluid = MeanSd::of(settled(false).map(|r| r.power_into_grains_w)).mean;
     let power_abs = MeanSd::of(settled(true).map(|r| r.power_into_grains_w)).mean;
+    let mass_fluid = MeanSd::of(settled(false).map(|r| r.grain_added_mass_kg)).mean;
+    let mass_abs = MeanSd::of(settled(true).map(|r| r.grain_added_mass_kg)).mean;
     let mut drops = Vec::new();
     for w in stages.windows(2) {
         if !w[0].absorbing && w[1].absorbing && w[0].gamma.n > 0 && w[1].gamma.n > 0 {
@@ -176,6 +182,8 @@ pub fn stages(
         drops_percent: drops,
         power_into_grains_fluid_w: power_fluid,
         power_into_grains_absorbing_w: power_abs,
+        grain_added_mass_fluid_kg: mass_fluid,
+        grain_added_mass_absorbing_kg: mass_abs,
         absorbing_fraction: if n > 0 {
             abs_cycles as f64 / n as f64
         } else {

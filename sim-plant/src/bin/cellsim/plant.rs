@@ -76,7 +76,7 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
             writeln!(
                 w,
                 "time_s,gamma,drive_amplitude_v,k_normalised,k_j,state,electrical_power_w,\
-                 power_into_grains_w,amplifier_gain"
+                 power_into_grains_w,grain_added_mass_kg,grain_damping_n_s_per_m,amplifier_gain"
             )?;
             Some(w)
         }
@@ -86,6 +86,7 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
     let mut records: Vec<GroundTruth> = Vec::new();
     let mut fresh = Vec::new();
     let started = Instant::now();
+    let cpu_start = process_cpu_s();
     let frames_total = (args.duration * cfg.daq.sample_rate_hz).ceil() as u64;
     let mut frames = 0u64;
     while frames < frames_total {
@@ -98,7 +99,7 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
             for r in &fresh {
                 writeln!(
                     w,
-                    "{},{},{},{},{},{:?},{},{},{}",
+                    "{},{},{},{},{},{:?},{},{},{},{},{}",
                     r.end_time_s,
                     r.gamma,
                     r.drive_amplitude_v,
@@ -107,6 +108,8 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
                     r.state,
                     r.electrical_power_w,
                     r.power_into_grains_w,
+                    r.grain_added_mass_kg,
+                    r.grain_damping_n_s_per_m,
                     r.amplifier_gain
                 )?;
             }
@@ -114,6 +117,7 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
         records.append(&mut fresh);
     }
     let wall = started.elapsed().as_secs_f64();
+    let cpu = process_cpu_s().map(|c| c - cpu_start.unwrap_or(0.0));
     if let Some(mut w) = trace {
         w.flush()?;
     }
@@ -130,6 +134,8 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
         "simulated_s": simulated,
         "wall_s": wall,
         "real_time_factor": simulated / wall,
+        "cpu_s": cpu,
+        "real_time_factor_cpu": cpu.map(|c| simulated / c),
         "grains": plant.load().grains(),
         "amplifier_mode": cfg.amplifier.mode,
         "drive_amplitude_v": plant.drive_amplitude_v(),
@@ -145,6 +151,8 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
         "absorbing_fraction": summary.absorbing_fraction,
         "power_into_grains_fluid_w": summary.power_into_grains_fluid_w,
         "power_into_grains_absorbing_w": summary.power_into_grains_absorbing_w,
+        "grain_added_mass_fluid_kg": summary.grain_added_mass_fluid_kg,
+        "grain_added_mass_absorbing_kg": summary.grain_added_mass_absorbing_kg,
         "electrical_power_w": analysed.last().map(|r| r.electrical_power_w),
         "stages": summary.stages.iter().map(|s| serde_json::json!({
             "absorbing": s.absorbing,
@@ -181,4 +189,17 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
         )?;
     }
     Ok(())
+}
+
+/// CPU time of this process (user + system), in s, from `/proc/self/stat` (Linux only; the
+/// machine may be shared, so the wall-clock factor alone understates the plant's speed).
+fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    // The kernel's USER_HZ is 100 on every Linux the project targets.
+    Some((utime + stime) / 100.0)
 }
