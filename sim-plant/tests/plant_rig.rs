@@ -557,3 +557,70 @@ fn the_config_table_is_strict_inside_and_tolerant_outside() {
     let unknown_kind = text.replace("kind = \"empty\"", "kind = \"sand\"");
     assert!(PlantConfig::from_toml_str(&unknown_kind).is_err());
 }
+
+#[test]
+fn stages_find_the_transitions_and_the_drop() {
+    use sim_plant::plant::stages::stages;
+    use sim_plant::plant::CellState;
+    // 300 fluid periods at Γ = 2.3, 300 absorbing at 2.2, 300 fluid again; noisy K.
+    let rec = |i: usize| {
+        let absorbing = (300..600).contains(&i);
+        let wiggle = ((i * 7919) % 13) as f64 / 13.0 - 0.5;
+        GroundTruth {
+            cycle: i as u64,
+            end_time_s: i as f64 / 70.0,
+            gamma: if absorbing { 2.2 } else { 2.3 } + 0.01 * wiggle,
+            acceleration_phase_rad: 0.0,
+            drive_amplitude_v: 3.5,
+            amplifier_gain: 0.8,
+            electrical_power_w: 2.5,
+            power_into_grains_w: 0.0,
+            grain_force_mean_n: 0.0,
+            grain_added_mass_kg: 0.0,
+            grain_damping_n_s_per_m: 0.0,
+            kinetic_energy_j: 0.0,
+            kinetic_energy_normalised: if absorbing { 0.01 } else { 0.8 } * (1.0 + wiggle),
+            state: CellState::Fluid,
+        }
+    };
+    let records: Vec<GroundTruth> = (0..900).map(rec).collect();
+    let s = stages(&records, 0.15, 35, 50);
+    assert_eq!(s.transitions_to_absorbing, 1, "{:?}", s.stages);
+    assert_eq!(s.refluidizations, 1);
+    assert_eq!(s.drops_percent.len(), 1);
+    let expected = 100.0 * (1.0 - 2.2 / 2.3);
+    assert!(
+        (s.mean_drop_percent - expected).abs() < 0.05,
+        "drop {} %, expected {expected} %",
+        s.mean_drop_percent
+    );
+    assert!((s.absorbing_fraction - 1.0 / 3.0).abs() < 0.03);
+}
+
+#[test]
+fn the_grain_force_diagnostics_see_a_rigid_mass_as_that_mass() {
+    let mut cfg = config();
+    let m = 0.0444;
+    cfg.cell.load = LoadConfig::RigidMass { mass_kg: m };
+    let mut plant = Plant::from_config(&cfg, 1).expect("plant");
+    plant.advance_to(1.0).expect("advance");
+    let t = plant.latest_truth().expect("a period");
+    let wh = TAU * cfg.generator.frequency_hz * cfg.step_s();
+    let w = TAU * cfg.generator.frequency_hz;
+    // The reaction −m·(a + g) arrives one step late: F₁/a₁ = −m·e^{−jωh}.
+    assert!(
+        (t.grain_added_mass_kg / (m * wh.cos()) - 1.0).abs() < 1e-2,
+        "added mass {} kg for {m} kg",
+        t.grain_added_mass_kg
+    );
+    assert!(
+        (t.grain_damping_n_s_per_m / (w * m * wh.sin()) - 1.0).abs() < 2e-2,
+        "lag damping {} N·s/m",
+        t.grain_damping_n_s_per_m
+    );
+    assert!(
+        (t.grain_force_mean_n / (-m * cfg.cell.g_m_per_s2) - 1.0).abs() < 1e-2,
+        "mean force {} N",
+        t.grain_force_mean_n
+    );
+}

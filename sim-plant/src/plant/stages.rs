@@ -84,6 +84,10 @@ pub struct StageSummary {
     pub power_into_grains_fluid_w: f64,
     /// See `power_into_grains_fluid_w`.
     pub power_into_grains_absorbing_w: f64,
+    /// Mean added mass of the grains' reaction over fluid / absorbing periods, in kg.
+    pub grain_added_mass_fluid_kg: f64,
+    /// See `grain_added_mass_fluid_kg`.
+    pub grain_added_mass_absorbing_kg: f64,
     /// Fraction of periods in absorbing stages.
     pub absorbing_fraction: f64,
 }
@@ -115,24 +119,38 @@ pub fn stages(
             s < threshold
         };
         if i > 0 && next != absorbing {
-            stages.push(stage(records, absorbing, start, i, settle_cycles));
+            stages.push(stage(
+                records,
+                absorbing,
+                start,
+                i,
+                settle_cycles,
+                window_cycles,
+            ));
             start = i;
         }
         absorbing = next;
     }
     if n > 0 {
-        stages.push(stage(records, absorbing, start, n, settle_cycles));
+        stages.push(stage(records, absorbing, start, n, settle_cycles, 0));
     }
+    let last = stages.len().saturating_sub(1);
     let settled = |want: bool| {
         stages
             .iter()
-            .filter(move |s| s.absorbing == want)
-            .flat_map(move |s| records[(s.start + settle_cycles).min(s.end)..s.end].iter())
+            .enumerate()
+            .filter(move |(_, s)| s.absorbing == want)
+            .flat_map(move |(k, s)| {
+                let tail = if k == last { 0 } else { window_cycles };
+                records[settled_range(s.start, s.end, settle_cycles, tail)].iter()
+            })
     };
     let gamma_fluid = MeanSd::of(settled(false).map(|r| r.gamma));
     let gamma_absorbing = MeanSd::of(settled(true).map(|r| r.gamma));
     let power_fluid = MeanSd::of(settled(false).map(|r| r.power_into_grains_w)).mean;
     let power_abs = MeanSd::of(settled(true).map(|r| r.power_into_grains_w)).mean;
+    let mass_fluid = MeanSd::of(settled(false).map(|r| r.grain_added_mass_kg)).mean;
+    let mass_abs = MeanSd::of(settled(true).map(|r| r.grain_added_mass_kg)).mean;
     let mut drops = Vec::new();
     for w in stages.windows(2) {
         if !w[0].absorbing && w[1].absorbing && w[0].gamma.n > 0 && w[1].gamma.n > 0 {
@@ -164,6 +182,8 @@ pub fn stages(
         drops_percent: drops,
         power_into_grains_fluid_w: power_fluid,
         power_into_grains_absorbing_w: power_abs,
+        grain_added_mass_fluid_kg: mass_fluid,
+        grain_added_mass_absorbing_kg: mass_abs,
         absorbing_fraction: if n > 0 {
             abs_cycles as f64 / n as f64
         } else {
@@ -173,19 +193,26 @@ pub fn stages(
     }
 }
 
+fn settled_range(start: usize, end: usize, settle: usize, tail: usize) -> std::ops::Range<usize> {
+    let a = (start + settle).min(end);
+    let b = end.saturating_sub(tail).max(a);
+    a..b
+}
+
 fn stage(
     records: &[GroundTruth],
     absorbing: bool,
     start: usize,
     end: usize,
     settle: usize,
+    tail: usize,
 ) -> Stage {
     Stage {
         absorbing,
         start,
         end,
         gamma: MeanSd::of(
-            records[(start + settle).min(end)..end]
+            records[settled_range(start, end, settle, tail)]
                 .iter()
                 .map(|r| r.gamma),
         ),
