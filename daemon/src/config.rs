@@ -1,0 +1,716 @@
+//! The run's configuration: one TOML file, read through serde, every key documented with its
+//! unit and default, unknown keys rejected.
+//!
+//! Every table and key is optional: a missing key takes the default written in its doc
+//! comment. Errors name the file, the key and the reason ([`ConfigError`]).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// A whole `shakerd` configuration.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// `[run]`: seed, length and output directory of a run.
+    pub run: RunConfig,
+    /// `[sensor]`: how the acceleration and phase-reference channels are interpreted.
+    pub sensor: SensorConfig,
+    /// `[control]`: setpoint, PID gains and cadence.
+    pub control: ControlConfig,
+    /// `[limits]`: drive limits and the abort limit on Γ.
+    pub limits: LimitsConfig,
+    /// `[supervisor]`: soft start/stop and the fault detectors.
+    pub supervisor: SupervisorConfig,
+    /// `[recorder]`: MCAP chunking, compression, flushing and rotation.
+    pub recorder: RecorderConfig,
+    /// `[camera]`: the trigger pattern of a video.
+    pub camera: CameraConfig,
+    /// `[protocol]`: the run's schedule of setpoints and videos.
+    pub protocol: ProtocolConfig,
+    /// `[api]`: the control socket.
+    pub api: ApiConfig,
+    /// `[plant]`: the simulated plant, passed to `sim_plant` as is (sim runs only). Absent
+    /// means no in-process plant.
+    pub plant: Option<toml::Table>,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            run: RunConfig::default(),
+            sensor: SensorConfig::default(),
+            control: ControlConfig::default(),
+            limits: LimitsConfig::default(),
+            supervisor: SupervisorConfig::default(),
+            recorder: RecorderConfig::default(),
+            camera: CameraConfig::default(),
+            protocol: ProtocolConfig::default(),
+            api: ApiConfig::default(),
+            plant: None,
+        }
+    }
+}
+
+/// `[run]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Seed of the simulated plant's random numbers. Default 1.
+    pub seed: u64,
+    /// Length of the run on the device clock, in s, soft stop included; `0` = until the
+    /// protocol ends or a signal arrives. `--duration` overrides it. Default 0.
+    pub duration_s: f64,
+    /// Directory the MCAP files go to; `--out` overrides it. Default `"runs"`.
+    pub out_dir: PathBuf,
+    /// Tie the simulated plant to the wall clock (a HIL-like run) instead of running it as
+    /// fast as it can in virtual time. Default false.
+    pub paced: bool,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig { seed: 1, duration_s: 0.0, out_dir: PathBuf::from("runs"), paced: false }
+    }
+}
+
+/// `[sensor]`: the measurement chain as the daemon sees it.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorConfig {
+    /// Accelerometer sensitivity at the DAQ input, in V per g (g = 9.80665 m/s²); Γ is the
+    /// fundamental acceleration amplitude in volts divided by it. Default 0.1 V/g.
+    pub accel_sensitivity_v_per_g: f64,
+    /// Nominal drive frequency, in Hz. A cycle of the phase reference whose frequency is off
+    /// by more than `frequency_tolerance` (relative) is rejected. Default 70 Hz.
+    pub drive_frequency_hz: f64,
+    /// Accepted relative deviation of a reference cycle's frequency from
+    /// `drive_frequency_hz`. Default 0.2.
+    pub frequency_tolerance: f64,
+    /// Hysteresis of the reference's zero-crossing detector, as a fraction of the previous
+    /// cycle's peak amplitude. Default 0.1.
+    pub ref_hysteresis_fraction: f64,
+    /// Smallest hysteresis of the reference's zero-crossing detector, in V; a reference
+    /// below it gives no cycles. Default 0.005 V.
+    pub ref_min_hysteresis_v: f64,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        SensorConfig {
+            accel_sensitivity_v_per_g: 0.1,
+            drive_frequency_hz: 70.0,
+            frequency_tolerance: 0.2,
+            ref_hysteresis_fraction: 0.1,
+            ref_min_hysteresis_v: 0.005,
+        }
+    }
+}
+
+/// `[control]`: the Γ loop.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Γ setpoint (dimensionless) held after the soft start when the protocol is empty.
+    /// Default 2.3.
+    pub setpoint: f64,
+    /// Lowest setpoint the protocol or the API may ask for. Default 0.5.
+    pub setpoint_min: f64,
+    /// Highest setpoint the protocol or the API may ask for; must stay below
+    /// `limits.gamma_abort`. Default 3.0.
+    pub setpoint_max: f64,
+    /// The PID runs every this many drive cycles, on their mean Γ. Default 1.
+    pub cycles_per_update: u32,
+    /// Proportional gain, in V per unit Γ error. Default 0.05 V.
+    pub kp: f64,
+    /// Integral time, in s; `0` = no integral action. Default 0.05 s.
+    pub ti_s: f64,
+    /// Derivative time, in s; `0` = none. Default 0.
+    pub td_s: f64,
+    /// Derivative filter time constant, in s. Default 0.01 s.
+    pub tf_s: f64,
+    /// Setpoint weight of the P term (0..=1). Default 1.
+    pub b: f64,
+    /// Anti-windup tracking time, in s. Default 0.05 s.
+    pub tt_s: f64,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig {
+            setpoint: 2.3,
+            setpoint_min: 0.5,
+            setpoint_max: 3.0,
+            cycles_per_update: 1,
+            kp: 0.05,
+            ti_s: 0.05,
+            td_s: 0.0,
+            tf_s: 0.01,
+            b: 1.0,
+            tt_s: 0.05,
+        }
+    }
+}
+
+/// `[limits]`: what the drive may never do.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsConfig {
+    /// Largest drive amplitude, in V peak at the amplifier input. Default 5 V.
+    pub amplitude_max_v: f64,
+    /// Largest rate of change of the drive amplitude, in V/s. Default 5 V/s.
+    pub slew_rate_v_per_s: f64,
+    /// Γ above which the run aborts: the drive goes to its safe state at once. Default 4.
+    pub gamma_abort: f64,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        LimitsConfig { amplitude_max_v: 5.0, slew_rate_v_per_s: 5.0, gamma_abort: 4.0 }
+    }
+}
+
+/// `[supervisor]`: soft start and stop, and the fault detectors.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorConfig {
+    /// Drive amplitude the run starts with, open loop, until the reference locks, in V peak.
+    /// Default 0.05 V.
+    pub initial_amplitude_v: f64,
+    /// Rate of the soft start's setpoint ramp from the first measured Γ to the target, in
+    /// Γ per s. Default 1 /s.
+    pub soft_start_rate_per_s: f64,
+    /// Rate at which a soft stop ramps the drive down, in V/s. Default 2 V/s.
+    pub soft_stop_rate_v_per_s: f64,
+    /// Sensor loss: no sample batch for this long (wall clock), in s. Default 0.5 s.
+    pub sensor_timeout_s: f64,
+    /// Sensor loss: no reference cycle for this long on the device clock while driving, in
+    /// s. Default 0.2 s.
+    pub reference_timeout_s: f64,
+    /// Flat signal: the acceleration's peak-to-peak below this, in V, for
+    /// `flat_cycles` cycles while the drive is above `min_drive_for_checks_v`.
+    /// Default 0.002 V.
+    pub flat_accel_v: f64,
+    /// Consecutive flat cycles that declare the sensor lost. Default 20.
+    pub flat_cycles: u32,
+    /// Implausible signal: a per-cycle Γ above this (or not finite), whatever the drive.
+    /// Must exceed `limits.gamma_abort`. Default 20.
+    pub gamma_implausible: f64,
+    /// Drive amplitude above which the flat-signal and open-loop checks are active, in V.
+    /// Default 0.1 V.
+    pub min_drive_for_checks_v: f64,
+    /// Open loop: the drive at its limit while Γ is below this fraction of the setpoint for
+    /// `open_loop_time_s`. Default 0.5.
+    pub open_loop_fraction: f64,
+    /// Open loop: how long the condition must last, in s of device time. Default 1 s.
+    pub open_loop_time_s: f64,
+    /// Watchdog: the control thread must make progress at least this often (wall clock), in
+    /// s; otherwise the watchdog makes the drive safe. Default 1 s.
+    pub watchdog_timeout_s: f64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        SupervisorConfig {
+            initial_amplitude_v: 0.05,
+            soft_start_rate_per_s: 1.0,
+            soft_stop_rate_v_per_s: 2.0,
+            sensor_timeout_s: 0.5,
+            reference_timeout_s: 0.2,
+            flat_accel_v: 0.002,
+            flat_cycles: 20,
+            gamma_implausible: 20.0,
+            min_drive_for_checks_v: 0.1,
+            open_loop_fraction: 0.5,
+            open_loop_time_s: 1.0,
+            watchdog_timeout_s: 1.0,
+        }
+    }
+}
+
+/// `[recorder]`: the MCAP files.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    /// Target uncompressed chunk size, in bytes. Default 1 MiB.
+    pub chunk_size_bytes: u64,
+    /// zstd level (1..=19). Default 3.
+    pub zstd_level: u32,
+    /// Close the open chunk and flush the file at least this often (wall clock), in s, so a
+    /// killed process loses at most this much. Default 1 s.
+    pub flush_interval_s: f64,
+    /// Start a new file when the current one reaches this size, in bytes. Default 1 GiB.
+    pub rotate_size_bytes: u64,
+    /// Start a new file after this much device time, in s; `0` = never. Default 3600 s.
+    pub rotate_duration_s: f64,
+    /// Capacity of the ring from the control thread to the recorder, in records. Default
+    /// 65536.
+    pub ring_capacity: usize,
+    /// Frames per recorded raw-sample message: batches from the source are regrouped to
+    /// this size. Default 1000.
+    pub frames_per_message: usize,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        RecorderConfig {
+            chunk_size_bytes: 1 << 20,
+            zstd_level: 3,
+            flush_interval_s: 1.0,
+            rotate_size_bytes: 1 << 30,
+            rotate_duration_s: 3600.0,
+            ring_capacity: 65536,
+            frames_per_message: 1000,
+        }
+    }
+}
+
+/// `[camera]`: the pattern of a video (the paper's protocol by default).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Spacing of the two frames of a pair (δt), in s. Default 0.004 s.
+    pub pair_spacing_s: f64,
+    /// Spacing of successive pairs (Δt), in s. Default 0.2 s.
+    pub period_s: f64,
+    /// Longest video the camera's memory holds, in s. Default 300 s.
+    pub max_video_s: f64,
+    /// Delay from the command to the first trigger, in s of device time. Default 0.01 s.
+    pub lead_s: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig { pair_spacing_s: 0.004, period_s: 0.2, max_video_s: 300.0, lead_s: 0.01 }
+    }
+}
+
+/// `[protocol]`: the run's schedule. Times count from the end of the soft start (the
+/// moment Γ first reaches the first setpoint), on the device clock.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProtocolConfig {
+    /// `[[protocol.step]]`, executed in order; empty = hold `control.setpoint`. After the
+    /// last step the run soft-stops.
+    pub step: Vec<Step>,
+    /// `[[protocol.video]]`: camera videos.
+    pub video: Vec<VideoWindow>,
+}
+
+/// One step of a protocol.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
+pub enum Step {
+    /// Hold Γ at `gamma` for `duration_s` seconds.
+    Hold {
+        /// Setpoint (dimensionless).
+        gamma: f64,
+        /// Duration, in s.
+        duration_s: f64,
+    },
+    /// Ramp the setpoint linearly from its current value to `gamma` over `duration_s`.
+    Ramp {
+        /// Final setpoint (dimensionless).
+        gamma: f64,
+        /// Duration, in s.
+        duration_s: f64,
+    },
+    /// The paper's quench: hold `settle_gamma` (Γ_f, default 2) for `settle_s`, then jump
+    /// to `gamma` and hold it for `duration_s`.
+    SettleThenJump {
+        /// Settling setpoint Γ_f. Default 2.
+        #[serde(default = "default_settle_gamma")]
+        settle_gamma: f64,
+        /// Settling time, in s.
+        settle_s: f64,
+        /// Setpoint after the jump.
+        gamma: f64,
+        /// Time held after the jump, in s.
+        duration_s: f64,
+    },
+}
+
+fn default_settle_gamma() -> f64 {
+    2.0
+}
+
+/// A camera video: start at `start_s` (protocol time), last `duration_s`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct VideoWindow {
+    /// Start, in s of protocol time.
+    pub start_s: f64,
+    /// Length, in s; at most `camera.max_video_s`.
+    pub duration_s: f64,
+}
+
+/// `[api]`: the control socket.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ApiConfig {
+    /// Path of the Unix socket (mode 0600); absent = no API. `--socket` overrides it.
+    /// Default absent.
+    pub socket: Option<PathBuf>,
+}
+
+/// What is wrong with a configuration.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        /// The file.
+        file: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not TOML, or a key unknown, misspelt or of the wrong type.
+    #[error("{file}: {message}")]
+    Parse {
+        /// The file.
+        file: String,
+        /// toml's message: line, column, key and reason.
+        message: String,
+    },
+    /// A value out of its range.
+    #[error("{file}: key `{key}`: {reason}")]
+    Invalid {
+        /// The file.
+        file: String,
+        /// Dotted key path.
+        key: String,
+        /// Why the value is refused.
+        reason: String,
+    },
+}
+
+impl Config {
+    /// Read and validate a configuration file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { file: file.clone(), source })?;
+        Config::parse(&text, &file)
+    }
+
+    /// Parse and validate configuration text; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config.validate().map_err(|(key, reason)| ConfigError::Invalid {
+            file: file.to_string(),
+            key,
+            reason,
+        })?;
+        Ok(config)
+    }
+
+    /// Check ranges and the relations between keys; `Err((key, reason))`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        fn pos(key: &str, v: f64) -> Result<(), (String, String)> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err((key.into(), format!("must be a finite number > 0 (got {v})")))
+            }
+        }
+        fn nonneg(key: &str, v: f64) -> Result<(), (String, String)> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err((key.into(), format!("must be a finite number >= 0 (got {v})")))
+            }
+        }
+        fn check(ok: bool, key: &str, reason: String) -> Result<(), (String, String)> {
+            if ok {
+                Ok(())
+            } else {
+                Err((key.into(), reason))
+            }
+        }
+        let c = self;
+        nonneg("run.duration_s", c.run.duration_s)?;
+        pos("sensor.accel_sensitivity_v_per_g", c.sensor.accel_sensitivity_v_per_g)?;
+        pos("sensor.drive_frequency_hz", c.sensor.drive_frequency_hz)?;
+        pos("sensor.frequency_tolerance", c.sensor.frequency_tolerance)?;
+        check(
+            c.sensor.frequency_tolerance < 1.0,
+            "sensor.frequency_tolerance",
+            format!("must be < 1 (got {})", c.sensor.frequency_tolerance),
+        )?;
+        nonneg("sensor.ref_hysteresis_fraction", c.sensor.ref_hysteresis_fraction)?;
+        check(
+            c.sensor.ref_hysteresis_fraction < 1.0,
+            "sensor.ref_hysteresis_fraction",
+            format!("must be < 1 (got {})", c.sensor.ref_hysteresis_fraction),
+        )?;
+        pos("sensor.ref_min_hysteresis_v", c.sensor.ref_min_hysteresis_v)?;
+
+        pos("control.setpoint_min", c.control.setpoint_min)?;
+        pos("control.setpoint_max", c.control.setpoint_max)?;
+        check(
+            c.control.setpoint_min <= c.control.setpoint_max,
+            "control.setpoint_min",
+            format!(
+                "must not exceed control.setpoint_max ({} > {})",
+                c.control.setpoint_min, c.control.setpoint_max
+            ),
+        )?;
+        check(
+            c.control.setpoint >= c.control.setpoint_min
+                && c.control.setpoint <= c.control.setpoint_max,
+            "control.setpoint",
+            format!(
+                "must lie in [control.setpoint_min, control.setpoint_max] = [{}, {}] (got {})",
+                c.control.setpoint_min, c.control.setpoint_max, c.control.setpoint
+            ),
+        )?;
+        check(
+            c.control.cycles_per_update >= 1,
+            "control.cycles_per_update",
+            "must be at least 1".into(),
+        )?;
+        pos("control.kp", c.control.kp)?;
+        nonneg("control.ti_s", c.control.ti_s)?;
+        nonneg("control.td_s", c.control.td_s)?;
+        pos("control.tf_s", c.control.tf_s)?;
+        check(
+            (0.0..=1.0).contains(&c.control.b),
+            "control.b",
+            format!("must lie in [0, 1] (got {})", c.control.b),
+        )?;
+        pos("control.tt_s", c.control.tt_s)?;
+
+        pos("limits.amplitude_max_v", c.limits.amplitude_max_v)?;
+        pos("limits.slew_rate_v_per_s", c.limits.slew_rate_v_per_s)?;
+        pos("limits.gamma_abort", c.limits.gamma_abort)?;
+        check(
+            c.control.setpoint_max < c.limits.gamma_abort,
+            "control.setpoint_max",
+            format!(
+                "must be below limits.gamma_abort ({} >= {})",
+                c.control.setpoint_max, c.limits.gamma_abort
+            ),
+        )?;
+
+        let s = &c.supervisor;
+        pos("supervisor.initial_amplitude_v", s.initial_amplitude_v)?;
+        check(
+            s.initial_amplitude_v <= c.limits.amplitude_max_v,
+            "supervisor.initial_amplitude_v",
+            format!(
+                "must not exceed limits.amplitude_max_v ({} > {})",
+                s.initial_amplitude_v, c.limits.amplitude_max_v
+            ),
+        )?;
+        pos("supervisor.soft_start_rate_per_s", s.soft_start_rate_per_s)?;
+        pos("supervisor.soft_stop_rate_v_per_s", s.soft_stop_rate_v_per_s)?;
+        pos("supervisor.sensor_timeout_s", s.sensor_timeout_s)?;
+        pos("supervisor.reference_timeout_s", s.reference_timeout_s)?;
+        nonneg("supervisor.flat_accel_v", s.flat_accel_v)?;
+        check(s.flat_cycles >= 1, "supervisor.flat_cycles", "must be at least 1".into())?;
+        pos("supervisor.gamma_implausible", s.gamma_implausible)?;
+        check(
+            s.gamma_implausible > c.limits.gamma_abort,
+            "supervisor.gamma_implausible",
+            format!(
+                "must exceed limits.gamma_abort ({} <= {})",
+                s.gamma_implausible, c.limits.gamma_abort
+            ),
+        )?;
+        nonneg("supervisor.min_drive_for_checks_v", s.min_drive_for_checks_v)?;
+        check(
+            s.open_loop_fraction > 0.0 && s.open_loop_fraction < 1.0,
+            "supervisor.open_loop_fraction",
+            format!("must lie in (0, 1) (got {})", s.open_loop_fraction),
+        )?;
+        pos("supervisor.open_loop_time_s", s.open_loop_time_s)?;
+        pos("supervisor.watchdog_timeout_s", s.watchdog_timeout_s)?;
+
+        let r = &c.recorder;
+        check(
+            r.chunk_size_bytes >= 1024,
+            "recorder.chunk_size_bytes",
+            format!("must be at least 1024 (got {})", r.chunk_size_bytes),
+        )?;
+        check(
+            (1..=19).contains(&r.zstd_level),
+            "recorder.zstd_level",
+            format!("must lie in 1..=19 (got {})", r.zstd_level),
+        )?;
+        pos("recorder.flush_interval_s", r.flush_interval_s)?;
+        check(
+            r.rotate_size_bytes >= r.chunk_size_bytes,
+            "recorder.rotate_size_bytes",
+            format!(
+                "must be at least recorder.chunk_size_bytes ({} < {})",
+                r.rotate_size_bytes, r.chunk_size_bytes
+            ),
+        )?;
+        nonneg("recorder.rotate_duration_s", r.rotate_duration_s)?;
+        check(
+            r.ring_capacity >= 64,
+            "recorder.ring_capacity",
+            format!("must be at least 64 (got {})", r.ring_capacity),
+        )?;
+        check(
+            r.frames_per_message >= 1,
+            "recorder.frames_per_message",
+            "must be at least 1".into(),
+        )?;
+
+        let k = &c.camera;
+        pos("camera.pair_spacing_s", k.pair_spacing_s)?;
+        pos("camera.period_s", k.period_s)?;
+        check(
+            k.pair_spacing_s < k.period_s,
+            "camera.pair_spacing_s",
+            format!(
+                "must be smaller than camera.period_s ({} >= {})",
+                k.pair_spacing_s, k.period_s
+            ),
+        )?;
+        pos("camera.max_video_s", k.max_video_s)?;
+        nonneg("camera.lead_s", k.lead_s)?;
+
+        let in_bounds = |key: String, g: f64| -> Result<(), (String, String)> {
+            check(
+                g.is_finite() && g >= c.control.setpoint_min && g <= c.control.setpoint_max,
+                &key,
+                format!(
+                    "must lie in [control.setpoint_min, control.setpoint_max] = [{}, {}] (got {g})",
+                    c.control.setpoint_min, c.control.setpoint_max
+                ),
+            )
+        };
+        for (i, step) in c.protocol.step.iter().enumerate() {
+            let key = |k: &str| format!("protocol.step[{i}].{k}");
+            match *step {
+                Step::Hold { gamma, duration_s } | Step::Ramp { gamma, duration_s } => {
+                    in_bounds(key("gamma"), gamma)?;
+                    pos(&key("duration_s"), duration_s)?;
+                }
+                Step::SettleThenJump { settle_gamma, settle_s, gamma, duration_s } => {
+                    in_bounds(key("settle_gamma"), settle_gamma)?;
+                    pos(&key("settle_s"), settle_s)?;
+                    in_bounds(key("gamma"), gamma)?;
+                    pos(&key("duration_s"), duration_s)?;
+                }
+            }
+        }
+        for (i, v) in c.protocol.video.iter().enumerate() {
+            nonneg(&format!("protocol.video[{i}].start_s"), v.start_s)?;
+            pos(&format!("protocol.video[{i}].duration_s"), v.duration_s)?;
+            check(
+                v.duration_s <= k.max_video_s,
+                &format!("protocol.video[{i}].duration_s"),
+                format!(
+                    "exceeds the camera's memory, camera.max_video_s ({} > {})",
+                    v.duration_s, k.max_video_s
+                ),
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The PID gains this configuration asks for.
+    pub fn gains(&self) -> pid::Gains {
+        let c = &self.control;
+        pid::Gains {
+            kp: c.kp,
+            ti: if c.ti_s > 0.0 { c.ti_s } else { f64::INFINITY },
+            td: c.td_s,
+            tf: c.tf_s,
+            b: c.b,
+            c: 0.0,
+            tt: c.tt_s,
+            out_min: 0.0,
+            out_max: self.limits.amplitude_max_v,
+            slew_rate: self.limits.slew_rate_v_per_s,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_empty_file_gives_defaults() {
+        let c = Config::parse("", "empty.toml").unwrap();
+        assert_eq!(c, Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_refused_with_file_and_key() {
+        let e = Config::parse("[control]\nsetpont = 2.3\n", "a.toml").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.starts_with("a.toml:"), "{msg}");
+        assert!(msg.contains("setpont"), "{msg}");
+        assert!(msg.contains("line 2"), "{msg}");
+    }
+
+    #[test]
+    fn unknown_table_is_refused() {
+        let e = Config::parse("[contrl]\nsetpoint = 2.3\n", "a.toml").unwrap_err();
+        assert!(e.to_string().contains("contrl"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_refused() {
+        let e = Config::parse("[control]\nsetpoint = \"high\"\n", "b.toml").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("b.toml") && msg.contains("setpoint"), "{msg}");
+    }
+
+    #[test]
+    fn out_of_range_names_key_and_reason() {
+        let e = Config::parse("[control]\nsetpoint = 3.5\n", "c.toml").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("c.toml: key `control.setpoint`"), "{msg}");
+        assert!(msg.contains("3.5"), "{msg}");
+
+        let e = Config::parse("[limits]\ngamma_abort = 2.0\n", "d.toml").unwrap_err();
+        assert!(e.to_string().contains("control.setpoint_max"), "{e}");
+    }
+
+    #[test]
+    fn protocol_steps_parse_and_are_checked() {
+        let text = r#"
+[[protocol.step]]
+kind = "settle_then_jump"
+settle_s = 10
+gamma = 2.4
+duration_s = 100
+
+[[protocol.step]]
+kind = "ramp"
+gamma = 2.6
+duration_s = 20
+
+[[protocol.video]]
+start_s = 5
+duration_s = 60
+"#;
+        let c = Config::parse(text, "p.toml").unwrap();
+        assert_eq!(
+            c.protocol.step[0],
+            Step::SettleThenJump { settle_gamma: 2.0, settle_s: 10.0, gamma: 2.4, duration_s: 100.0 }
+        );
+        let bad = text.replace("gamma = 2.6", "gamma = 9");
+        let e = Config::parse(&bad, "p.toml").unwrap_err();
+        assert!(e.to_string().contains("protocol.step[1].gamma"), "{e}");
+        let long = text.replace("duration_s = 60", "duration_s = 400");
+        let e = Config::parse(&long, "p.toml").unwrap_err();
+        assert!(e.to_string().contains("camera's memory"), "{e}");
+    }
+
+    #[test]
+    fn missing_file_names_it() {
+        let e = Config::load(Path::new("/nonexistent/x.toml")).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/x.toml"), "{e}");
+    }
+}
