@@ -70,7 +70,12 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
-        RunConfig { seed: 1, duration_s: 0.0, out_dir: PathBuf::from("runs"), paced: false }
+        RunConfig {
+            seed: 1,
+            duration_s: 0.0,
+            out_dir: PathBuf::from("runs"),
+            paced: false,
+        }
     }
 }
 
@@ -166,7 +171,11 @@ pub struct LimitsConfig {
 
 impl Default for LimitsConfig {
     fn default() -> Self {
-        LimitsConfig { amplitude_max_v: 5.0, slew_rate_v_per_s: 5.0, gamma_abort: 4.0 }
+        LimitsConfig {
+            amplitude_max_v: 5.0,
+            slew_rate_v_per_s: 5.0,
+            gamma_abort: 4.0,
+        }
     }
 }
 
@@ -281,7 +290,12 @@ pub struct CameraConfig {
 
 impl Default for CameraConfig {
     fn default() -> Self {
-        CameraConfig { pair_spacing_s: 0.004, period_s: 0.2, max_video_s: 300.0, lead_s: 0.01 }
+        CameraConfig {
+            pair_spacing_s: 0.004,
+            period_s: 0.2,
+            max_video_s: 300.0,
+            lead_s: 0.01,
+        }
     }
 }
 
@@ -389,8 +403,10 @@ impl Config {
     /// Read and validate a configuration file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Read { file: file.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: file.clone(),
+            source,
+        })?;
         Config::parse(&text, &file)
     }
 
@@ -400,11 +416,13 @@ impl Config {
             file: file.to_string(),
             message: e.to_string().trim_end().to_string(),
         })?;
-        config.validate().map_err(|(key, reason)| ConfigError::Invalid {
-            file: file.to_string(),
-            key,
-            reason,
-        })?;
+        config
+            .validate()
+            .map_err(|(key, reason)| ConfigError::Invalid {
+                file: file.to_string(),
+                key,
+                reason,
+            })?;
         Ok(config)
     }
 
@@ -421,7 +439,10 @@ impl Config {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err((key.into(), format!("must be a finite number >= 0 (got {v})")))
+                Err((
+                    key.into(),
+                    format!("must be a finite number >= 0 (got {v})"),
+                ))
             }
         }
         fn check(ok: bool, key: &str, reason: String) -> Result<(), (String, String)> {
@@ -433,7 +454,10 @@ impl Config {
         }
         let c = self;
         nonneg("run.duration_s", c.run.duration_s)?;
-        pos("sensor.accel_sensitivity_v_per_g", c.sensor.accel_sensitivity_v_per_g)?;
+        pos(
+            "sensor.accel_sensitivity_v_per_g",
+            c.sensor.accel_sensitivity_v_per_g,
+        )?;
         pos("sensor.drive_frequency_hz", c.sensor.drive_frequency_hz)?;
         pos("sensor.frequency_tolerance", c.sensor.frequency_tolerance)?;
         check(
@@ -441,7 +465,10 @@ impl Config {
             "sensor.frequency_tolerance",
             format!("must be < 1 (got {})", c.sensor.frequency_tolerance),
         )?;
-        nonneg("sensor.ref_hysteresis_fraction", c.sensor.ref_hysteresis_fraction)?;
+        nonneg(
+            "sensor.ref_hysteresis_fraction",
+            c.sensor.ref_hysteresis_fraction,
+        )?;
         check(
             c.sensor.ref_hysteresis_fraction < 1.0,
             "sensor.ref_hysteresis_fraction",
@@ -507,11 +534,18 @@ impl Config {
             ),
         )?;
         pos("supervisor.soft_start_rate_per_s", s.soft_start_rate_per_s)?;
-        pos("supervisor.soft_stop_rate_v_per_s", s.soft_stop_rate_v_per_s)?;
+        pos(
+            "supervisor.soft_stop_rate_v_per_s",
+            s.soft_stop_rate_v_per_s,
+        )?;
         pos("supervisor.sensor_timeout_s", s.sensor_timeout_s)?;
         pos("supervisor.reference_timeout_s", s.reference_timeout_s)?;
         nonneg("supervisor.flat_accel_v", s.flat_accel_v)?;
-        check(s.flat_cycles >= 1, "supervisor.flat_cycles", "must be at least 1".into())?;
+        check(
+            s.flat_cycles >= 1,
+            "supervisor.flat_cycles",
+            "must be at least 1".into(),
+        )?;
         pos("supervisor.gamma_implausible", s.gamma_implausible)?;
         check(
             s.gamma_implausible > c.limits.gamma_abort,
@@ -521,7 +555,10 @@ impl Config {
                 s.gamma_implausible, c.limits.gamma_abort
             ),
         )?;
-        nonneg("supervisor.min_drive_for_checks_v", s.min_drive_for_checks_v)?;
+        nonneg(
+            "supervisor.min_drive_for_checks_v",
+            s.min_drive_for_checks_v,
+        )?;
         check(
             s.open_loop_fraction > 0.0 && s.open_loop_fraction < 1.0,
             "supervisor.open_loop_fraction",
@@ -593,7 +630,12 @@ impl Config {
                     in_bounds(key("gamma"), gamma)?;
                     pos(&key("duration_s"), duration_s)?;
                 }
-                Step::SettleThenJump { settle_gamma, settle_s, gamma, duration_s } => {
+                Step::SettleThenJump {
+                    settle_gamma,
+                    settle_s,
+                    gamma,
+                    duration_s,
+                } => {
                     in_bounds(key("settle_gamma"), settle_gamma)?;
                     pos(&key("settle_s"), settle_s)?;
                     in_bounds(key("gamma"), gamma)?;
@@ -698,7 +740,12 @@ duration_s = 60
         let c = Config::parse(text, "p.toml").unwrap();
         assert_eq!(
             c.protocol.step[0],
-            Step::SettleThenJump { settle_gamma: 2.0, settle_s: 10.0, gamma: 2.4, duration_s: 100.0 }
+            Step::SettleThenJump {
+                settle_gamma: 2.0,
+                settle_s: 10.0,
+                gamma: 2.4,
+                duration_s: 100.0
+            }
         );
         let bad = text.replace("gamma = 2.6", "gamma = 9");
         let e = Config::parse(&bad, "p.toml").unwrap_err();

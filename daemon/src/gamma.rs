@@ -333,7 +333,11 @@ mod tests {
     fn noise_averages_out_per_cycle() {
         // 10 mV rms noise on a 230 mV amplitude; ~286 samples per cycle: the per-cycle
         // error is about 0.01 * sqrt(2/286) / 0.23 ≈ 0.36 % (1σ).
-        let sig = Signal { accel_noise: 0.01, ref_noise: 0.002, ..base() };
+        let sig = Signal {
+            accel_noise: 0.01,
+            ref_noise: 0.002,
+            ..base()
+        };
         let (ms, rejected) = run(&sig, 2.0);
         assert_eq!(rejected, 0);
         assert!(ms.len() >= 138);
@@ -357,7 +361,10 @@ mod tests {
 
     #[test]
     fn wrong_frequency_is_rejected() {
-        let sig = Signal { freq: 40.0, ..base() };
+        let sig = Signal {
+            freq: 40.0,
+            ..base()
+        };
         let (ms, rejected) = run(&sig, 1.0);
         assert!(ms.is_empty());
         assert!(rejected >= 30, "{rejected}");

@@ -1,0 +1,1125 @@
+//! The control thread's work: per batch of samples, per drive cycle, the Γ estimate, the
+//! supervisor, the PID and the drive; the camera; the records for the recorder.
+//!
+//! [`Controller::on_batch`] is the whole control path. It calls only the devices (through
+//! [`Rig`]) and lock-free rings; it never waits on disk, network or a lock held by a slow
+//! task (the status snapshot is published with `try_lock`, skipped when contended).
+//!
+//! # Supervisor phases
+//! 1. `starting`: the drive at `supervisor.initial_amplitude_v`, PID in manual, until the
+//!    reference gives three valid cycles.
+//! 2. `soft_start`: PID in automatic; the setpoint ramps from the measured Γ to the
+//!    schedule's first setpoint at `supervisor.soft_start_rate_per_s`.
+//! 3. `running`: the schedule (protocol or operator) sets the setpoint; videos run.
+//! 4. `stopping`: PID in manual; the drive ramps down at `supervisor.soft_stop_rate_v_per_s`.
+//! 5. `safe`: the drive in its safe state; the run ends.
+//!
+//! Faults: Γ above `limits.gamma_abort` or an implausible Γ go to `safe` at once (abort);
+//! a flat acceleration, a lost reference, lost samples, an open loop or an operator stop go to
+//! `stopping`. Every transition is an [`Event`] with its reason.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use drivers::{ChannelRole, DriveOutput, SampleBatch, StreamInfo, TriggerOutput};
+use pid::{Gains, Mode, Pid};
+use serde::Serialize;
+
+use crate::camera::{CameraScheduler, VideoOutcome};
+use crate::config::Config;
+use crate::gamma::{CycleMeasurement, GammaEstimator};
+use crate::protocol::Schedule;
+use crate::recorder::RecorderSink;
+use crate::records::{
+    CycleState, Event, Record, SamplesRecord, Severity, TriggerRecord, TruthRecord,
+};
+
+/// Valid cycles needed before the loop closes.
+const LOCK_CYCLES: u32 = 3;
+
+/// The devices the control thread commands.
+pub trait Rig {
+    /// The drive output.
+    type Drive: DriveOutput;
+    /// The camera trigger box.
+    type Trigger: TriggerOutput;
+    /// The drive output.
+    fn drive(&mut self) -> &mut Self::Drive;
+    /// The trigger box.
+    fn trigger(&mut self) -> &mut Self::Trigger;
+    /// Append the ground truth produced since the last call (simulated plants only).
+    fn drain_truth(&mut self, _out: &mut Vec<TruthRecord>) {}
+}
+
+/// An operator command from the control API.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Command {
+    /// Step the setpoint to `gamma` and hold it (cancels the protocol's steps).
+    SetSetpoint {
+        /// New setpoint.
+        gamma: f64,
+    },
+    /// Ramp the setpoint linearly to `gamma` over `duration_s`, then hold it.
+    Ramp {
+        /// Final setpoint.
+        gamma: f64,
+        /// Ramp duration, in s of device time.
+        duration_s: f64,
+    },
+    /// Start a video of `duration_s`.
+    VideoStart {
+        /// Length, in s.
+        duration_s: f64,
+    },
+    /// Stop the video in progress.
+    VideoStop,
+    /// Hold the drive at `volts` (PID in manual); limits and the supervisor still apply.
+    ManualDrive {
+        /// Drive amplitude, in V peak.
+        volts: f64,
+    },
+    /// Back to closed loop after [`Command::ManualDrive`] (bumpless).
+    Automatic,
+    /// Soft stop.
+    Stop,
+    /// Drive safe at once.
+    Abort,
+}
+
+/// Supervisor phase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Waiting for the reference to lock, drive at its initial amplitude.
+    Starting,
+    /// Closed loop, setpoint ramping to the first setpoint.
+    SoftStart,
+    /// Closed loop on the schedule.
+    Running,
+    /// Ramping the drive down.
+    Stopping,
+    /// Drive safe; the run is over.
+    Safe,
+}
+
+impl Phase {
+    /// Lower-case name used in the log.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Starting => "starting",
+            Phase::SoftStart => "soft_start",
+            Phase::Running => "running",
+            Phase::Stopping => "stopping",
+            Phase::Safe => "safe",
+        }
+    }
+}
+
+/// Latest state of the controller, for the API's `status`.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Status {
+    /// Supervisor phase name.
+    pub phase: &'static str,
+    /// Device time, in s.
+    pub t_s: f64,
+    /// Last measured Γ.
+    pub gamma: f64,
+    /// Setpoint in force.
+    pub setpoint: f64,
+    /// Drive amplitude, in V peak.
+    pub drive_v: f64,
+    /// PID mode.
+    pub mode: &'static str,
+    /// Cycles measured.
+    pub cycles: u64,
+    /// Samples lost.
+    pub dropped_samples: u64,
+    /// Records dropped.
+    pub dropped_records: u64,
+    /// Whether a video runs.
+    pub video_active: bool,
+    /// Reason of the last stop or fault.
+    pub last_event: String,
+}
+
+/// What the control thread shares with the watchdog, the API and the signal handler.
+#[derive(Debug, Default)]
+pub struct Shared {
+    /// Published status (updated with `try_lock`).
+    pub status: Mutex<Status>,
+    /// Incremented by the control thread for every batch handled.
+    pub heartbeat: AtomicU64,
+    /// Set by a signal or the API: soft stop.
+    pub stop_requested: AtomicBool,
+    /// Set by the watchdog: the drive was made safe behind the control thread's back; the
+    /// controller must not drive again.
+    pub watchdog_tripped: AtomicBool,
+}
+
+/// Running mean and variance (Welford).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Stats {
+    /// Samples.
+    pub n: u64,
+    /// Mean.
+    pub mean: f64,
+    m2: f64,
+    /// Largest |value − reference| seen through [`Stats::push_error`].
+    pub max_abs_error: f64,
+}
+
+impl Stats {
+    /// Add a value.
+    pub fn push(&mut self, x: f64) {
+        self.n += 1;
+        let d = x - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (x - self.mean);
+    }
+    /// Track the largest |error|.
+    pub fn push_error(&mut self, e: f64) {
+        self.max_abs_error = self.max_abs_error.max(e.abs());
+    }
+    /// Population standard deviation.
+    pub fn std(&self) -> f64 {
+        if self.n > 1 {
+            (self.m2 / self.n as f64).sqrt()
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Histogram of latencies, 10 µs bins up to 1 s (no allocation after construction).
+#[derive(Debug, Clone)]
+pub struct LatencyHistogram {
+    bins: Vec<u32>,
+    overflow: u64,
+    n: u64,
+    max_s: f64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        LatencyHistogram {
+            bins: vec![0; 100_000],
+            overflow: 0,
+            n: 0,
+            max_s: 0.0,
+        }
+    }
+}
+
+impl LatencyHistogram {
+    const BIN_S: f64 = 1e-5;
+    /// Record a latency, in s.
+    pub fn push(&mut self, s: f64) {
+        self.n += 1;
+        self.max_s = self.max_s.max(s);
+        let b = (s.max(0.0) / Self::BIN_S) as usize;
+        match self.bins.get_mut(b) {
+            Some(c) => *c += 1,
+            None => self.overflow += 1,
+        }
+    }
+    /// Quantile `q` (0..=1), in s (upper edge of its bin); `None` without data.
+    pub fn quantile(&self, q: f64) -> Option<f64> {
+        if self.n == 0 {
+            return None;
+        }
+        let target = ((q * self.n as f64).ceil() as u64).max(1);
+        let mut acc = 0u64;
+        for (i, &c) in self.bins.iter().enumerate() {
+            acc += u64::from(c);
+            if acc >= target {
+                return Some((i + 1) as f64 * Self::BIN_S);
+            }
+        }
+        Some(self.max_s)
+    }
+    /// Samples recorded.
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+}
+
+/// The counters a run's summary reports.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Counters {
+    /// Drive cycles measured.
+    pub cycles: u64,
+    /// Cycles rejected by the estimator.
+    pub rejected_cycles: u64,
+    /// PID updates.
+    pub pid_updates: u64,
+    /// Frames lost before reaching the control thread.
+    pub dropped_samples: u64,
+    /// Frames received.
+    pub frames: u64,
+    /// Camera pulses logged.
+    pub triggers: u64,
+    /// Videos completed or stopped.
+    pub videos: u32,
+    /// Ground-truth state transitions seen (fluid ↔ absorbing).
+    pub transitions: u64,
+    /// Event kinds, in order.
+    pub events: Vec<String>,
+}
+
+/// Where a protocol or operator schedule started.
+#[derive(Debug, Clone)]
+struct ActiveSchedule {
+    schedule: Schedule,
+    t0_s: f64,
+}
+
+/// The control path's state.
+pub struct Controller {
+    cfg: Config,
+    dt: f64,
+    accel_ch: usize,
+    ref_ch: usize,
+    est: GammaEstimator,
+    pid: Pid,
+    gains: Gains,
+    phase: Phase,
+    drive_v: f64,
+    last_cmd_t_s: f64,
+    setpoint: f64,
+    soft_start_from: (f64, f64),
+    protocol: Schedule,
+    schedule: Option<ActiveSchedule>,
+    protocol_t0: Option<f64>,
+    batch_end_s: f64,
+    lock_cycles: u32,
+    acc_n: u32,
+    acc_gamma: f64,
+    acc_dt: f64,
+    flat_cycles: u32,
+    open_loop_since: Option<f64>,
+    last_cycle_end_s: f64,
+    t_now_s: f64,
+    last_gamma: f64,
+    last_output: pid::Output,
+    camera: CameraScheduler,
+    truth_buf: Vec<TruthRecord>,
+    last_truth_absorbing: Option<bool>,
+    manual_hold: Option<f64>,
+    open_loop_drive: Option<f64>,
+    duration_s: f64,
+    /// Γ statistics in the `running` phase.
+    pub running_stats: Stats,
+    /// Latency from the last sample of a cycle to its drive command.
+    pub latency: LatencyHistogram,
+    /// Counters for the summary.
+    pub counters: Counters,
+    /// The shared state.
+    pub shared: Arc<Shared>,
+}
+
+/// Errors that end the control thread (device failures are faults handled inside).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ControlError {
+    /// The stream has no acceleration or no phase-reference channel.
+    #[error("the sample stream has no {0} channel")]
+    MissingChannel(&'static str),
+    /// The PID refused its gains.
+    #[error("PID: {0}")]
+    Pid(#[from] pid::PidError),
+}
+
+fn limited_name(l: pid::Limited) -> &'static str {
+    match l {
+        pid::Limited::None => "none",
+        pid::Limited::Min => "min",
+        pid::Limited::Max => "max",
+        pid::Limited::Slew => "slew",
+    }
+}
+
+fn mode_name(m: Mode) -> &'static str {
+    match m {
+        Mode::Manual => "manual",
+        Mode::Automatic => "automatic",
+    }
+}
+
+impl Controller {
+    /// A controller for `stream`. `duration_s` (0 = none) ends the run on the device clock;
+    /// `open_loop_drive`, if set, replaces the closed loop by that constant drive (in V)
+    /// once the soft start is done, for comparisons.
+    pub fn new(
+        cfg: &Config,
+        stream: &StreamInfo,
+        duration_s: f64,
+        open_loop_drive: Option<f64>,
+        shared: Arc<Shared>,
+    ) -> Result<Controller, ControlError> {
+        let accel_ch = stream
+            .channel(ChannelRole::Acceleration)
+            .ok_or(ControlError::MissingChannel("acceleration"))?;
+        let ref_ch = stream
+            .channel(ChannelRole::PhaseReference)
+            .ok_or(ControlError::MissingChannel("phase-reference"))?;
+        let gains = cfg.gains();
+        let mut pid = Pid::new(gains)?;
+        pid.set_mode(Mode::Manual);
+        pid.reset(cfg.supervisor.initial_amplitude_v);
+        let protocol = Schedule::from_config(&cfg.protocol, cfg.control.setpoint);
+        Ok(Controller {
+            dt: 1.0 / stream.sample_rate_hz,
+            accel_ch,
+            ref_ch,
+            est: GammaEstimator::new(&cfg.sensor, stream.sample_rate_hz),
+            pid,
+            gains,
+            phase: Phase::Starting,
+            drive_v: 0.0,
+            last_cmd_t_s: 0.0,
+            setpoint: protocol.initial(),
+            soft_start_from: (0.0, 0.0),
+            protocol,
+            schedule: None,
+            protocol_t0: None,
+            batch_end_s: 0.0,
+            lock_cycles: 0,
+            acc_n: 0,
+            acc_gamma: 0.0,
+            acc_dt: 0.0,
+            flat_cycles: 0,
+            open_loop_since: None,
+            last_cycle_end_s: 0.0,
+            t_now_s: 0.0,
+            last_gamma: 0.0,
+            last_output: pid::Output {
+                value: 0.0,
+                terms: pid::Terms {
+                    p: 0.0,
+                    i: 0.0,
+                    d: 0.0,
+                },
+                limited: pid::Limited::None,
+                unclamped: 0.0,
+            },
+            camera: CameraScheduler::new(&cfg.camera, &cfg.protocol.video),
+            truth_buf: Vec::with_capacity(1024),
+            last_truth_absorbing: None,
+            manual_hold: None,
+            open_loop_drive,
+            duration_s,
+            running_stats: Stats::default(),
+            latency: LatencyHistogram::default(),
+            counters: Counters::default(),
+            shared,
+            cfg: cfg.clone(),
+        })
+    }
+
+    /// The supervisor phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The drive amplitude last applied, in V peak.
+    pub fn drive_v(&self) -> f64 {
+        self.drive_v
+    }
+
+    /// Device time reached, in s.
+    pub fn time_s(&self) -> f64 {
+        self.t_now_s
+    }
+
+    /// The setpoint in force.
+    pub fn setpoint(&self) -> f64 {
+        self.setpoint
+    }
+
+    /// Whether the run is over (drive safe).
+    pub fn finished(&self) -> bool {
+        self.phase == Phase::Safe
+    }
+
+    /// Put the drive at its initial amplitude; call once before the first batch.
+    pub fn start<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
+        let v = self.cfg.supervisor.initial_amplitude_v;
+        self.event(
+            sink,
+            "start",
+            Severity::Info,
+            format!("drive to {v} V, waiting for the reference"),
+        );
+        if self.apply(rig, sink, v, true).is_ok() {
+            self.last_cmd_t_s = 0.0;
+        }
+    }
+
+    fn event(
+        &mut self,
+        sink: &mut RecorderSink,
+        kind: &'static str,
+        severity: Severity,
+        message: String,
+    ) {
+        match severity {
+            Severity::Info => tracing::info!(t_s = self.t_now_s, kind, "{message}"),
+            Severity::Warning => tracing::warn!(t_s = self.t_now_s, kind, "{message}"),
+            Severity::Fault => tracing::error!(t_s = self.t_now_s, kind, "{message}"),
+        }
+        self.counters.events.push(kind.to_string());
+        if let Ok(mut s) = self.shared.status.try_lock() {
+            s.last_event = format!("{kind}: {message}");
+        }
+        sink.push(Record::Event(Event {
+            t_s: self.t_now_s,
+            kind,
+            severity,
+            message,
+            gamma: self.last_gamma,
+            drive_v: self.drive_v,
+        }));
+    }
+
+    /// Command `volts` (clamped to the amplitude limit; slew-limited unless `unlimited`).
+    /// A device error is a fault: the drive is made safe.
+    fn apply<R: Rig>(
+        &mut self,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+        volts: f64,
+        unlimited: bool,
+    ) -> Result<f64, ()> {
+        if self.shared.watchdog_tripped.load(Ordering::Acquire) {
+            if self.phase != Phase::Safe {
+                self.phase = Phase::Safe;
+                self.drive_v = 0.0;
+                self.event(
+                    sink,
+                    "watchdog_tripped",
+                    Severity::Fault,
+                    "the watchdog made the drive safe; the control thread stops driving".into(),
+                );
+            }
+            return Err(());
+        }
+        let mut v = volts.clamp(0.0, self.cfg.limits.amplitude_max_v);
+        if !unlimited {
+            let dt = (self.t_now_s - self.last_cmd_t_s).max(0.0);
+            let dv = self.cfg.limits.slew_rate_v_per_s * dt;
+            v = v.clamp(self.drive_v - dv, self.drive_v + dv);
+        }
+        match rig.drive().set_amplitude(v) {
+            Ok(()) => {
+                self.drive_v = v;
+                self.last_cmd_t_s = self.t_now_s;
+                Ok(v)
+            }
+            Err(e) => {
+                let msg = format!(
+                    "drive output failed ({}): {e}; making it safe",
+                    drivers::Error::kind(&e)
+                );
+                self.make_safe(rig, sink, "drive_error", msg);
+                Err(())
+            }
+        }
+    }
+
+    /// Drive safe at once (abort).
+    pub fn make_safe<R: Rig>(
+        &mut self,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+        kind: &'static str,
+        message: String,
+    ) {
+        let res = rig.drive().make_safe();
+        self.pid.set_mode(Mode::Manual);
+        self.drive_v = 0.0;
+        self.phase = Phase::Safe;
+        let _ = self.camera.stop(rig.trigger());
+        let message = match res {
+            Ok(()) => message,
+            Err(e) => format!("{message}; making the drive safe FAILED: {e}"),
+        };
+        self.event(sink, kind, Severity::Fault, message);
+    }
+
+    /// Begin a soft stop (no-op if already stopping or safe).
+    pub fn soft_stop(
+        &mut self,
+        sink: &mut RecorderSink,
+        kind: &'static str,
+        severity: Severity,
+        message: String,
+    ) {
+        if matches!(self.phase, Phase::Stopping | Phase::Safe) {
+            return;
+        }
+        self.pid.set_mode(Mode::Manual);
+        self.phase = Phase::Stopping;
+        self.event(
+            sink,
+            kind,
+            severity,
+            format!("{message}; ramping the drive down"),
+        );
+    }
+
+    /// Step a soft stop's ramp by `dt_s`; make the drive safe at 0.
+    fn ramp_down<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink, dt_s: f64) {
+        let v = (self.drive_v - self.cfg.supervisor.soft_stop_rate_v_per_s * dt_s).max(0.0);
+        if v <= 0.0 {
+            let res = rig.drive().make_safe();
+            self.drive_v = 0.0;
+            self.phase = Phase::Safe;
+            let _ = self.camera.stop(rig.trigger());
+            let msg = match res {
+                Ok(()) => "drive at 0 V and safe".to_string(),
+                Err(e) => format!("drive at 0 V; making it safe FAILED: {e}"),
+            };
+            self.event(sink, "safe", Severity::Info, msg);
+        } else {
+            let _ = self.apply(rig, sink, v, true);
+        }
+    }
+
+    /// The stream ended or failed: no samples to clock the ramp, so ramp down on the wall
+    /// clock (10 ms steps) and make the drive safe.
+    pub fn lost_samples_shutdown<R: Rig>(
+        &mut self,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+        kind: &'static str,
+        message: String,
+    ) {
+        self.soft_stop(sink, kind, Severity::Fault, message);
+        let step = 0.01;
+        let mut guard = 0;
+        while self.phase == Phase::Stopping && guard < 100_000 {
+            std::thread::sleep(std::time::Duration::from_secs_f64(step));
+            self.ramp_down(rig, sink, step);
+            guard += 1;
+        }
+    }
+
+    /// Apply an operator command.
+    pub fn command<R: Rig>(&mut self, cmd: Command, rig: &mut R, sink: &mut RecorderSink) {
+        let c = &self.cfg.control;
+        let in_bounds = |g: f64| g.is_finite() && g >= c.setpoint_min && g <= c.setpoint_max;
+        match cmd {
+            Command::SetSetpoint { gamma } | Command::Ramp { gamma, .. } if !in_bounds(gamma) => {
+                let msg = format!(
+                    "setpoint {gamma} refused: outside [{}, {}]",
+                    c.setpoint_min, c.setpoint_max
+                );
+                self.event(sink, "command_refused", Severity::Warning, msg);
+            }
+            Command::SetSetpoint { gamma } => {
+                self.schedule = Some(ActiveSchedule {
+                    schedule: Schedule::ramp_then_hold(self.setpoint, gamma, 0.0),
+                    t0_s: self.t_now_s,
+                });
+                self.event(
+                    sink,
+                    "setpoint",
+                    Severity::Info,
+                    format!("operator setpoint {gamma}"),
+                );
+            }
+            Command::Ramp { gamma, duration_s } => {
+                let d = if duration_s.is_finite() {
+                    duration_s.max(0.0)
+                } else {
+                    0.0
+                };
+                self.schedule = Some(ActiveSchedule {
+                    schedule: Schedule::ramp_then_hold(self.setpoint, gamma, d),
+                    t0_s: self.t_now_s,
+                });
+                self.event(
+                    sink,
+                    "ramp",
+                    Severity::Info,
+                    format!("operator ramp to {gamma} over {d} s"),
+                );
+            }
+            Command::VideoStart { duration_s } => self.start_video(rig, sink, duration_s),
+            Command::VideoStop => match self.camera.stop(rig.trigger()) {
+                Ok(Some(o)) => self.video_event(sink, o),
+                Ok(None) => {}
+                Err(e) => self.event(
+                    sink,
+                    "trigger_error",
+                    Severity::Warning,
+                    format!("disarm failed: {e}"),
+                ),
+            },
+            Command::ManualDrive { volts } => {
+                if !matches!(self.phase, Phase::SoftStart | Phase::Running) {
+                    self.event(
+                        sink,
+                        "command_refused",
+                        Severity::Warning,
+                        format!("manual drive refused in phase {}", self.phase.name()),
+                    );
+                    return;
+                }
+                let v = if volts.is_finite() { volts } else { 0.0 };
+                self.pid.set_mode(Mode::Manual);
+                self.manual_hold = Some(v);
+                self.event(
+                    sink,
+                    "manual",
+                    Severity::Info,
+                    format!("operator manual drive {v} V"),
+                );
+            }
+            Command::Automatic => {
+                if self.manual_hold.take().is_some() {
+                    self.pid.set_mode(Mode::Automatic);
+                    self.event(
+                        sink,
+                        "automatic",
+                        Severity::Info,
+                        "back to closed loop".into(),
+                    );
+                }
+            }
+            Command::Stop => self.soft_stop(
+                sink,
+                "operator_stop",
+                Severity::Info,
+                "operator stop".into(),
+            ),
+            Command::Abort => self.make_safe(rig, sink, "operator_abort", "operator abort".into()),
+        }
+    }
+
+    fn start_video<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink, duration_s: f64) {
+        if matches!(self.phase, Phase::Stopping | Phase::Safe) {
+            self.event(
+                sink,
+                "command_refused",
+                Severity::Warning,
+                "video refused: stopping".into(),
+            );
+            return;
+        }
+        match self.camera.start(self.t_now_s, duration_s, rig.trigger()) {
+            Ok((p, previous)) => {
+                if let Some(o) = previous {
+                    self.video_event(sink, o);
+                }
+                let msg = format!(
+                    "video: {} pairs {} s apart, {} s between frames, from t = {:.4} s",
+                    p.pairs, p.period_s, p.pair_spacing_s, p.start_s
+                );
+                self.event(sink, "video_start", Severity::Info, msg);
+            }
+            Err(e) => self.event(
+                sink,
+                "trigger_error",
+                Severity::Warning,
+                format!("arming failed: {e}"),
+            ),
+        }
+    }
+
+    fn video_event(&mut self, sink: &mut RecorderSink, o: VideoOutcome) {
+        self.counters.videos += 1;
+        let sev = if o.acknowledged == o.commanded || o.stopped {
+            Severity::Info
+        } else {
+            Severity::Warning
+        };
+        let msg = format!(
+            "video {}: {} of {} pulses acknowledged{}",
+            o.video,
+            o.acknowledged,
+            o.commanded,
+            if o.stopped { " (stopped)" } else { "" }
+        );
+        self.event(sink, "video_end", sev, msg);
+    }
+
+    /// Handle one batch of frames. `received` is when it reached the host.
+    pub fn on_batch<R: Rig>(
+        &mut self,
+        batch: &SampleBatch,
+        received: Instant,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+    ) {
+        self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+        let frames = batch.frames();
+        let end_index = batch.first_index + frames as u64;
+        if batch.lost_before > 0 {
+            self.counters.dropped_samples += batch.lost_before;
+            self.est.reset();
+            let msg = format!(
+                "{} frames lost before index {}",
+                batch.lost_before, batch.first_index
+            );
+            self.event(sink, "samples_lost", Severity::Warning, msg);
+        }
+        self.counters.frames += frames as u64;
+
+        let mut accel = sink.buffer();
+        let mut reference = sink.buffer();
+        let ch = batch.channels.max(1);
+        for k in 0..frames {
+            accel.push(batch.data[k * ch + self.accel_ch]);
+            reference.push(batch.data[k * ch + self.ref_ch]);
+        }
+        for k in 0..frames {
+            if let Some(m) = self
+                .est
+                .push(batch.first_index + k as u64, accel[k], reference[k])
+            {
+                self.t_now_s = m.end_s;
+                self.on_cycle(&m, end_index, received, rig, sink);
+            }
+        }
+        sink.push(Record::Samples(SamplesRecord {
+            first_index: batch.first_index,
+            dt_s: self.dt,
+            host_time_ns: unix_ns(),
+            lost_before: batch.lost_before,
+            accel,
+            reference,
+        }));
+        let prev_end = self.batch_end_s;
+        self.batch_end_s = end_index as f64 * self.dt;
+        self.t_now_s = self.batch_end_s;
+        if self.phase == Phase::Stopping {
+            self.ramp_down(rig, sink, (self.batch_end_s - prev_end).max(0.0));
+        }
+        self.batch_checks(rig, sink);
+        self.collect_truth(rig, sink);
+        self.poll_camera(rig, sink);
+        self.publish_status(sink);
+    }
+
+    fn batch_checks<R: Rig>(&mut self, _rig: &mut R, sink: &mut RecorderSink) {
+        let s = &self.cfg.supervisor;
+        let driving = matches!(
+            self.phase,
+            Phase::Starting | Phase::SoftStart | Phase::Running
+        );
+        if driving {
+            // The reference gets a grace period of three timeouts after the start.
+            let since = self.t_now_s - self.last_cycle_end_s.max(0.0);
+            let limit = if self.counters.cycles == 0 {
+                3.0 * s.reference_timeout_s + 0.1
+            } else {
+                s.reference_timeout_s
+            };
+            if since > limit {
+                let msg = format!("no valid reference cycle for {since:.3} s (limit {limit} s)");
+                self.soft_stop(sink, "reference_lost", Severity::Fault, msg);
+            }
+        }
+        if self.shared.stop_requested.load(Ordering::Acquire) {
+            self.soft_stop(
+                sink,
+                "stop_requested",
+                Severity::Info,
+                "stop requested (signal)".into(),
+            );
+        }
+        if self.duration_s > 0.0 && self.t_now_s >= self.duration_s {
+            let msg = format!("run duration {} s reached", self.duration_s);
+            self.soft_stop(sink, "duration_reached", Severity::Info, msg);
+        }
+        if self.phase == Phase::Running && self.schedule.is_none() {
+            if let Some(t0) = self.protocol_t0 {
+                if self.t_now_s - t0 >= self.protocol.end_s() {
+                    self.soft_stop(
+                        sink,
+                        "protocol_complete",
+                        Severity::Info,
+                        "protocol complete".into(),
+                    );
+                }
+            }
+        }
+    }
+
+    fn collect_truth<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
+        self.truth_buf.clear();
+        rig.drain_truth(&mut self.truth_buf);
+        for i in 0..self.truth_buf.len() {
+            let t = self.truth_buf[i];
+            if t.has_grains {
+                if let Some(prev) = self.last_truth_absorbing {
+                    if prev != t.absorbing {
+                        self.counters.transitions += 1;
+                    }
+                }
+                self.last_truth_absorbing = Some(t.absorbing);
+            }
+            sink.push(Record::Truth(t));
+        }
+    }
+
+    fn poll_camera<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
+        if self.phase == Phase::Running && self.schedule.is_none() {
+            if let Some(t0) = self.protocol_t0 {
+                if let Some(d) = self.camera.due_window(self.t_now_s - t0) {
+                    self.start_video(rig, sink, d);
+                }
+            }
+        }
+        let mut logged = 0u64;
+        let res = self
+            .camera
+            .poll(self.t_now_s, rig.trigger(), |r: TriggerRecord| {
+                sink.push(Record::Trigger(r));
+                logged += 1;
+            });
+        self.counters.triggers += logged;
+        match res {
+            Ok(Some(o)) => self.video_event(sink, o),
+            Ok(None) => {}
+            Err(e) => self.event(
+                sink,
+                "trigger_error",
+                Severity::Warning,
+                format!("polling the trigger box failed: {e}"),
+            ),
+        }
+    }
+
+    fn publish_status(&mut self, sink: &RecorderSink) {
+        if let Ok(mut s) = self.shared.status.try_lock() {
+            s.phase = self.phase.name();
+            s.t_s = self.t_now_s;
+            s.gamma = self.last_gamma;
+            s.setpoint = self.setpoint;
+            s.drive_v = self.drive_v;
+            s.mode = mode_name(self.pid.mode());
+            s.cycles = self.counters.cycles;
+            s.dropped_samples = self.counters.dropped_samples;
+            s.dropped_records = sink.dropped();
+            s.video_active = self.camera.active().is_some();
+        }
+    }
+
+    fn current_setpoint(&self, t: f64) -> f64 {
+        match self.phase {
+            Phase::SoftStart => {
+                let (from, t0) = self.soft_start_from;
+                let target = self.protocol.initial();
+                let rate = self.cfg.supervisor.soft_start_rate_per_s;
+                let dir = (target - from).signum();
+                let v = from + dir * rate * (t - t0);
+                if dir >= 0.0 {
+                    v.min(target)
+                } else {
+                    v.max(target)
+                }
+            }
+            Phase::Running => {
+                if let Some(s) = &self.schedule {
+                    s.schedule.at(t - s.t0_s).unwrap_or(self.setpoint)
+                } else if let Some(t0) = self.protocol_t0 {
+                    self.protocol.at(t - t0).unwrap_or(self.setpoint)
+                } else {
+                    self.setpoint
+                }
+            }
+            _ => self.setpoint,
+        }
+    }
+
+    fn on_cycle<R: Rig>(
+        &mut self,
+        m: &CycleMeasurement,
+        end_index: u64,
+        received: Instant,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+    ) {
+        self.counters.cycles += 1;
+        self.counters.rejected_cycles = self.est.rejected();
+        self.last_gamma = m.gamma;
+        self.last_cycle_end_s = m.end_s;
+        let s = self.cfg.supervisor.clone();
+        let mut pid_update = false;
+        let mut latency = 0.0;
+
+        // Faults that abort whatever the phase.
+        if self.phase != Phase::Safe {
+            if !m.gamma.is_finite() || m.gamma > s.gamma_implausible {
+                let msg = format!(
+                    "implausible Γ = {:.3} (limit {}); sensor or wiring fault",
+                    m.gamma, s.gamma_implausible
+                );
+                self.make_safe(rig, sink, "sensor_implausible", msg);
+            } else if m.gamma > self.cfg.limits.gamma_abort {
+                let msg = format!(
+                    "Γ = {:.3} above the abort limit {}",
+                    m.gamma, self.cfg.limits.gamma_abort
+                );
+                self.make_safe(rig, sink, "abort_gamma", msg);
+            }
+        }
+        let driving = matches!(
+            self.phase,
+            Phase::Starting | Phase::SoftStart | Phase::Running
+        );
+        if driving && self.drive_v > s.min_drive_for_checks_v && m.accel_pp_v < s.flat_accel_v {
+            self.flat_cycles += 1;
+            if self.flat_cycles >= s.flat_cycles {
+                let msg = format!(
+                    "acceleration flat ({:.2e} V peak-to-peak) for {} cycles at {:.3} V drive",
+                    m.accel_pp_v, self.flat_cycles, self.drive_v
+                );
+                self.soft_stop(sink, "sensor_flat", Severity::Fault, msg);
+            }
+        } else {
+            self.flat_cycles = 0;
+        }
+
+        match self.phase {
+            Phase::Starting => {
+                self.lock_cycles += 1;
+                if self.lock_cycles >= LOCK_CYCLES {
+                    self.phase = Phase::SoftStart;
+                    self.soft_start_from = (m.gamma, m.end_s);
+                    self.pid.reset(self.drive_v);
+                    self.pid.set_mode(Mode::Automatic);
+                    let msg = format!(
+                        "reference locked at Γ = {:.3}; ramping to {}",
+                        m.gamma,
+                        self.protocol.initial()
+                    );
+                    self.event(sink, "soft_start", Severity::Info, msg);
+                }
+            }
+            Phase::SoftStart | Phase::Running => {
+                self.setpoint = self.current_setpoint(m.end_s);
+                if self.phase == Phase::SoftStart
+                    && (self.setpoint - self.protocol.initial()).abs() < 1e-12
+                {
+                    self.phase = Phase::Running;
+                    self.protocol_t0 = Some(m.end_s);
+                    let msg = format!(
+                        "setpoint {} reached by the ramp; protocol starts",
+                        self.setpoint
+                    );
+                    self.event(sink, "running", Severity::Info, msg);
+                }
+                self.acc_n += 1;
+                self.acc_gamma += m.gamma;
+                self.acc_dt += m.end_s - m.start_s;
+                if self.acc_n >= self.cfg.control.cycles_per_update {
+                    let g = self.acc_gamma / f64::from(self.acc_n);
+                    let dt = self.acc_dt;
+                    self.acc_n = 0;
+                    self.acc_gamma = 0.0;
+                    self.acc_dt = 0.0;
+                    let target = if let Some(v) = self.manual_hold {
+                        Some(v)
+                    } else if let (Some(v), Phase::Running) = (self.open_loop_drive, self.phase) {
+                        Some(v)
+                    } else {
+                        None
+                    };
+                    let cmd = match target {
+                        Some(v) => Some(v),
+                        None => match self.pid.update(self.setpoint, g, dt) {
+                            Ok(o) => {
+                                self.last_output = o;
+                                Some(o.value)
+                            }
+                            Err(e) => {
+                                self.soft_stop(
+                                    sink,
+                                    "pid_error",
+                                    Severity::Fault,
+                                    format!("PID refused its input: {e}"),
+                                );
+                                None
+                            }
+                        },
+                    };
+                    if let Some(v) = cmd {
+                        if let Ok(applied) = self.apply(rig, sink, v, false) {
+                            if self.pid.mode() == Mode::Automatic {
+                                let _ = self.pid.track(applied);
+                            } else {
+                                let _ = self.pid.set_manual_output(applied);
+                            }
+                            pid_update = true;
+                            self.counters.pid_updates += 1;
+                            latency = end_index.saturating_sub(m.closing_index) as f64 * self.dt
+                                + received.elapsed().as_secs_f64();
+                            self.latency.push(latency);
+                        }
+                    }
+                }
+                // Open loop: drive at its limit, Γ far below the setpoint.
+                let at_limit = self.drive_v >= self.cfg.limits.amplitude_max_v * (1.0 - 1e-9);
+                if at_limit
+                    && m.gamma < s.open_loop_fraction * self.setpoint
+                    && self.phase != Phase::Safe
+                {
+                    let since = *self.open_loop_since.get_or_insert(m.end_s);
+                    if m.end_s - since >= s.open_loop_time_s {
+                        let msg = format!(
+                            "drive at its limit {} V for {:.2} s while Γ = {:.3} < {} × setpoint {}",
+                            self.cfg.limits.amplitude_max_v, m.end_s - since, m.gamma, s.open_loop_fraction, self.setpoint
+                        );
+                        self.soft_stop(sink, "open_loop", Severity::Fault, msg);
+                    }
+                } else {
+                    self.open_loop_since = None;
+                }
+                if self.phase == Phase::Running && self.manual_hold.is_none() {
+                    self.running_stats.push(m.gamma);
+                    self.running_stats.push_error(self.setpoint - m.gamma);
+                }
+            }
+            Phase::Stopping | Phase::Safe => {}
+        }
+
+        let o = self.last_output;
+        sink.push(Record::Cycle(CycleState {
+            t_s: m.end_s,
+            cycle: m.index,
+            gamma: m.gamma,
+            setpoint: self.setpoint,
+            error: self.setpoint - m.gamma,
+            drive_v: self.drive_v,
+            pid_output_v: o.value,
+            p: o.terms.p,
+            i: o.terms.i,
+            d: o.terms.d,
+            pid_update,
+            mode: mode_name(self.pid.mode()),
+            limited: limited_name(o.limited),
+            phase: self.phase.name(),
+            frequency_hz: m.frequency_hz,
+            phase_rad: m.phase_rad,
+            amplitude_v: m.amplitude_v,
+            accel_pp_v: m.accel_pp_v,
+            latency_s: latency,
+        }));
+    }
+
+    /// The gains in force.
+    pub fn gains(&self) -> &Gains {
+        &self.gains
+    }
+}
+
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}

@@ -1,0 +1,596 @@
+//! The MCAP recorder: a thread that drains the control thread's ring into chunked,
+//! zstd-compressed MCAP files, rotated by size or duration, and `recover` for files whose
+//! writer was killed.
+//!
+//! Durability: the open chunk is closed and the file flushed to the OS at least every
+//! `recorder.flush_interval_s` (wall clock), so a SIGKILL loses at most that much; every
+//! completed chunk is readable by a linear reader and [`recover`] rewrites them into a valid
+//! file.
+//!
+//! Log time and publish time of every message are the device time (sample index × sample
+//! period) in ns; the host receive time of raw batches is inside their payload.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Attachment, WriteOptions, Writer};
+use ringbuf::traits::{Consumer, Observer, Producer, Split};
+use ringbuf::{HeapCons, HeapProd, HeapRb};
+
+use crate::config::RecorderConfig;
+use crate::records::{self, Record, SamplesRecord};
+
+/// The topics written, in channel order.
+pub const TOPICS: [&str; 5] = ["/samples", "/control", "/events", "/triggers", "/truth"];
+
+/// The control thread's end of the recorder: never blocks.
+pub struct RecorderSink {
+    records: HeapProd<Record>,
+    free: HeapCons<Vec<f32>>,
+    dropped: u64,
+    done: Arc<AtomicBool>,
+}
+
+impl RecorderSink {
+    /// Queue a record; if the ring is full the record is dropped and counted.
+    pub fn push(&mut self, record: Record) {
+        if self.records.try_push(record).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// A sample buffer for a [`SamplesRecord`], recycled from the recorder when one is
+    /// free (no allocation in steady state).
+    pub fn buffer(&mut self) -> Vec<f32> {
+        let mut v = self.free.try_pop().unwrap_or_default();
+        v.clear();
+        v
+    }
+
+    /// Records dropped because the ring was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// Tell the recorder that nothing more will come; it drains the ring and finishes.
+    pub fn close(&self) {
+        self.done.store(true, Ordering::Release);
+    }
+}
+
+impl Drop for RecorderSink {
+    fn drop(&mut self) {
+        self.close();
+    }
+}
+
+/// What the recorder wrote.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RecorderReport {
+    /// The files, in order.
+    pub files: Vec<PathBuf>,
+    /// Messages written per topic, over all files.
+    pub messages: BTreeMap<String, u64>,
+    /// Raw frames written.
+    pub frames: u64,
+    /// Bytes written, over all files.
+    pub bytes: u64,
+}
+
+/// What a new file starts with besides the channels.
+#[derive(Debug, Clone)]
+pub struct FileHeader {
+    /// The run's configuration as TOML text (metadata `config` and attachment
+    /// `config.toml`).
+    pub config_toml: String,
+    /// Further metadata (`run` record): seed, sample rate, start time, version.
+    pub run_metadata: BTreeMap<String, String>,
+}
+
+/// Start the recorder thread writing `{out_dir}/{run_name}_{NNN}.mcap`.
+pub fn spawn(
+    cfg: &RecorderConfig,
+    out_dir: &Path,
+    run_name: &str,
+    header: FileHeader,
+) -> Result<(
+    RecorderSink,
+    std::thread::JoinHandle<Result<RecorderReport>>,
+)> {
+    std::fs::create_dir_all(out_dir)
+        .with_context(|| format!("creating the output directory {}", out_dir.display()))?;
+    let (prod, cons) = HeapRb::<Record>::new(cfg.ring_capacity).split();
+    let (free_prod, free_cons) = HeapRb::<Vec<f32>>::new(256).split();
+    let done = Arc::new(AtomicBool::new(false));
+    let mut rec = Recorder {
+        cfg: cfg.clone(),
+        out_dir: out_dir.to_path_buf(),
+        run_name: run_name.to_string(),
+        header,
+        file: None,
+        report: RecorderReport::default(),
+        pending: SamplesRecord::default(),
+        scratch: Vec::with_capacity(16 * 1024),
+        free: free_prod,
+    };
+    // Open the first file before returning, so a bad directory fails the run at once.
+    rec.open_next(0)?;
+    let thread_done = done.clone();
+    let handle = std::thread::Builder::new()
+        .name("recorder".into())
+        .spawn(move || rec.run(cons, thread_done))
+        .context("spawning the recorder thread")?;
+    Ok((
+        RecorderSink {
+            records: prod,
+            free: free_cons,
+            dropped: 0,
+            done,
+        },
+        handle,
+    ))
+}
+
+/// A `Write + Seek` that counts the file position.
+struct Counting {
+    inner: BufWriter<File>,
+    pos: u64,
+    shared: Arc<AtomicU64>,
+}
+
+impl Write for Counting {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.pos += n as u64;
+        self.shared.store(self.pos, Ordering::Relaxed);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+impl Seek for Counting {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.pos = self.inner.seek(pos)?;
+        self.shared.store(self.pos, Ordering::Relaxed);
+        Ok(self.pos)
+    }
+}
+
+struct OpenFile {
+    writer: Writer<Counting>,
+    path: PathBuf,
+    channels: [u16; 5],
+    start_ns: u64,
+    seq: u32,
+    pos: Arc<AtomicU64>,
+}
+
+struct Recorder {
+    cfg: RecorderConfig,
+    out_dir: PathBuf,
+    run_name: String,
+    header: FileHeader,
+    file: Option<OpenFile>,
+    report: RecorderReport,
+    pending: SamplesRecord,
+    scratch: Vec<u8>,
+    free: HeapProd<Vec<f32>>,
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+fn secs_to_ns(t: f64) -> u64 {
+    if t.is_finite() && t > 0.0 {
+        (t * 1e9).round() as u64
+    } else {
+        0
+    }
+}
+
+impl Recorder {
+    fn run(mut self, mut cons: HeapCons<Record>, done: Arc<AtomicBool>) -> Result<RecorderReport> {
+        let flush_every = Duration::from_secs_f64(self.cfg.flush_interval_s);
+        let mut last_flush = Instant::now();
+        loop {
+            let finishing = done.load(Ordering::Acquire);
+            let mut wrote = false;
+            while let Some(r) = cons.try_pop() {
+                self.write(r)?;
+                wrote = true;
+            }
+            if finishing && cons.is_empty() {
+                break;
+            }
+            if last_flush.elapsed() >= flush_every {
+                if let Some(f) = self.file.as_mut() {
+                    f.writer.flush().context("flushing the MCAP file")?;
+                }
+                last_flush = Instant::now();
+            }
+            if !wrote {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+        self.emit_pending()?;
+        self.close_file()?;
+        Ok(self.report)
+    }
+
+    fn open_next(&mut self, start_ns: u64) -> Result<()> {
+        let n = self.report.files.len();
+        let path = self.out_dir.join(format!("{}_{n:03}.mcap", self.run_name));
+        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let pos = Arc::new(AtomicU64::new(0));
+        let sink = Counting {
+            inner: BufWriter::with_capacity(1 << 16, file),
+            pos: 0,
+            shared: pos.clone(),
+        };
+        let mut writer = WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(self.cfg.zstd_level)
+            .chunk_size(Some(self.cfg.chunk_size_bytes))
+            .profile("")
+            .library(concat!("shakerd ", env!("CARGO_PKG_VERSION")))
+            .create(sink)
+            .with_context(|| format!("starting {}", path.display()))?;
+        let none = BTreeMap::new();
+        let s_samples = writer.add_schema(
+            records::SAMPLE_BATCH_NAME,
+            "protobuf",
+            &records::sample_batch_descriptor(),
+        )?;
+        let s_cycle = writer.add_schema(
+            "shakerd.CycleState",
+            "jsonschema",
+            records::cycle_state_schema().as_bytes(),
+        )?;
+        let s_event = writer.add_schema(
+            "shakerd.Event",
+            "jsonschema",
+            records::event_schema().as_bytes(),
+        )?;
+        let s_trig = writer.add_schema(
+            "shakerd.Trigger",
+            "jsonschema",
+            records::trigger_schema().as_bytes(),
+        )?;
+        let s_truth = writer.add_schema(
+            "shakerd.Truth",
+            "jsonschema",
+            records::truth_schema().as_bytes(),
+        )?;
+        let channels = [
+            writer.add_channel(s_samples, TOPICS[0], "protobuf", &none)?,
+            writer.add_channel(s_cycle, TOPICS[1], "json", &none)?,
+            writer.add_channel(s_event, TOPICS[2], "json", &none)?,
+            writer.add_channel(s_trig, TOPICS[3], "json", &none)?,
+            writer.add_channel(s_truth, TOPICS[4], "json", &none)?,
+        ];
+        let mut meta = BTreeMap::new();
+        meta.insert("toml".to_string(), self.header.config_toml.clone());
+        writer.write_metadata(&Metadata {
+            name: "config".into(),
+            metadata: meta,
+        })?;
+        let mut run = self.header.run_metadata.clone();
+        run.insert("file_index".into(), n.to_string());
+        writer.write_metadata(&Metadata {
+            name: "run".into(),
+            metadata: run,
+        })?;
+        writer.attach(&Attachment {
+            log_time: start_ns,
+            create_time: now_ns(),
+            name: "config.toml".into(),
+            media_type: "application/toml".into(),
+            data: std::borrow::Cow::Borrowed(self.header.config_toml.as_bytes()),
+        })?;
+        writer.flush()?;
+        tracing::info!(file = %path.display(), "recording");
+        self.report.files.push(path.clone());
+        self.file = Some(OpenFile {
+            writer,
+            path,
+            channels,
+            start_ns,
+            seq: 0,
+            pos,
+        });
+        Ok(())
+    }
+
+    fn close_file(&mut self) -> Result<()> {
+        if let Some(mut f) = self.file.take() {
+            f.writer
+                .finish()
+                .with_context(|| format!("finishing {}", f.path.display()))?;
+            let mut inner = f.writer.into_inner();
+            inner.flush()?;
+            self.report.bytes += inner.pos;
+        }
+        Ok(())
+    }
+
+    fn maybe_rotate(&mut self, log_ns: u64) -> Result<()> {
+        let Some(f) = self.file.as_ref() else {
+            return Ok(());
+        };
+        let by_size = f.writer_pos() >= self.cfg.rotate_size_bytes;
+        let by_time = self.cfg.rotate_duration_s > 0.0
+            && log_ns.saturating_sub(f.start_ns) >= secs_to_ns(self.cfg.rotate_duration_s);
+        if by_size || by_time {
+            self.close_file()?;
+            self.open_next(log_ns)?;
+        }
+        Ok(())
+    }
+
+    fn write_message(&mut self, topic: usize, log_ns: u64) -> Result<()> {
+        self.maybe_rotate(log_ns)?;
+        let Some(f) = self.file.as_mut() else {
+            return Ok(());
+        };
+        let header = MessageHeader {
+            channel_id: f.channels[topic],
+            sequence: f.seq,
+            log_time: log_ns,
+            publish_time: log_ns,
+        };
+        f.seq = f.seq.wrapping_add(1);
+        f.writer.write_to_known_channel(&header, &self.scratch)?;
+        *self
+            .report
+            .messages
+            .entry(TOPICS[topic].to_string())
+            .or_insert(0) += 1;
+        Ok(())
+    }
+
+    fn write_json<T: serde::Serialize>(&mut self, topic: usize, t_s: f64, value: &T) -> Result<()> {
+        self.scratch.clear();
+        serde_json::to_writer(&mut self.scratch, value)?;
+        self.write_message(topic, secs_to_ns(t_s))
+    }
+
+    fn write(&mut self, r: Record) -> Result<()> {
+        match r {
+            Record::Samples(s) => self.add_samples(s)?,
+            Record::Cycle(c) => self.write_json(1, c.t_s, &c)?,
+            Record::Event(e) => self.write_json(2, e.t_s, &e)?,
+            Record::Trigger(t) => self.write_json(3, t.acknowledged_s, &t)?,
+            Record::Truth(t) => self.write_json(4, t.t_s, &t)?,
+        }
+        Ok(())
+    }
+
+    /// Regroup source batches into messages of `frames_per_message` frames.
+    fn add_samples(&mut self, s: SamplesRecord) -> Result<()> {
+        let continuous = !self.pending.accel.is_empty()
+            && s.lost_before == 0
+            && self.pending.first_index + self.pending.accel.len() as u64 == s.first_index;
+        if !continuous {
+            self.emit_pending()?;
+            self.pending.first_index = s.first_index;
+            self.pending.dt_s = s.dt_s;
+            self.pending.lost_before = s.lost_before;
+        }
+        let per = self.cfg.frames_per_message;
+        let mut k = 0;
+        while k < s.accel.len() {
+            let room = per - self.pending.accel.len();
+            let end = (k + room).min(s.accel.len());
+            self.pending.accel.extend_from_slice(&s.accel[k..end]);
+            self.pending
+                .reference
+                .extend_from_slice(&s.reference[k..end.min(s.reference.len())]);
+            self.pending.host_time_ns = s.host_time_ns;
+            k = end;
+            if self.pending.accel.len() >= per {
+                self.emit_pending()?;
+                self.pending.first_index = s.first_index + k as u64;
+                self.pending.dt_s = s.dt_s;
+            }
+        }
+        let SamplesRecord {
+            accel, reference, ..
+        } = s;
+        // Hand the buffers back to the control thread; if its ring is full they are freed.
+        let _ = self.free.try_push(accel);
+        let _ = self.free.try_push(reference);
+        Ok(())
+    }
+
+    fn emit_pending(&mut self) -> Result<()> {
+        if self.pending.accel.is_empty() {
+            return Ok(());
+        }
+        self.scratch.clear();
+        self.pending.encode(&mut self.scratch);
+        let log_ns = secs_to_ns(self.pending.first_index as f64 * self.pending.dt_s);
+        self.report.frames += self.pending.accel.len() as u64;
+        self.write_message(0, log_ns)?;
+        self.pending.accel.clear();
+        self.pending.reference.clear();
+        self.pending.lost_before = 0;
+        Ok(())
+    }
+}
+
+impl OpenFile {
+    /// Bytes handed to the OS so far (the chunk in progress is not counted).
+    fn writer_pos(&self) -> u64 {
+        self.pos.load(Ordering::Relaxed)
+    }
+}
+
+/// What [`recover`] found.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RecoverReport {
+    /// Messages copied.
+    pub messages: u64,
+    /// Messages copied per topic.
+    pub per_topic: BTreeMap<String, u64>,
+    /// Metadata records copied.
+    pub metadata: u64,
+    /// Attachments copied.
+    pub attachments: u64,
+    /// Whether the input ended cleanly (false: cut inside a record or chunk, the partial
+    /// tail was dropped).
+    pub clean_end: bool,
+    /// Why reading stopped, if it was not the end of a valid file.
+    pub stopped_by: Option<String>,
+}
+
+/// Rewrite every complete record of a possibly truncated MCAP file `input` into a valid,
+/// indexed file `output`.
+pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
+    use mcap::records::Record as R;
+    let buf = std::fs::read(input).with_context(|| format!("reading {}", input.display()))?;
+    let mut report = RecoverReport::default();
+    let out = File::create(output).with_context(|| format!("creating {}", output.display()))?;
+    let mut writer = WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .profile("")
+        .create(BufWriter::new(out))?;
+    let mut schemas: BTreeMap<u16, u16> = BTreeMap::new();
+    let mut schema_defs: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, (u16, String)> = BTreeMap::new();
+    let mut pending_channels: BTreeMap<u16, mcap::records::Channel> = BTreeMap::new();
+    let reader = mcap::read::LinearReader::new_with_options(
+        &buf,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .with_context(|| format!("{} is not an MCAP file", input.display()))?;
+
+    // Records are handled in file order; chunk contents are expanded in place.
+    let mut handle = |rec: R<'_>,
+                      writer: &mut Writer<BufWriter<File>>,
+                      report: &mut RecoverReport|
+     -> Result<()> {
+        match rec {
+            R::Schema { header, data } => {
+                schema_defs.insert(header.id, (header.name, header.encoding, data.into_owned()));
+            }
+            R::Channel(ch) => {
+                pending_channels.insert(ch.id, ch);
+            }
+            R::Message { header, data } => {
+                let out_id = match channels.get(&header.channel_id) {
+                    Some((id, _)) => *id,
+                    None => {
+                        let ch = pending_channels.get(&header.channel_id).with_context(|| {
+                            format!("message on unknown channel {}", header.channel_id)
+                        })?;
+                        let sid = if ch.schema_id == 0 {
+                            0
+                        } else if let Some(s) = schemas.get(&ch.schema_id) {
+                            *s
+                        } else {
+                            let (name, enc, d) = schema_defs
+                                .get(&ch.schema_id)
+                                .with_context(|| format!("channel {} has unknown schema", ch.id))?;
+                            let s = writer.add_schema(name, enc, d)?;
+                            schemas.insert(ch.schema_id, s);
+                            s
+                        };
+                        let id = writer.add_channel(
+                            sid,
+                            &ch.topic,
+                            &ch.message_encoding,
+                            &ch.metadata,
+                        )?;
+                        channels.insert(header.channel_id, (id, ch.topic.clone()));
+                        id
+                    }
+                };
+                let topic = channels
+                    .get(&header.channel_id)
+                    .map(|c| c.1.clone())
+                    .unwrap_or_default();
+                writer.write_to_known_channel(
+                    &MessageHeader {
+                        channel_id: out_id,
+                        ..header
+                    },
+                    &data,
+                )?;
+                report.messages += 1;
+                *report.per_topic.entry(topic).or_insert(0) += 1;
+            }
+            R::Metadata(m) => {
+                writer.write_metadata(&m)?;
+                report.metadata += 1;
+            }
+            R::Attachment { header, data, .. } => {
+                writer.attach(&Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name,
+                    media_type: header.media_type,
+                    data,
+                })?;
+                report.attachments += 1;
+            }
+            _ => {}
+        }
+        Ok(())
+    };
+
+    for rec in reader {
+        match rec {
+            Ok(R::Chunk { header, data }) => {
+                let inner = match mcap::read::ChunkReader::new(header, &data) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        report.stopped_by = Some(format!("corrupt chunk: {e}"));
+                        break;
+                    }
+                };
+                let mut ok = true;
+                let mut staged = Vec::new();
+                for r in inner {
+                    match r {
+                        Ok(r) => staged.push(r),
+                        Err(e) => {
+                            report.stopped_by = Some(format!("corrupt chunk: {e}"));
+                            ok = false;
+                            break;
+                        }
+                    }
+                }
+                if !ok {
+                    break;
+                }
+                for r in staged {
+                    handle(r, &mut writer, &mut report)?;
+                }
+            }
+            Ok(R::Footer(_)) => {
+                report.clean_end = true;
+            }
+            Ok(R::DataEnd(_)) => {}
+            Ok(r) => handle(r, &mut writer, &mut report)?,
+            Err(e) => {
+                report.stopped_by = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    writer.finish()?;
+    Ok(report)
+}
