@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 /// A whole `shakerd` configuration.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     /// `[run]`: seed, length and output directory of a run.
@@ -30,26 +30,9 @@ pub struct Config {
     pub protocol: ProtocolConfig,
     /// `[api]`: the control socket.
     pub api: ApiConfig,
-    /// `[plant]`: the simulated plant, passed to `sim_plant` as is (sim runs only). Absent
-    /// means no in-process plant.
-    pub plant: Option<toml::Table>,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Config {
-            run: RunConfig::default(),
-            sensor: SensorConfig::default(),
-            control: ControlConfig::default(),
-            limits: LimitsConfig::default(),
-            supervisor: SupervisorConfig::default(),
-            recorder: RecorderConfig::default(),
-            camera: CameraConfig::default(),
-            protocol: ProtocolConfig::default(),
-            api: ApiConfig::default(),
-            plant: None,
-        }
-    }
+    /// `[plant]`: the in-process simulated plant (`sim_plant::plant::PlantConfig`, whose
+    /// keys are documented in `configs/sim.toml`). Absent means no in-process plant.
+    pub plant: Option<sim_plant::plant::PlantConfig>,
 }
 
 /// `[run]`.
@@ -63,9 +46,6 @@ pub struct RunConfig {
     pub duration_s: f64,
     /// Directory the MCAP files go to; `--out` overrides it. Default `"runs"`.
     pub out_dir: PathBuf,
-    /// Tie the simulated plant to the wall clock (a HIL-like run) instead of running it as
-    /// fast as it can in virtual time. Default false.
-    pub paced: bool,
 }
 
 impl Default for RunConfig {
@@ -74,7 +54,6 @@ impl Default for RunConfig {
             seed: 1,
             duration_s: 0.0,
             out_dir: PathBuf::from("runs"),
-            paced: false,
         }
     }
 }
@@ -126,9 +105,10 @@ pub struct ControlConfig {
     pub setpoint_max: f64,
     /// The PID runs every this many drive cycles, on their mean Γ. Default 1.
     pub cycles_per_update: u32,
-    /// Proportional gain, in V per unit Γ error. Default 0.05 V.
+    /// Proportional gain, in V per unit Γ error. Default 0.5 V (tuned on the embedded plant,
+    /// ≈ 0.66 Γ/V with a 0.5 s power loop: Γ std 0.14 % of the setpoint, empty cell).
     pub kp: f64,
-    /// Integral time, in s; `0` = no integral action. Default 0.05 s.
+    /// Integral time, in s; `0` = no integral action. Default 0.15 s.
     pub ti_s: f64,
     /// Derivative time, in s; `0` = none. Default 0.
     pub td_s: f64,
@@ -136,7 +116,7 @@ pub struct ControlConfig {
     pub tf_s: f64,
     /// Setpoint weight of the P term (0..=1). Default 1.
     pub b: f64,
-    /// Anti-windup tracking time, in s. Default 0.05 s.
+    /// Anti-windup tracking time, in s. Default 0.15 s (= `ti_s`, as for a PI).
     pub tt_s: f64,
 }
 
@@ -147,12 +127,12 @@ impl Default for ControlConfig {
             setpoint_min: 0.5,
             setpoint_max: 3.0,
             cycles_per_update: 1,
-            kp: 0.05,
-            ti_s: 0.05,
+            kp: 0.5,
+            ti_s: 0.15,
             td_s: 0.0,
             tf_s: 0.01,
             b: 1.0,
-            tt_s: 0.05,
+            tt_s: 0.15,
         }
     }
 }
@@ -399,7 +379,19 @@ pub enum ConfigError {
     },
 }
 
+/// The embedded default configuration: `configs/sim.toml`, the in-process plant in virtual
+/// time with the daemon's defaults.
+pub const EMBEDDED_DEFAULT: &str = include_str!("../../configs/sim.toml");
+
+/// Name under which the embedded default appears in messages and logs.
+pub const EMBEDDED_NAME: &str = "<embedded configs/sim.toml>";
+
 impl Config {
+    /// The embedded default configuration.
+    pub fn embedded() -> Result<Config, ConfigError> {
+        Config::parse(EMBEDDED_DEFAULT, EMBEDDED_NAME)
+    }
+
     /// Read and validate a configuration file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
@@ -599,6 +591,16 @@ impl Config {
             "must be at least 1".into(),
         )?;
 
+        if let Some(p) = &c.plant {
+            use sim_plant::plant::PlantError;
+            if let Err(e) = p.validate() {
+                return Err(match e {
+                    PlantError::Config { field, reason } => (format!("plant.{field}"), reason),
+                    other => ("plant".into(), other.to_string()),
+                });
+            }
+        }
+
         let k = &c.camera;
         pos("camera.pair_spacing_s", k.pair_spacing_s)?;
         pos("camera.period_s", k.period_s)?;
@@ -679,6 +681,20 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn embedded_default_is_valid_and_has_a_plant() {
+        let c = Config::embedded().unwrap();
+        assert!(c.plant.is_some());
+    }
+
+    #[test]
+    fn unknown_key_inside_plant_is_refused() {
+        let text =
+            EMBEDDED_DEFAULT.replace("[plant.shaker]", "[plant.shaker]\nmoving_mas_kg = 1.0");
+        let e = Config::parse(&text, "p.toml").unwrap_err();
+        assert!(e.to_string().contains("moving_mas_kg"), "{e}");
+    }
 
     #[test]
     fn defaults_are_valid_and_empty_file_gives_defaults() {

@@ -9,7 +9,8 @@
 //! 1. `starting`: the drive at `supervisor.initial_amplitude_v`, PID in manual, until the
 //!    reference gives three valid cycles.
 //! 2. `soft_start`: PID in automatic; the setpoint ramps from the measured Γ to the
-//!    schedule's first setpoint at `supervisor.soft_start_rate_per_s`.
+//!    schedule's first setpoint at `supervisor.soft_start_rate_per_s`, until Γ is within 1 %
+//!    of it.
 //! 3. `running`: the schedule (protocol or operator) sets the setpoint; videos run.
 //! 4. `stopping`: PID in manual; the drive ramps down at `supervisor.soft_stop_rate_v_per_s`.
 //! 5. `safe`: the drive in its safe state; the run ends.
@@ -37,6 +38,9 @@ use crate::records::{
 
 /// Valid cycles needed before the loop closes.
 const LOCK_CYCLES: u32 = 3;
+
+/// The soft start ends when Γ is within this fraction of the first setpoint.
+const SETTLED_FRACTION: f64 = 0.01;
 
 /// The devices the control thread commands.
 pub trait Rig {
@@ -292,6 +296,7 @@ pub struct Controller {
     schedule: Option<ActiveSchedule>,
     protocol_t0: Option<f64>,
     batch_end_s: f64,
+    next_index: Option<u64>,
     lock_cycles: u32,
     acc_n: u32,
     acc_gamma: f64,
@@ -330,12 +335,12 @@ pub enum ControlError {
     Pid(#[from] pid::PidError),
 }
 
-fn limited_name(l: pid::Limited) -> &'static str {
+fn limited_name(l: pid::Limit) -> &'static str {
     match l {
-        pid::Limited::None => "none",
-        pid::Limited::Min => "min",
-        pid::Limited::Max => "max",
-        pid::Limited::Slew => "slew",
+        pid::Limit::None => "none",
+        pid::Limit::Low => "min",
+        pid::Limit::High => "max",
+        pid::Limit::Slew => "slew",
     }
 }
 
@@ -366,7 +371,7 @@ impl Controller {
         let gains = cfg.gains();
         let mut pid = Pid::new(gains)?;
         pid.set_mode(Mode::Manual);
-        pid.reset(cfg.supervisor.initial_amplitude_v);
+        pid.reset(cfg.supervisor.initial_amplitude_v)?;
         let protocol = Schedule::from_config(&cfg.protocol, cfg.control.setpoint);
         Ok(Controller {
             dt: 1.0 / stream.sample_rate_hz,
@@ -384,6 +389,7 @@ impl Controller {
             schedule: None,
             protocol_t0: None,
             batch_end_s: 0.0,
+            next_index: None,
             lock_cycles: 0,
             acc_n: 0,
             acc_gamma: 0.0,
@@ -400,8 +406,8 @@ impl Controller {
                     i: 0.0,
                     d: 0.0,
                 },
-                limited: pid::Limited::None,
-                unclamped: 0.0,
+                limit: pid::Limit::None,
+                unlimited: 0.0,
             },
             camera: CameraScheduler::new(&cfg.camera, &cfg.protocol.video),
             truth_buf: Vec::with_capacity(1024),
@@ -756,13 +762,15 @@ impl Controller {
         self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
         let frames = batch.frames();
         let end_index = batch.first_index + frames as u64;
-        if batch.lost_before > 0 {
-            self.counters.dropped_samples += batch.lost_before;
+        let gap = self
+            .next_index
+            .map_or(0, |n| batch.first_index.saturating_sub(n));
+        let lost = gap.max(batch.lost_before);
+        self.next_index = Some(end_index);
+        if lost > 0 {
+            self.counters.dropped_samples += lost;
             self.est.reset();
-            let msg = format!(
-                "{} frames lost before index {}",
-                batch.lost_before, batch.first_index
-            );
+            let msg = format!("{lost} frames lost before index {}", batch.first_index);
             self.event(sink, "samples_lost", Severity::Warning, msg);
         }
         self.counters.frames += frames as u64;
@@ -990,7 +998,7 @@ impl Controller {
                 if self.lock_cycles >= LOCK_CYCLES {
                     self.phase = Phase::SoftStart;
                     self.soft_start_from = (m.gamma, m.end_s);
-                    self.pid.reset(self.drive_v);
+                    let _ = self.pid.reset(self.drive_v);
                     self.pid.set_mode(Mode::Automatic);
                     let msg = format!(
                         "reference locked at Γ = {:.3}; ramping to {}",
@@ -1002,8 +1010,10 @@ impl Controller {
             }
             Phase::SoftStart | Phase::Running => {
                 self.setpoint = self.current_setpoint(m.end_s);
+                let target = self.protocol.initial();
                 if self.phase == Phase::SoftStart
-                    && (self.setpoint - self.protocol.initial()).abs() < 1e-12
+                    && (self.setpoint - target).abs() < 1e-12
+                    && (m.gamma - target).abs() <= SETTLED_FRACTION * target
                 {
                     self.phase = Phase::Running;
                     self.protocol_t0 = Some(m.end_s);
@@ -1101,7 +1111,7 @@ impl Controller {
             d: o.terms.d,
             pid_update,
             mode: mode_name(self.pid.mode()),
-            limited: limited_name(o.limited),
+            limited: limited_name(o.limit),
             phase: self.phase.name(),
             frequency_hz: m.frequency_hz,
             phase_rad: m.phase_rad,

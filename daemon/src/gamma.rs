@@ -149,6 +149,8 @@ impl GammaEstimator {
         result
     }
 
+    // Index loops over the small normal matrix read like the algebra.
+    #[allow(clippy::needless_range_loop)]
     fn close_cycle(&mut self, t0: f64, t1: f64, closing_index: u64) -> Option<CycleMeasurement> {
         let period = t1 - t0;
         let freq = 1.0 / period;
@@ -207,6 +209,7 @@ impl GammaEstimator {
 }
 
 /// Gaussian elimination with partial pivoting; `None` if singular.
+#[allow(clippy::needless_range_loop)]
 fn solve(mut m: [[f64; NB]; NB], mut b: [f64; NB]) -> Option<[f64; NB]> {
     for col in 0..NB {
         let piv = (col..NB).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;

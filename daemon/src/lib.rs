@@ -9,8 +9,12 @@
 //! - [`camera`]: the camera trigger scheduler.
 //! - [`records`]: what is recorded on which topic, and the encodings and schemas.
 //! - [`recorder`]: the MCAP recorder thread and `recover`.
+//! - [`watchdog`]: makes the drive safe if the control thread stalls.
+//! - [`api`]: the control socket (JSON lines) and its client.
+//! - [`runtime`]: `shakerd run`: threads, plant, signals, summary.
 #![warn(missing_docs)]
 
+pub mod api;
 pub mod camera;
 pub mod config;
 pub mod control;
@@ -18,3 +22,5 @@ pub mod gamma;
 pub mod protocol;
 pub mod recorder;
 pub mod records;
+pub mod runtime;
+pub mod watchdog;

@@ -1,1 +1,228 @@
-fn main() {}
+//! `shakerd`: the shaker control daemon's command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use daemon::api::{self, Request};
+use daemon::config::{Config, EMBEDDED_DEFAULT, EMBEDDED_NAME};
+use daemon::runtime::{self, RunOptions, Summary};
+
+#[derive(Parser)]
+#[command(
+    name = "shakerd",
+    version,
+    about = "Holds the shaker's Γ with a PID loop and records everything to MCAP"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run the daemon: soft start, hold Γ (or run the protocol), soft stop; print a summary.
+    Run {
+        /// Configuration file (TOML); default: the embedded `configs/sim.toml`.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Run length on the device clock, in s (overrides `run.duration_s`).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Output directory for the MCAP files (overrides `run.out_dir`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Control socket path (overrides `api.socket`).
+        #[arg(long)]
+        socket: Option<PathBuf>,
+        /// Pace the simulated plant to the wall clock.
+        #[arg(long)]
+        paced: bool,
+        /// Open loop: hold this drive amplitude (V peak) after the soft start.
+        #[arg(long, value_name = "VOLTS")]
+        open_loop: Option<f64>,
+        /// Run name, the prefix of the files (default `run-<unix seconds>`).
+        #[arg(long)]
+        name: Option<String>,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check a configuration file and print what is wrong with it.
+    CheckConfig {
+        /// The file.
+        file: PathBuf,
+    },
+    /// Rewrite every complete chunk of a cut MCAP file (killed writer) into a valid file.
+    Recover {
+        /// The cut file.
+        file: PathBuf,
+        /// Output (default: FILE with `.recovered.mcap`).
+        #[arg(long, short)]
+        output: Option<PathBuf>,
+    },
+    /// Talk to a running daemon through its control socket.
+    Ctl {
+        /// The socket.
+        #[arg(long)]
+        socket: PathBuf,
+        #[command(subcommand)]
+        request: CtlCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum CtlCmd {
+    /// Print the status.
+    Status,
+    /// Step the setpoint to GAMMA.
+    Setpoint { gamma: f64 },
+    /// Ramp the setpoint to GAMMA over SECONDS.
+    Ramp { gamma: f64, seconds: f64 },
+    /// Start a video of SECONDS.
+    VideoStart { seconds: f64 },
+    /// Stop the video.
+    VideoStop,
+    /// Hold the drive at VOLTS (PID in manual).
+    Manual { volts: f64 },
+    /// Back to closed loop.
+    Auto,
+    /// Soft stop.
+    Stop,
+    /// Make the drive safe at once.
+    Abort,
+}
+
+fn print_summary(s: &Summary) {
+    println!("setpoint             {:.4}", s.setpoint);
+    println!(
+        "Γ (running)          {:.4} ± {:.4} ({:.3} % of the setpoint) over {} cycles",
+        s.gamma_mean, s.gamma_std, s.gamma_std_percent, s.running_cycles
+    );
+    println!("largest |error|      {:.4}", s.max_abs_error);
+    println!("transitions seen     {}", s.transitions);
+    println!("dropped samples      {}", s.dropped_samples);
+    println!("dropped records      {}", s.dropped_records);
+    println!("cycles / PID updates {} / {}", s.cycles, s.pid_updates);
+    println!("triggers / videos    {} / {}", s.triggers, s.videos);
+    if let (Some(a), Some(b)) = (s.latency_p50_s, s.latency_p99_s) {
+        println!("latency p50 / p99    {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
+    }
+    println!(
+        "device / wall / CPU  {:.2} s / {:.2} s / {:.2} s",
+        s.device_s, s.wall_s, s.cpu_s
+    );
+    println!("events               {}", s.events.join(", "));
+    for f in &s.recorder.files {
+        println!("file                 {}", f.display());
+    }
+}
+
+fn real_main() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Cmd::Run {
+            config,
+            duration,
+            out,
+            socket,
+            paced,
+            open_loop,
+            name,
+            json,
+        } => {
+            let (cfg, text) = match &config {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    (Config::parse(&text, &path.display().to_string())?, text)
+                }
+                None => (
+                    Config::parse(EMBEDDED_DEFAULT, EMBEDDED_NAME)?,
+                    EMBEDDED_DEFAULT.to_string(),
+                ),
+            };
+            let opts = RunOptions {
+                duration_s: duration,
+                out_dir: out,
+                socket,
+                open_loop_v: open_loop,
+                paced: paced.then_some(true),
+                name,
+            };
+            let summary = runtime::run(&cfg, &text, &opts)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&summary)?);
+            } else {
+                print_summary(&summary);
+            }
+            let clean = summary.dropped_samples == 0 && summary.dropped_records == 0;
+            Ok(if clean {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(3)
+            })
+        }
+        Cmd::CheckConfig { file } => match Config::load(&file) {
+            Ok(_) => {
+                println!("{}: ok", file.display());
+                Ok(ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                eprintln!("{e}");
+                Ok(ExitCode::from(2))
+            }
+        },
+        Cmd::Recover { file, output } => {
+            let output = output.unwrap_or_else(|| file.with_extension("recovered.mcap"));
+            let report = daemon::recorder::recover(&file, &output)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            println!("wrote {}", output.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Ctl { socket, request } => {
+            let req = match request {
+                CtlCmd::Status => Request::Status,
+                CtlCmd::Setpoint { gamma } => Request::SetSetpoint { gamma },
+                CtlCmd::Ramp { gamma, seconds } => Request::Ramp {
+                    gamma,
+                    duration_s: seconds,
+                },
+                CtlCmd::VideoStart { seconds } => Request::VideoStart {
+                    duration_s: seconds,
+                },
+                CtlCmd::VideoStop => Request::VideoStop,
+                CtlCmd::Manual { volts } => Request::Manual { volts },
+                CtlCmd::Auto => Request::Automatic,
+                CtlCmd::Stop => Request::Stop,
+                CtlCmd::Abort => Request::Abort,
+            };
+            let resp = api::client(&socket, &req)?;
+            println!("{resp}");
+            let ok = resp.get("ok").and_then(|v| v.as_bool()).unwrap_or(false);
+            Ok(if ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match real_main() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("shakerd: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

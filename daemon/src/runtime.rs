@@ -1,0 +1,499 @@
+//! `shakerd run`: wires the plant, the control thread, the recorder, the watchdog, the API
+//! and the signals together, and summarises the run.
+//!
+//! Threads: `control` (the control path, [`crate::control`]); in a paced run a `source`
+//! thread that reads the sample source and hands batches over an SPSC ring (in virtual time
+//! the control thread reads the plant itself, in lock step, so a run is deterministic for a
+//! seed); `recorder`; `watchdog`; and the main thread running tokio for signals and the API.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use drivers::{DriveOutput, SampleBatch, SampleSource};
+use ringbuf::traits::{Consumer, Producer, Split};
+use ringbuf::{HeapCons, HeapProd, HeapRb};
+use serde::Serialize;
+use sim_plant::plant::{CellState, Plant, PlantDrive, PlantSamples, PlantTrigger, SharedPlant};
+
+use crate::config::Config;
+use crate::control::{Command, Controller, Rig, Shared};
+use crate::recorder::{self, FileHeader, RecorderReport, RecorderSink};
+use crate::records::TruthRecord;
+use crate::watchdog::Watchdog;
+
+/// Everything `shakerd run` needs besides the config.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Device-time length of the run, in s (overrides `run.duration_s`).
+    pub duration_s: Option<f64>,
+    /// Output directory (overrides `run.out_dir`).
+    pub out_dir: Option<PathBuf>,
+    /// Control socket (overrides `api.socket`).
+    pub socket: Option<PathBuf>,
+    /// Hold this constant drive (V) after the soft start instead of closing the loop.
+    pub open_loop_v: Option<f64>,
+    /// Tie the plant to the wall clock (overrides `plant.pacing`).
+    pub paced: Option<bool>,
+    /// Run name (file prefix); default `run-<unix seconds>`.
+    pub name: Option<String>,
+}
+
+/// The run's summary (`--json` prints it as is).
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Final setpoint.
+    pub setpoint: f64,
+    /// Mean Γ over the cycles of the `running` phase.
+    pub gamma_mean: f64,
+    /// Standard deviation of Γ over the same cycles.
+    pub gamma_std: f64,
+    /// `gamma_std / setpoint`, in %.
+    pub gamma_std_percent: f64,
+    /// Largest |setpoint − Γ| over the same cycles.
+    pub max_abs_error: f64,
+    /// Cycles in the `running` phase.
+    pub running_cycles: u64,
+    /// All measured cycles.
+    pub cycles: u64,
+    /// Cycles the estimator rejected.
+    pub rejected_cycles: u64,
+    /// PID updates.
+    pub pid_updates: u64,
+    /// Ground-truth transitions (fluid ↔ absorbing) seen.
+    pub transitions: u64,
+    /// Frames lost before the control thread (must be 0).
+    pub dropped_samples: u64,
+    /// Records dropped on the way to the recorder (must be 0).
+    pub dropped_records: u64,
+    /// Frames received.
+    pub frames: u64,
+    /// Camera triggers logged.
+    pub triggers: u64,
+    /// Videos.
+    pub videos: u32,
+    /// Event kinds in order.
+    pub events: Vec<String>,
+    /// Latency from a cycle's last sample to its drive command, median, in s.
+    pub latency_p50_s: Option<f64>,
+    /// The same, 99th percentile, in s.
+    pub latency_p99_s: Option<f64>,
+    /// Device time covered, in s.
+    pub device_s: f64,
+    /// Wall time, in s.
+    pub wall_s: f64,
+    /// CPU time of the whole process (all threads), in s.
+    pub cpu_s: f64,
+    /// Whether the plant was paced to the wall clock.
+    pub paced: bool,
+    /// Whether the loop was open (constant drive).
+    pub open_loop: bool,
+    /// Sample rate, in Hz.
+    pub sample_rate_hz: f64,
+    /// What the recorder wrote.
+    pub recorder: RecorderReport,
+}
+
+/// CPU time (user + system) of this process so far, in s (Linux; 0 elsewhere).
+pub fn process_cpu_s() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let Some(rest) = stat.rsplit_once(')').map(|r| r.1) else {
+        return 0.0;
+    };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    // Clock ticks are 100 Hz on Linux in practice (sysconf(_SC_CLK_TCK)).
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// The in-process plant as the control thread's devices.
+struct PlantRig {
+    plant: SharedPlant,
+    drive: PlantDrive,
+    trigger: PlantTrigger,
+    truth: Vec<sim_plant::plant::GroundTruth>,
+}
+
+impl Rig for PlantRig {
+    type Drive = PlantDrive;
+    type Trigger = PlantTrigger;
+    fn drive(&mut self) -> &mut PlantDrive {
+        &mut self.drive
+    }
+    fn trigger(&mut self) -> &mut PlantTrigger {
+        &mut self.trigger
+    }
+    fn drain_truth(&mut self, out: &mut Vec<TruthRecord>) {
+        self.truth.clear();
+        self.plant.lock().drain_truth(&mut self.truth);
+        out.extend(self.truth.iter().map(|g| TruthRecord {
+            t_s: g.end_time_s,
+            cycle: g.cycle,
+            gamma: g.gamma,
+            drive_v: g.drive_amplitude_v,
+            amplifier_gain: g.amplifier_gain,
+            electrical_power_w: g.electrical_power_w,
+            power_into_grains_w: g.power_into_grains_w,
+            k_n: g.kinetic_energy_normalised,
+            state: match g.state {
+                CellState::NoGrains => "no-grains",
+                CellState::Fluid => "fluid",
+                CellState::Absorbing => "absorbing",
+            },
+            absorbing: g.state == CellState::Absorbing,
+            has_grains: g.state != CellState::NoGrains,
+        }));
+    }
+}
+
+/// A batch handed from the source thread to the control thread.
+struct Incoming {
+    batch: SampleBatch,
+    received: Instant,
+}
+
+/// The control thread's command inbox, and the API's end of it.
+pub struct CommandQueue {
+    prod: Mutex<HeapProd<Command>>,
+}
+
+impl CommandQueue {
+    /// Queue a command for the control thread; `false` if the queue is full.
+    pub fn send(&self, cmd: Command) -> bool {
+        match self.prod.lock() {
+            Ok(mut p) => p.try_push(cmd).is_ok(),
+            Err(_) => false,
+        }
+    }
+}
+
+/// Run the daemon with `cfg` (whose original text is `config_text`) until its duration, its
+/// protocol's end, a fault or a signal; return the summary.
+pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
+    let wall0 = Instant::now();
+    let cpu0 = process_cpu_s();
+    let Some(plant_cfg) = cfg.plant.clone() else {
+        bail!("the config has no [plant] table: only the in-process simulated plant is supported so far");
+    };
+    let mut plant_cfg = plant_cfg;
+    // The rig is at rest when the daemon starts: the generator at the daemon's first drive.
+    plant_cfg.initial_amplitude_v = cfg.supervisor.initial_amplitude_v;
+    if let Some(p) = opts.paced {
+        plant_cfg.pacing = if p {
+            sim_plant::plant::config::Pacing::WallClock
+        } else {
+            sim_plant::plant::config::Pacing::Virtual
+        };
+    }
+    let paced = plant_cfg.pacing == sim_plant::plant::config::Pacing::WallClock;
+    let plant =
+        Plant::from_config(&plant_cfg, cfg.run.seed).context("building the simulated plant")?;
+    let stream = plant.stream_info().clone();
+    let shared_plant = plant.into_shared();
+
+    let duration_s = opts.duration_s.unwrap_or(cfg.run.duration_s);
+    let out_dir = opts
+        .out_dir
+        .clone()
+        .unwrap_or_else(|| cfg.run.out_dir.clone());
+    let name = opts.name.clone().unwrap_or_else(|| {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        format!("run-{secs}")
+    });
+    let mut run_meta = std::collections::BTreeMap::new();
+    run_meta.insert("seed".into(), cfg.run.seed.to_string());
+    run_meta.insert("sample_rate_hz".into(), stream.sample_rate_hz.to_string());
+    run_meta.insert(
+        "channels".into(),
+        stream
+            .channels
+            .iter()
+            .map(|c| c.name.clone())
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    run_meta.insert("name".into(), name.clone());
+    run_meta.insert("paced".into(), paced.to_string());
+    run_meta.insert(
+        "open_loop_v".into(),
+        opts.open_loop_v.map(|v| v.to_string()).unwrap_or_default(),
+    );
+    run_meta.insert("shakerd_version".into(), env!("CARGO_PKG_VERSION").into());
+    let (mut sink, rec_handle) = recorder::spawn(
+        &cfg.recorder,
+        &out_dir,
+        &name,
+        FileHeader {
+            config_toml: config_text.to_string(),
+            run_metadata: run_meta,
+        },
+    )?;
+
+    let shared = Arc::new(Shared::default());
+    let (cmd_prod, mut cmd_cons) = HeapRb::<Command>::new(64).split();
+    let commands = Arc::new(CommandQueue {
+        prod: Mutex::new(cmd_prod),
+    });
+
+    // Watchdog: makes the plant's drive safe if the control thread stops making progress.
+    let mut wd_drive = shared_plant.drive();
+    let watchdog = Watchdog::spawn(
+        shared.clone(),
+        Duration::from_secs_f64(cfg.supervisor.watchdog_timeout_s),
+        move || wd_drive.make_safe().map_err(|e| e.to_string()),
+    )?;
+
+    let mut ctl = Controller::new(cfg, &stream, duration_s, opts.open_loop_v, shared.clone())?;
+    let sensor_timeout = Duration::from_secs_f64(cfg.supervisor.sensor_timeout_s);
+    let control_plant = shared_plant.clone();
+    let control = std::thread::Builder::new()
+        .name("control".into())
+        .spawn(move || {
+            let mut rig = PlantRig {
+                drive: control_plant.drive(),
+                trigger: control_plant.trigger(),
+                plant: control_plant.clone(),
+                truth: Vec::with_capacity(1024),
+            };
+            let samples = control_plant.samples();
+            ctl.start(&mut rig, &mut sink);
+            if paced {
+                threaded_loop(
+                    &mut ctl,
+                    &mut rig,
+                    samples,
+                    &mut sink,
+                    &mut cmd_cons,
+                    sensor_timeout,
+                );
+            } else {
+                inline_loop(&mut ctl, &mut rig, samples, &mut sink, &mut cmd_cons);
+            }
+            let dropped = sink.dropped();
+            sink.close();
+            (ctl, dropped)
+        })?;
+
+    // Signals and the API on tokio, until the control thread is done.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let socket = opts.socket.clone().or_else(|| cfg.api.socket.clone());
+    let bounds = (
+        cfg.control.setpoint_min,
+        cfg.control.setpoint_max,
+        cfg.camera.max_video_s,
+    );
+    rt.block_on(async {
+        let api_shutdown = Arc::new(tokio::sync::Notify::new());
+        let api = socket.as_ref().map(|path| {
+            tokio::spawn(crate::api::serve(
+                path.clone(),
+                shared.clone(),
+                commands.clone(),
+                bounds,
+                api_shutdown.clone(),
+            ))
+        });
+        let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+        let mut sigterm =
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        let mut tick = tokio::time::interval(Duration::from_millis(20));
+        while !control.is_finished() {
+            tokio::select! {
+                _ = sigint.recv() => {
+                    tracing::warn!("SIGINT: soft stop");
+                    shared.stop_requested.store(true, Ordering::Release);
+                }
+                _ = sigterm.recv() => {
+                    tracing::warn!("SIGTERM: soft stop");
+                    shared.stop_requested.store(true, Ordering::Release);
+                }
+                _ = tick.tick() => {}
+            }
+        }
+        api_shutdown.notify_waiters();
+        if let Some(a) = api {
+            let _ = a.await;
+        }
+        if let Some(path) = &socket {
+            let _ = std::fs::remove_file(path);
+        }
+        anyhow::Ok(())
+    })?;
+    let (ctl, dropped_records) = control
+        .join()
+        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+    watchdog.stop();
+    let report = rec_handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))??;
+
+    let st = ctl.running_stats;
+    let setpoint = ctl.setpoint();
+    Ok(Summary {
+        setpoint,
+        gamma_mean: st.mean,
+        gamma_std: st.std(),
+        gamma_std_percent: if setpoint > 0.0 {
+            100.0 * st.std() / setpoint
+        } else {
+            0.0
+        },
+        max_abs_error: st.max_abs_error,
+        running_cycles: st.n,
+        cycles: ctl.counters.cycles,
+        rejected_cycles: ctl.counters.rejected_cycles,
+        pid_updates: ctl.counters.pid_updates,
+        transitions: ctl.counters.transitions,
+        dropped_samples: ctl.counters.dropped_samples,
+        dropped_records,
+        frames: ctl.counters.frames,
+        triggers: ctl.counters.triggers,
+        videos: ctl.counters.videos,
+        events: ctl.counters.events.clone(),
+        latency_p50_s: ctl.latency.quantile(0.5),
+        latency_p99_s: ctl.latency.quantile(0.99),
+        device_s: ctl.time_s(),
+        wall_s: wall0.elapsed().as_secs_f64(),
+        cpu_s: process_cpu_s() - cpu0,
+        paced,
+        open_loop: opts.open_loop_v.is_some(),
+        sample_rate_hz: stream.sample_rate_hz,
+        recorder: report,
+    })
+}
+
+fn drain_commands<R: Rig>(
+    ctl: &mut Controller,
+    rig: &mut R,
+    sink: &mut RecorderSink,
+    cmds: &mut HeapCons<Command>,
+) {
+    while let Some(c) = cmds.try_pop() {
+        ctl.command(c, rig, sink);
+    }
+}
+
+/// Virtual time: the control thread runs the plant itself, batch by batch.
+fn inline_loop<R: Rig>(
+    ctl: &mut Controller,
+    rig: &mut R,
+    mut samples: PlantSamples,
+    sink: &mut RecorderSink,
+    cmds: &mut HeapCons<Command>,
+) {
+    let mut batch = SampleBatch::default();
+    while !ctl.finished() {
+        drain_commands(ctl, rig, sink, cmds);
+        match samples.read_batch(&mut batch) {
+            Ok(true) => ctl.on_batch(&batch, Instant::now(), rig, sink),
+            Ok(false) => ctl.lost_samples_shutdown(
+                rig,
+                sink,
+                "stream_ended",
+                "the sample stream ended".into(),
+            ),
+            Err(e) => ctl.lost_samples_shutdown(
+                rig,
+                sink,
+                "sensor_lost",
+                format!("sample source failed ({}): {e}", drivers::Error::kind(&e)),
+            ),
+        }
+    }
+}
+
+/// Paced: a source thread reads batches into a ring; the control thread waits on it.
+fn threaded_loop<R: Rig>(
+    ctl: &mut Controller,
+    rig: &mut R,
+    mut samples: PlantSamples,
+    sink: &mut RecorderSink,
+    cmds: &mut HeapCons<Command>,
+    sensor_timeout: Duration,
+) {
+    let (mut full_prod, mut full_cons) = HeapRb::<Incoming>::new(64).split();
+    let (mut free_prod, mut free_cons) = HeapRb::<SampleBatch>::new(64).split();
+    let stop = Arc::new(AtomicBool::new(false));
+    let overflow = Arc::new(AtomicU64::new(0));
+    let ended: Arc<Mutex<Option<(&'static str, String)>>> = Arc::new(Mutex::new(None));
+    let control_thread = std::thread::current();
+    let (src_stop, src_overflow, src_ended) = (stop.clone(), overflow.clone(), ended.clone());
+    let source = std::thread::Builder::new()
+        .name("source".into())
+        .spawn(move || {
+            while !src_stop.load(Ordering::Acquire) {
+                let mut batch = free_cons.try_pop().unwrap_or_default();
+                match samples.read_batch(&mut batch) {
+                    Ok(true) => {
+                        let frames = batch.frames() as u64;
+                        if full_prod
+                            .try_push(Incoming {
+                                batch,
+                                received: Instant::now(),
+                            })
+                            .is_err()
+                        {
+                            src_overflow.fetch_add(frames, Ordering::Relaxed);
+                        }
+                        control_thread.unpark();
+                    }
+                    Ok(false) => {
+                        *src_ended.lock().unwrap_or_else(|e| e.into_inner()) =
+                            Some(("stream_ended", "the sample stream ended".into()));
+                        control_thread.unpark();
+                        break;
+                    }
+                    Err(e) => {
+                        *src_ended.lock().unwrap_or_else(|e| e.into_inner()) = Some((
+                            "sensor_lost",
+                            format!("sample source failed ({}): {e}", drivers::Error::kind(&e)),
+                        ));
+                        control_thread.unpark();
+                        break;
+                    }
+                }
+            }
+        });
+    let mut last_rx = Instant::now();
+    while !ctl.finished() {
+        ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+        drain_commands(ctl, rig, sink, cmds);
+        if let Some(inc) = full_cons.try_pop() {
+            ctl.on_batch(&inc.batch, inc.received, rig, sink);
+            let _ = free_prod.try_push(inc.batch);
+            last_rx = Instant::now();
+            continue;
+        }
+        let end = ended.try_lock().ok().and_then(|mut e| e.take());
+        if let Some((kind, msg)) = end {
+            ctl.lost_samples_shutdown(rig, sink, kind, msg);
+        } else if last_rx.elapsed() > sensor_timeout {
+            let msg = format!(
+                "no samples for {:.3} s (limit {:.3} s)",
+                last_rx.elapsed().as_secs_f64(),
+                sensor_timeout.as_secs_f64()
+            );
+            ctl.lost_samples_shutdown(rig, sink, "sensor_timeout", msg);
+        } else {
+            std::thread::park_timeout(Duration::from_millis(5));
+        }
+    }
+    stop.store(true, Ordering::Release);
+    if let Ok(h) = source {
+        let _ = h.join();
+    }
+    // A batch dropped in the ring shows as an index gap to the controller unless it was the
+    // last one; count whichever is larger.
+    let overflow = overflow.load(Ordering::Relaxed);
+    ctl.counters.dropped_samples = ctl.counters.dropped_samples.max(overflow);
+}
