@@ -26,7 +26,7 @@ use crate::runtime::CommandQueue;
 #[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Request {
     /// The controller's status.
-    Status,
+    Status {},
     /// Step the setpoint.
     SetSetpoint {
         /// Γ.
@@ -45,18 +45,18 @@ pub enum Request {
         duration_s: f64,
     },
     /// Stop the video.
-    VideoStop,
+    VideoStop {},
     /// Manual drive, in V peak.
     Manual {
         /// Volts peak.
         volts: f64,
     },
     /// Back to closed loop.
-    Automatic,
+    Automatic {},
     /// Soft stop.
-    Stop,
+    Stop {},
     /// Drive safe at once.
-    Abort,
+    Abort {},
 }
 
 /// Check a request against the bounds `(setpoint_min, setpoint_max, max_video_s)` and turn
@@ -73,7 +73,7 @@ pub fn to_command(req: &Request, bounds: (f64, f64, f64)) -> Result<Option<Comma
         }
     };
     Ok(Some(match *req {
-        Request::Status => return Ok(None),
+        Request::Status {} => return Ok(None),
         Request::SetSetpoint { gamma } => {
             check(gamma)?;
             Command::SetSetpoint { gamma }
@@ -93,7 +93,7 @@ pub fn to_command(req: &Request, bounds: (f64, f64, f64)) -> Result<Option<Comma
             }
             Command::VideoStart { duration_s }
         }
-        Request::VideoStop => Command::VideoStop,
+        Request::VideoStop {} => Command::VideoStop,
         Request::Manual { volts } => {
             if !(volts.is_finite() && volts >= 0.0) {
                 return Err(format!(
@@ -102,9 +102,9 @@ pub fn to_command(req: &Request, bounds: (f64, f64, f64)) -> Result<Option<Comma
             }
             Command::ManualDrive { volts }
         }
-        Request::Automatic => Command::Automatic,
-        Request::Stop => Command::Stop,
-        Request::Abort => Command::Abort,
+        Request::Automatic {} => Command::Automatic,
+        Request::Stop {} => Command::Stop,
+        Request::Abort {} => Command::Abort,
     }))
 }
 

@@ -1,7 +1,8 @@
 //! The Γ estimator: synchronous demodulation of the acceleration over whole drive cycles.
 //!
-//! Rising zero crossings of the phase-reference channel (with hysteresis, linearly
-//! interpolated between samples) delimit the drive cycles. Over one cycle the reference
+//! Rising crossings of the phase-reference channel through its midpoint (the mean of its
+//! extremes over the previous cycle, so a sine monitor and a unipolar TTL sync both work;
+//! with hysteresis, linearly interpolated between samples) delimit the drive cycles. Over one cycle the reference
 //! phase runs linearly, φ = 2π (t − t₀)/(t₁ − t₀), and the acceleration samples are fitted
 //! by least squares with an offset and the first three harmonics of φ:
 //! a(t) ≈ c₀ + Σₕ (Iₕ cos hφ + Qₕ sin hφ), h = 1, 2, 3.
@@ -39,7 +40,7 @@ pub struct CycleMeasurement {
     pub offset_v: f64,
     /// Peak-to-peak of the acceleration samples in the cycle, in V.
     pub accel_pp_v: f64,
-    /// Largest |reference| in the cycle, in V.
+    /// Half the reference's peak-to-peak over the cycle, in V.
     pub ref_peak_v: f64,
     /// Samples in the cycle.
     pub samples: u32,
@@ -62,8 +63,10 @@ pub struct GammaEstimator {
     armed: bool,
     prev: Option<(u64, f32)>,
     cycle_start: Option<f64>,
-    ref_peak: f32,
-    last_ref_peak: f32,
+    ref_lo: f32,
+    ref_hi: f32,
+    /// Midpoint and half range of the reference over the previous cycle.
+    last_span: Option<(f64, f64)>,
     cycles: u64,
     rejected: u64,
 }
@@ -86,8 +89,9 @@ impl GammaEstimator {
             armed: false,
             prev: None,
             cycle_start: None,
-            ref_peak: 0.0,
-            last_ref_peak: 0.0,
+            ref_lo: f32::INFINITY,
+            ref_hi: f32::NEG_INFINITY,
+            last_span: None,
             cycles: 0,
             rejected: 0,
         }
@@ -105,34 +109,49 @@ impl GammaEstimator {
         self.armed = false;
         self.prev = None;
         self.cycle_start = None;
-        self.ref_peak = 0.0;
+        self.ref_lo = f32::INFINITY;
+        self.ref_hi = f32::NEG_INFINITY;
+        self.last_span = None;
     }
 
     /// Feed one frame (device sample `index`, acceleration and reference in V). Returns the
     /// measurement of the cycle this frame closes, if any.
     pub fn push(&mut self, index: u64, accel: f32, reference: f32) -> Option<CycleMeasurement> {
-        let hyst = (self.hyst_fraction * f64::from(self.last_ref_peak)).max(self.hyst_min);
+        let (level, half) = self.last_span.unwrap_or_else(|| {
+            if self.ref_hi >= self.ref_lo {
+                let (hi, lo) = (f64::from(self.ref_hi), f64::from(self.ref_lo));
+                ((hi + lo) / 2.0, (hi - lo) / 2.0)
+            } else {
+                (0.0, 0.0)
+            }
+        });
+        let hyst = (self.hyst_fraction * half).max(self.hyst_min);
+        let x = f64::from(reference) - level;
         let mut result = None;
         if let Some((pi, pr)) = self.prev {
-            if f64::from(reference) < -hyst {
+            let px = f64::from(pr) - level;
+            if x < -hyst {
                 self.armed = true;
             }
-            if self.armed && pr < 0.0 && reference >= 0.0 && pi + 1 == index {
+            if self.armed && px < 0.0 && x >= 0.0 && pi + 1 == index {
                 self.armed = false;
-                let frac = f64::from(-pr) / f64::from(reference - pr);
+                let frac = -px / (x - px);
                 let tc = (pi as f64 + frac) * self.dt;
                 if let Some(t0) = self.cycle_start {
                     result = self.close_cycle(t0, tc, index);
                 }
-                self.last_ref_peak = self.ref_peak;
-                self.ref_peak = 0.0;
+                let (hi, lo) = (f64::from(self.ref_hi), f64::from(self.ref_lo));
+                self.last_span = Some(((hi + lo) / 2.0, (hi - lo) / 2.0));
+                self.ref_lo = f32::INFINITY;
+                self.ref_hi = f32::NEG_INFINITY;
                 self.t.clear();
                 self.a.clear();
                 self.cycle_start = Some(tc);
             }
         }
         self.prev = Some((index, reference));
-        self.ref_peak = self.ref_peak.max(reference.abs());
+        self.ref_lo = self.ref_lo.min(reference);
+        self.ref_hi = self.ref_hi.max(reference);
         if let Some(t0) = self.cycle_start {
             if self.t.len() == self.t.capacity() {
                 // Far longer than any accepted cycle: drop it and wait for a crossing.
@@ -201,7 +220,7 @@ impl GammaEstimator {
             phase_rad: i1.atan2(q1),
             offset_v: x[0],
             accel_pp_v: f64::from(hi - lo),
-            ref_peak_v: f64::from(self.ref_peak),
+            ref_peak_v: (f64::from(self.ref_hi) - f64::from(self.ref_lo)) / 2.0,
             samples: self.t.len() as u32,
             closing_index,
         })
@@ -360,6 +379,25 @@ mod tests {
             let a = (k as f32 * 0.02).sin();
             assert!(est.push(k, a, 0.001 * ((k % 2) as f32 - 0.5)).is_none());
         }
+    }
+
+    #[test]
+    fn unipolar_square_sync_works_as_reference() {
+        let cfg = SensorConfig::default();
+        let mut est = GammaEstimator::new(&cfg, 20_000.0);
+        let mut n = 0;
+        for k in 0..20_000u64 {
+            let ph = TAU * 70.0 * k as f64 / 20_000.0;
+            let a = 0.23 * (ph + 0.4).sin();
+            let sync = if ph.sin() >= 0.0 { 3.3 } else { 0.0 };
+            if let Some(m) = est.push(k, a as f32, sync) {
+                // An unfiltered edge times a cycle only to one sample (1/286 of a period),
+                // which costs up to a few 0.1 % of amplitude.
+                assert!((m.gamma - 2.3).abs() < 0.005 * 2.3, "{m:?}");
+                n += 1;
+            }
+        }
+        assert!(n >= 67, "{n}");
     }
 
     #[test]

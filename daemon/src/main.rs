@@ -183,7 +183,7 @@ fn real_main() -> Result<ExitCode> {
         }
         Cmd::Ctl { socket, request } => {
             let req = match request {
-                CtlCmd::Status => Request::Status,
+                CtlCmd::Status => Request::Status {},
                 CtlCmd::Setpoint { gamma } => Request::SetSetpoint { gamma },
                 CtlCmd::Ramp { gamma, seconds } => Request::Ramp {
                     gamma,
@@ -192,11 +192,11 @@ fn real_main() -> Result<ExitCode> {
                 CtlCmd::VideoStart { seconds } => Request::VideoStart {
                     duration_s: seconds,
                 },
-                CtlCmd::VideoStop => Request::VideoStop,
+                CtlCmd::VideoStop => Request::VideoStop {},
                 CtlCmd::Manual { volts } => Request::Manual { volts },
-                CtlCmd::Auto => Request::Automatic,
-                CtlCmd::Stop => Request::Stop,
-                CtlCmd::Abort => Request::Abort,
+                CtlCmd::Auto => Request::Automatic {},
+                CtlCmd::Stop => Request::Stop {},
+                CtlCmd::Abort => Request::Abort {},
             };
             let resp = api::client(&socket, &req)?;
             println!("{resp}");

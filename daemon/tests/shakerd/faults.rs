@@ -1,0 +1,124 @@
+//! Every supervisor path, by fault injection on the plant. Each must end with the drive
+//! safe, an event saying why, and a valid log.
+
+use crate::util::{self, config_text};
+
+/// The end of a faulted run: the fault's event, then `safe`, the last cycle at 0 V, and the
+/// file's events equal to the summary's.
+fn assert_ends_safe(s: &daemon::runtime::Summary, fault: &str) {
+    let i = s
+        .events
+        .iter()
+        .position(|e| e == fault)
+        .unwrap_or_else(|| panic!("no {fault} in {:?}", s.events));
+    assert!(
+        s.events[i..].iter().any(|e| e == "safe" || e == fault),
+        "{:?}",
+        s.events
+    );
+    assert!(
+        !s.events.iter().any(|e| e == "duration_reached"),
+        "the fault did not stop the run: {:?}",
+        s.events
+    );
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    assert_eq!(util::event_kinds(&msgs), s.events);
+    // The run ends with the drive at 0 V, and no cycle after that is driven.
+    let ev = util::json(&msgs, "/events");
+    let end = ev.last().unwrap();
+    assert_eq!(end["drive_v"].as_f64(), Some(0.0), "{end}");
+    let t_end = end["t_s"].as_f64().unwrap();
+    let control = util::json(&msgs, "/control");
+    assert!(control
+        .iter()
+        .filter(|c| c["t_s"].as_f64().unwrap() > t_end)
+        .all(|c| c["drive_v"].as_f64() == Some(0.0)));
+    let e = ev.iter().find(|e| e["kind"] == fault).unwrap();
+    assert_eq!(e["severity"], "fault");
+    assert!(!e["message"].as_str().unwrap().is_empty());
+}
+
+/// The accelerometer goes flat while driving: sensor loss, ramp down.
+#[test]
+fn flat_accelerometer_stops_the_run() {
+    let text = config_text("sensor_flat_at_s = 6.0", &[], "");
+    let s = util::run("flat_accelerometer", &text, 20.0, None);
+    assert_ends_safe(&s, "sensor_flat");
+    assert!(s.device_s < 10.0, "{}", s.device_s);
+}
+
+/// The sample source fails (cable pulled): no samples to clock the ramp, the drive ramps
+/// down on the wall clock and is made safe.
+#[test]
+fn disconnected_sensor_stops_the_run() {
+    let text = config_text(
+        "sensor_disconnect_at_s = 6.0",
+        &[],
+        "[supervisor]\nsoft_stop_rate_v_per_s = 50.0\n",
+    );
+    let s = util::run("disconnected_sensor", &text, 20.0, None);
+    let i = s
+        .events
+        .iter()
+        .position(|e| e == "sensor_lost")
+        .unwrap_or_else(|| panic!("{:?}", s.events));
+    assert_eq!(
+        s.events.last().map(String::as_str),
+        Some("safe"),
+        "{:?}",
+        s.events[i..].to_vec()
+    );
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    assert_eq!(util::event_kinds(&msgs), s.events);
+}
+
+/// The amplifier dies (commands accepted, cell still): the PID winds the drive to its
+/// limit while Γ stays far below the setpoint: open loop, ramp down. The generator's sync
+/// is the reference here, so the reference survives the amplifier; the flat-signal check
+/// is switched off so that the open-loop check is the one that fires.
+#[test]
+fn dead_amplifier_is_an_open_loop() {
+    let text = config_text(
+        "drive_ignored_at_s = 6.0",
+        &[(
+            "reference = \"amplifier-monitor\"",
+            "reference = \"generator-sync\"",
+        )],
+        "[supervisor]\nflat_accel_v = 0.0\n",
+    );
+    let s = util::run("dead_amplifier", &text, 30.0, None);
+    assert_ends_safe(&s, "open_loop");
+}
+
+/// With the amplifier monitor as the reference, a dead amplifier takes the reference with
+/// it: the supervisor stops on the lost reference or the flat accelerometer.
+#[test]
+fn dead_amplifier_loses_the_reference() {
+    let text = config_text("drive_ignored_at_s = 6.0", &[], "");
+    let s = util::run("dead_amplifier_ref", &text, 30.0, None);
+    let fault = s
+        .events
+        .iter()
+        .find(|e| *e == "reference_lost" || *e == "sensor_flat")
+        .unwrap_or_else(|| panic!("{:?}", s.events))
+        .clone();
+    assert_ends_safe(&s, &fault);
+}
+
+/// Γ above the abort limit (an open-loop drive of 5 V gives Γ ≈ 3.3): drive safe at once.
+#[test]
+fn gamma_above_the_abort_limit_aborts() {
+    let text = config_text("", &[], "[limits]\ngamma_abort = 3.1\n");
+    let s = util::run("abort_gamma", &text, 30.0, Some(5.0));
+    assert_ends_safe(&s, "abort_gamma");
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    let control = util::json(&msgs, "/control");
+    // No cycle above the limit is followed by a non-zero drive.
+    let i = control
+        .iter()
+        .position(|c| c["gamma"].as_f64().unwrap() > 3.1)
+        .unwrap();
+    assert!(control[i + 1..]
+        .iter()
+        .all(|c| c["drive_v"].as_f64() == Some(0.0)));
+}

@@ -1,0 +1,294 @@
+//! The MCAP files: the Rust and Python readers, SIGTERM, SIGKILL and `shakerd recover`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::util::{self, config_text};
+
+const BIN: &str = env!("CARGO_BIN_EXE_shakerd");
+
+/// Python with the `mcap` package, if present.
+fn python_mcap() -> Option<&'static str> {
+    let ok = Command::new("python3")
+        .args(["-c", "import mcap"])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    ok.then_some("python3")
+}
+
+fn python_check(args: &[&str]) -> Option<serde_json::Value> {
+    let Some(py) = python_mcap() else {
+        eprintln!("SKIPPED the Python part: python3 with the `mcap` package is not installed (pip install mcap)");
+        return None;
+    };
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/shakerd/check_mcap.py");
+    let out = Command::new(py).arg(script).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "check_mcap.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(serde_json::from_slice(&out.stdout).unwrap())
+}
+
+/// The finished file decodes with the Rust reader and with Python's `mcap`, which agree
+/// with the recorder's counts, the summary statistics and the metadata.
+#[test]
+fn finished_file_decodes_in_rust_and_python() {
+    let extra = "[[protocol.video]]\nstart_s = 0.5\nduration_s = 1.0\n[[protocol.step]]\nkind = \"hold\"\ngamma = 2.3\nduration_s = 2.0\n";
+    let s = util::run("finished_file", &config_text("", &[], extra), 0.0, None);
+    let file = &s.recorder.files[0];
+    let buf = std::fs::read(file).unwrap();
+    let summary = mcap::Summary::read(&buf)
+        .unwrap()
+        .expect("a summary section");
+    let topics: Vec<_> = summary.channels.values().map(|c| c.topic.clone()).collect();
+    for t in daemon::recorder::TOPICS {
+        assert!(topics.iter().any(|x| x == t), "no channel {t}");
+    }
+    for c in summary.channels.values() {
+        let schema = c.schema.as_ref().expect("every channel has a schema");
+        assert!(!schema.data.is_empty());
+    }
+    let msgs = util::read_mcap(file, false);
+    for (topic, n) in &s.recorder.messages {
+        assert_eq!(msgs.get(topic).map_or(0, Vec::len) as u64, *n, "{topic}");
+    }
+    assert_eq!(util::json(&msgs, "/triggers").len(), 10);
+
+    if let Some(py) = python_check(&[file.to_str().unwrap()]) {
+        for (topic, n) in &s.recorder.messages {
+            assert_eq!(
+                py["counts"][topic].as_u64(),
+                Some(*n),
+                "python count of {topic}"
+            );
+            assert_eq!(
+                py["summary_counts"][topic].as_u64(),
+                Some(*n),
+                "summary count of {topic}"
+            );
+        }
+        assert_eq!(py["frames"].as_u64(), Some(s.frames));
+        assert!(py["metadata"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|m| m == "config"));
+        assert!(py["attachments"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|m| m == "config.toml"));
+        if let Some(f) = py["descriptor_fields"].as_array() {
+            if !f.is_empty() {
+                assert!(
+                    f.iter().any(|x| x == "accel") && f.iter().any(|x| x == "ref"),
+                    "{f:?}"
+                );
+            }
+        }
+    }
+}
+
+fn spawn_paced(dir: &Path, name: &str, config: Option<&Path>, extra: &[&str]) -> Child {
+    let mut cmd = Command::new(BIN);
+    cmd.args([
+        "run",
+        "--paced",
+        "--duration",
+        "120",
+        "--json",
+        "--name",
+        name,
+        "--out",
+    ])
+    .arg(dir);
+    if let Some(c) = config {
+        cmd.arg("--config").arg(c);
+    }
+    cmd.args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    cmd.spawn().unwrap()
+}
+
+/// Wait until `path` holds at least `bytes` (the run is recording), at most 30 s.
+fn wait_for_file(path: &Path, bytes: u64) {
+    let t0 = Instant::now();
+    while std::fs::metadata(path).map_or(0, |m| m.len()) < bytes {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{} never grew",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn signal(child: &Child, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+}
+
+/// SIGTERM: soft stop, then a finished, indexed file.
+#[test]
+fn sigterm_soft_stops_and_closes_a_valid_file() {
+    let dir = util::out_dir("sigterm");
+    let file = dir.join("sigterm_000.mcap");
+    let child = spawn_paced(&dir, "sigterm", None, &[]);
+    wait_for_file(&file, 20_000);
+    std::thread::sleep(Duration::from_millis(500));
+    signal(&child, "-TERM");
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let events: Vec<_> = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    assert!(events.contains(&"stop_requested"), "{events:?}");
+    assert_eq!(events.last(), Some(&"safe"));
+    assert_eq!(s["dropped_samples"].as_u64(), Some(0));
+    assert_eq!(s["dropped_records"].as_u64(), Some(0));
+    let buf = std::fs::read(&file).unwrap();
+    assert!(mcap::Summary::read(&buf).unwrap().is_some());
+    let msgs = util::read_mcap(&file, false);
+    assert_eq!(util::event_kinds(&msgs), events);
+    python_check(&[file.to_str().unwrap()]);
+}
+
+/// SIGKILL leaves a file without a footer; `shakerd recover` rewrites every complete chunk
+/// into a valid file, with the raw samples contiguous from the start.
+#[test]
+fn sigkill_then_recover_gives_a_valid_file() {
+    let dir = util::out_dir("sigkill");
+    let cfg = dir.join("fast-flush.toml");
+    std::fs::write(
+        &cfg,
+        config_text("", &[], "[recorder]\nflush_interval_s = 0.2\n"),
+    )
+    .unwrap();
+    let file = dir.join("sigkill_000.mcap");
+    let mut child = spawn_paced(&dir, "sigkill", Some(&cfg), &[]);
+    wait_for_file(&file, 20_000);
+    std::thread::sleep(Duration::from_millis(1500));
+    child.kill().unwrap();
+    child.wait().unwrap();
+
+    let buf = std::fs::read(&file).unwrap();
+    assert!(
+        mcap::Summary::read(&buf).map_or(true, |s| s.is_none()),
+        "a killed writer left a summary"
+    );
+    let cut = util::read_mcap(&file, true);
+    let cut_samples = cut.get("/samples").map_or(0, Vec::len);
+    assert!(
+        cut_samples > 10,
+        "only {cut_samples} /samples messages survived"
+    );
+
+    let recovered: PathBuf = dir.join("recovered.mcap");
+    let out = Command::new(BIN)
+        .arg("recover")
+        .arg(&file)
+        .arg("-o")
+        .arg(&recovered)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rbuf = std::fs::read(&recovered).unwrap();
+    assert!(mcap::Summary::read(&rbuf).unwrap().is_some());
+    let rec = util::read_mcap(&recovered, false);
+    for (topic, v) in &cut {
+        assert_eq!(rec.get(topic).map_or(0, Vec::len), v.len(), "{topic}");
+    }
+    let batches = util::samples(&rec);
+    assert_eq!(batches[0].first_index, 0);
+    for w in batches.windows(2) {
+        assert_eq!(w[1].first_index, w[0].first_index + w[0].accel.len() as u64);
+    }
+    if let Some(py) = python_check(&["--cut", file.to_str().unwrap()]) {
+        assert_eq!(py["counts"]["/samples"].as_u64(), Some(cut_samples as u64));
+    }
+    python_check(&[recovered.to_str().unwrap()]);
+}
+
+/// The control API over the socket: status, a refused and an accepted setpoint, a video,
+/// a stop; the socket is mode 0600 and gone afterwards.
+#[test]
+fn control_api_over_the_socket() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = util::out_dir("api");
+    let sock = dir.join("shakerd.sock");
+    let file = dir.join("api_000.mcap");
+    let child = spawn_paced(&dir, "api", None, &["--socket", sock.to_str().unwrap()]);
+    wait_for_file(&file, 10_000);
+    let t0 = Instant::now();
+    while !sock.exists() {
+        assert!(t0.elapsed() < Duration::from_secs(10));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mode = std::fs::metadata(&sock).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600);
+    let ctl = |args: &[&str]| {
+        let out = Command::new(BIN)
+            .arg("ctl")
+            .arg("--socket")
+            .arg(&sock)
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap(),
+        )
+    };
+    let (ok, st) = ctl(&["status"]);
+    assert!(ok, "{st}");
+    assert!(st["status"]["phase"].is_string());
+    let (ok, r) = ctl(&["setpoint", "9.0"]);
+    assert!(
+        !ok && r["error"].as_str().unwrap().contains("bounds"),
+        "{r}"
+    );
+    let (ok, r) = ctl(&["setpoint", "2.2"]);
+    assert!(ok, "{r}");
+    let (ok, r) = ctl(&["video-start", "0.5"]);
+    assert!(ok, "{r}");
+    std::thread::sleep(Duration::from_millis(300));
+    let (ok, r) = ctl(&["stop"]);
+    assert!(ok, "{r}");
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let events: Vec<_> = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    for kind in ["setpoint", "video_start", "operator_stop", "safe"] {
+        assert!(events.contains(&kind), "no {kind} in {events:?}");
+    }
+    assert!(!sock.exists());
+}

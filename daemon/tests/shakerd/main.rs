@@ -1,0 +1,13 @@
+//! End-to-end tests of `shakerd` on the in-process simulated plant, in virtual time unless a
+//! test needs signals (then the plant is paced to the wall clock for a few seconds).
+//!
+//! - `run`: convergence, protocols, triggers, determinism.
+//! - `faults`: every supervisor path by fault injection on the plant.
+//! - `log`: the MCAP files (Rust reader, Python reader), SIGTERM, SIGKILL and recover.
+//! - `cli`: config errors and the command line.
+
+mod cli;
+mod faults;
+mod log;
+mod run;
+mod util;

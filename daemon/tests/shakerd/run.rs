@@ -1,0 +1,153 @@
+//! Closed-loop behaviour on the default plant.
+
+use crate::util::{self, config_text};
+
+/// The loop converges to the setpoint and holds it; the soft start and soft stop run; the
+/// log holds one `/control` message per measured cycle and every frame.
+#[test]
+fn holds_the_setpoint_and_logs_everything() {
+    let text = config_text("", &[], "");
+    let s = util::run("holds_the_setpoint", &text, 10.0, None);
+    assert_eq!(s.events.first().map(String::as_str), Some("start"));
+    for kind in ["soft_start", "running", "duration_reached", "safe"] {
+        assert!(
+            s.events.iter().any(|e| e == kind),
+            "no {kind} in {:?}",
+            s.events
+        );
+    }
+    assert!(s.running_cycles > 200, "{s:?}");
+    assert!(
+        (s.gamma_mean - 2.3).abs() < 0.005 * 2.3,
+        "Γ mean {}",
+        s.gamma_mean
+    );
+    assert!(s.gamma_std_percent < 0.5, "Γ std {} %", s.gamma_std_percent);
+    assert_eq!(s.dropped_samples, 0);
+    assert_eq!(s.dropped_records, 0);
+
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    let control = util::json(&msgs, "/control");
+    assert_eq!(control.len() as u64, s.cycles);
+    let frames: usize = util::samples(&msgs).iter().map(|b| b.accel.len()).sum();
+    assert_eq!(frames as u64, s.frames);
+    // The soft stop ramps the drive down to 0 V.
+    let stopping: Vec<f64> = control
+        .iter()
+        .filter(|c| c["phase"] == "stopping")
+        .map(|c| c["drive_v"].as_f64().unwrap())
+        .collect();
+    assert!(
+        stopping.len() > 5 && stopping.windows(2).all(|w| w[1] <= w[0]),
+        "{stopping:?}"
+    );
+    let events = util::json(&msgs, "/events");
+    assert_eq!(events.last().unwrap()["drive_v"].as_f64(), Some(0.0));
+    assert_eq!(util::event_kinds(&msgs), s.events);
+    // Ground truth agrees with the estimate once settled.
+    let truth = util::json(&msgs, "/truth");
+    assert!(!truth.is_empty());
+    let running: Vec<_> = control.iter().filter(|c| c["phase"] == "running").collect();
+    let t_end = running.last().unwrap()["t_s"].as_f64().unwrap();
+    let true_g: Vec<f64> = truth
+        .iter()
+        .filter(|t| t["t_s"].as_f64().unwrap() > t_end - 2.0 && t["t_s"].as_f64().unwrap() < t_end)
+        .map(|t| t["gamma"].as_f64().unwrap())
+        .collect();
+    let mean = true_g.iter().sum::<f64>() / true_g.len() as f64;
+    assert!((mean - 2.3).abs() < 0.01 * 2.3, "true Γ {mean}");
+}
+
+/// The paper's quench as data: settle at Γ_f = 2, jump to 2.4, ramp to 2.5; a video window
+/// of 2 s gives exactly 10 pairs, each pulse logged with its commanded and acknowledged time.
+#[test]
+fn protocol_and_video_run_from_the_config() {
+    let extra = r#"
+[[protocol.step]]
+kind = "settle_then_jump"
+settle_gamma = 2.0
+settle_s = 3.0
+gamma = 2.4
+duration_s = 3.0
+
+[[protocol.step]]
+kind = "ramp"
+gamma = 2.5
+duration_s = 2.0
+
+[[protocol.video]]
+start_s = 1.0
+duration_s = 2.0
+"#;
+    let text = config_text("", &[], extra);
+    let s = util::run("protocol_and_video", &text, 0.0, None);
+    assert!(
+        s.events.iter().any(|e| e == "protocol_complete"),
+        "{:?}",
+        s.events
+    );
+    assert_eq!(s.triggers, 20);
+    assert_eq!(s.videos, 1);
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    let trig = util::json(&msgs, "/triggers");
+    assert_eq!(trig.len(), 20);
+    for (k, t) in trig.iter().enumerate() {
+        assert_eq!(t["pulse"].as_u64(), Some(k as u64));
+        let c = t["commanded_s"].as_f64().unwrap();
+        let a = t["acknowledged_s"].as_f64().unwrap();
+        assert!(
+            (a - c).abs() < 1e-3,
+            "pulse {k}: commanded {c}, acknowledged {a}"
+        );
+    }
+    let p0 = trig[0]["commanded_s"].as_f64().unwrap();
+    assert!((trig[1]["commanded_s"].as_f64().unwrap() - p0 - 0.004).abs() < 1e-9);
+    assert!((trig[2]["commanded_s"].as_f64().unwrap() - p0 - 0.2).abs() < 1e-9);
+
+    // The setpoint follows the schedule, and Γ follows the setpoint.
+    let control = util::json(&msgs, "/control");
+    let running: Vec<_> = control.iter().filter(|c| c["phase"] == "running").collect();
+    let t0 = running[0]["t_s"].as_f64().unwrap();
+    let at = |t: f64| {
+        running
+            .iter()
+            .find(|c| c["t_s"].as_f64().unwrap() >= t0 + t)
+            .map(|c| {
+                (
+                    c["setpoint"].as_f64().unwrap(),
+                    c["gamma"].as_f64().unwrap(),
+                )
+            })
+            .unwrap()
+    };
+    let (sp, g) = at(2.9);
+    assert!(
+        (sp - 2.0).abs() < 1e-9 && (g - 2.0).abs() < 0.02,
+        "settle: {sp} {g}"
+    );
+    let (sp, g) = at(5.9);
+    assert!(
+        (sp - 2.4).abs() < 1e-9 && (g - 2.4).abs() < 0.03,
+        "after the jump: {sp} {g}"
+    );
+    let (sp, _) = at(7.0);
+    assert!((sp - 2.45).abs() < 0.01, "mid-ramp: {sp}");
+}
+
+/// Virtual time is deterministic: the same seed gives the same Γ, bit for bit.
+#[test]
+fn same_seed_same_run() {
+    let text = config_text("", &[], "");
+    let a = util::run("same_seed_a", &text, 3.0, None);
+    let b = util::run("same_seed_b", &text, 3.0, None);
+    let ga: Vec<u64> = util::json(&util::read_mcap(&a.recorder.files[0], false), "/control")
+        .iter()
+        .map(|c| c["gamma"].as_f64().unwrap().to_bits())
+        .collect();
+    let gb: Vec<u64> = util::json(&util::read_mcap(&b.recorder.files[0], false), "/control")
+        .iter()
+        .map(|c| c["gamma"].as_f64().unwrap().to_bits())
+        .collect();
+    assert!(!ga.is_empty());
+    assert_eq!(ga, gb);
+}

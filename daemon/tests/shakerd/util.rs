@@ -1,0 +1,101 @@
+//! Shared helpers: configs derived from the embedded default, runs, and MCAP reading.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use daemon::config::{Config, EMBEDDED_DEFAULT};
+use daemon::records::SamplesRecord;
+use daemon::runtime::{self, RunOptions, Summary};
+
+/// The embedded default with `faults` inserted under `[plant.faults]`, `plant_edits`
+/// applied as (from, to) replacements, and `extra` tables appended.
+pub fn config_text(faults: &str, plant_edits: &[(&str, &str)], extra: &str) -> String {
+    let mut text =
+        EMBEDDED_DEFAULT.replace("[plant.faults]", &format!("[plant.faults]\n{faults}\n"));
+    for (from, to) in plant_edits {
+        assert!(text.contains(from), "the embedded config has no {from:?}");
+        text = text.replace(from, to);
+    }
+    text.push('\n');
+    text.push_str(extra);
+    text
+}
+
+/// A fresh, empty output directory for one test.
+pub fn out_dir(test: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("shakerd-tests")
+        .join(test);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Run in virtual time for `duration_s` with the given config text.
+pub fn run(test: &str, text: &str, duration_s: f64, open_loop_v: Option<f64>) -> Summary {
+    let cfg = Config::parse(text, test).unwrap_or_else(|e| panic!("{e}"));
+    let opts = RunOptions {
+        duration_s: Some(duration_s),
+        out_dir: Some(out_dir(test)),
+        open_loop_v,
+        name: Some(test.to_string()),
+        ..RunOptions::default()
+    };
+    runtime::run(&cfg, text, &opts).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+/// Every message of a file read with the crate's linear reader, by topic, as
+/// `(log_time_ns, payload)`.
+pub type Messages = BTreeMap<String, Vec<(u64, Vec<u8>)>>;
+
+/// Read every message of a valid (or, with `allow_cut`, a cut) MCAP file.
+pub fn read_mcap(path: &Path, allow_cut: bool) -> Messages {
+    let buf = std::fs::read(path).unwrap();
+    let stream = if allow_cut {
+        mcap::MessageStream::new_with_options(&buf, mcap::read::Options::IgnoreEndMagic.into())
+    } else {
+        mcap::MessageStream::new(&buf)
+    };
+    let mut out = Messages::new();
+    for m in stream.unwrap() {
+        match m {
+            Ok(m) => out
+                .entry(m.channel.topic.clone())
+                .or_default()
+                .push((m.log_time, m.data.into_owned())),
+            Err(_) if allow_cut => break,
+            Err(e) => panic!("{}: {e}", path.display()),
+        }
+    }
+    out
+}
+
+/// JSON payloads of `topic`.
+pub fn json(msgs: &Messages, topic: &str) -> Vec<serde_json::Value> {
+    msgs.get(topic)
+        .map(|v| {
+            v.iter()
+                .map(|(_, d)| serde_json::from_slice(d).unwrap())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Decoded raw-sample batches.
+pub fn samples(msgs: &Messages) -> Vec<SamplesRecord> {
+    msgs.get("/samples")
+        .map(|v| {
+            v.iter()
+                .map(|(_, d)| SamplesRecord::decode(d).expect("a valid SampleBatch"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Event kinds recorded in the file.
+pub fn event_kinds(msgs: &Messages) -> Vec<String> {
+    json(msgs, "/events")
+        .iter()
+        .map(|e| e["kind"].as_str().unwrap().to_string())
+        .collect()
+}
