@@ -1,0 +1,26 @@
+//! `shakerd`, the shaker control daemon: holds the dimensionless acceleration Γ of a
+//! vibrated granular cell with a PID loop, supervises the drive, fires the camera and records
+//! everything to MCAP files.
+//!
+//! - [`config`]: the TOML configuration, documented key by key.
+//! - [`gamma`]: per-cycle Γ by synchronous demodulation against the phase reference.
+//! - [`control`]: the control path: supervisor, PID, drive, camera, per batch and cycle.
+//! - [`protocol`]: the setpoint schedule built from the config's protocol.
+//! - [`camera`]: the camera trigger scheduler.
+//! - [`records`]: what is recorded on which topic, and the encodings and schemas.
+//! - [`recorder`]: the MCAP recorder thread and `recover`.
+//! - [`watchdog`]: makes the drive safe if the control thread stalls.
+//! - [`api`]: the control socket (JSON lines) and its client.
+//! - [`runtime`]: `shakerd run`: threads, plant, signals, summary.
+#![warn(missing_docs)]
+
+pub mod api;
+pub mod camera;
+pub mod config;
+pub mod control;
+pub mod gamma;
+pub mod protocol;
+pub mod recorder;
+pub mod records;
+pub mod runtime;
+pub mod watchdog;
