@@ -1,0 +1,8 @@
+mod csv;
+mod histogram;
+mod kinetic;
+mod lifetime;
+mod report;
+mod savgol;
+mod telegraph;
+mod util;
