@@ -2,6 +2,7 @@ mod csv;
 mod histogram;
 mod kinetic;
 mod lifetime;
+mod plots;
 mod report;
 mod savgol;
 mod telegraph;
