@@ -1,0 +1,9 @@
+mod csv;
+mod histogram;
+mod kinetic;
+mod lifetime;
+mod plots;
+mod report;
+mod savgol;
+mod telegraph;
+mod util;
