@@ -29,6 +29,7 @@ pub enum SmoothingWindow {
 
 /// Savitzky–Golay settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SmoothingConfig {
     /// Window; default 31 samples (the paper's 6.2 s at 5 Hz).
     pub window: SmoothingWindow,
@@ -77,6 +78,7 @@ impl SmoothingConfig {
 
 /// How the threshold K_c is set.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ThresholdConfig {
     /// K_c = factor × K_int; the paper's robust choice is 2 (it also shows 1).
     pub factor: f64,
@@ -104,8 +106,10 @@ pub enum TauUnit {
     Seconds,
 }
 
-/// Everything the analysis can be told.
+/// Everything the analysis can be told. Deserializes from a partial TOML or JSON table:
+/// missing fields take their defaults, unknown ones are errors.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct AnalysisConfig {
     /// Savitzky–Golay smoothing.
     pub smoothing: SmoothingConfig,

@@ -7,7 +7,7 @@
 //! and the residual variance sets the scale (it equals (JᵀJ)⁻¹ when the σ_i are exact and the
 //! model is right, since then χ²/ν ≈ 1).
 
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt, TerminationReason};
 use nalgebra034::{DMatrix, DVector, Dyn, Owned};
 use serde::{Deserialize, Serialize};
 
@@ -49,7 +49,7 @@ pub struct FitResult {
     /// Akaike information criterion for Gaussian errors, χ² + 2k (up to a constant common to
     /// all models fitted to the same points): lower is better.
     pub aic: f64,
-    /// Whether Levenberg–Marquardt reported convergence.
+    /// Whether Levenberg–Marquardt converged, or χ² stopped falling (see `termination`).
     pub converged: bool,
     /// Why it stopped, as the solver says.
     pub termination: String,
@@ -76,6 +76,22 @@ struct Problem<'a, M: Model> {
     sigma: &'a [f64],
     p: DVector<f64>,
 }
+
+/// Relative reduction of χ² below which the fit has converged. Far below any statistical
+/// significance (a change of χ² by 10⁻⁸ of itself), and loose enough that a fit along a flat
+/// valley — F2 in its Gaussian limit b, c → ∞ with c/b fixed — stops instead of walking it to
+/// the evaluation limit.
+const FTOL: f64 = 1e-8;
+
+/// Levenberg–Marquardt patience per chunk: at most `CHUNK · (k + 1)` evaluations.
+const CHUNK: usize = 20;
+
+/// Chunks at most, by default.
+pub(crate) const MAX_CHUNKS: usize = 6;
+
+/// Fall of χ² over a chunk below which the fit has stalled: far less than the Δχ² = 1 that
+/// moves a determined parameter by one standard uncertainty.
+const STALL: f64 = 0.1;
 
 /// Stands in for a NaN or infinite residual during a trial step: a huge but finite value
 /// makes the solver reject the step and shrink its trust region instead of aborting.
@@ -128,11 +144,13 @@ impl<M: Model> LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, M> {
     }
 }
 
-/// Fits `model` to the points (x_i, y_i ± σ_i) from the start `p0`.
+/// Fits `model` to the points (x_i, y_i ± σ_i) from the start `p0`, with at most
+/// `max_chunks` chunks of Levenberg–Marquardt (see the comment in the body).
 ///
 /// # Errors
 /// [`AnalysisError::FitFailed`] when there are fewer points than parameters, a σ_i is not
 /// positive, or the optimum is not finite.
+#[allow(clippy::too_many_arguments)] // the points, their weights and the solver's budget
 pub(crate) fn fit<M: Model>(
     what: &'static str,
     model: &M,
@@ -141,6 +159,7 @@ pub(crate) fn fit<M: Model>(
     y: &[f64],
     sigma: &[f64],
     p0: &[f64],
+    max_chunks: usize,
 ) -> Result<FitResult, AnalysisError> {
     let k = model.n_params();
     debug_assert_eq!(names.len(), k);
@@ -157,21 +176,52 @@ pub(crate) fn fit<M: Model>(
             reason: format!("uncertainty of point {i} is {} (must be > 0)", sigma[i]),
         });
     }
-    let problem = Problem {
+    // Levenberg–Marquardt in chunks of at most CHUNK·(k + 1) evaluations: a fit whose χ² no
+    // longer falls by more than STALL over a whole chunk is walking a flat valley
+    // (F2 in its Gaussian limit) and is stopped there; the valley shows as large uncertainties.
+    let mut problem = Problem {
         model,
         x,
         y,
         sigma,
         p: DVector::from_column_slice(p0),
     };
-    let (problem, report) = LevenbergMarquardt::new()
-        .with_patience(200)
-        .minimize(problem);
+    let mut evaluations = 0;
+    let mut previous = f64::INFINITY;
+    let mut converged = false;
+    let mut termination = String::new();
+    for _ in 0..max_chunks.max(1) {
+        let (solved, report) = LevenbergMarquardt::new()
+            .with_ftol(FTOL)
+            .with_xtol(1e-10)
+            .with_patience(CHUNK)
+            .minimize(problem);
+        problem = solved;
+        evaluations += report.number_of_evaluations;
+        let chi2 = 2.0 * report.objective_function;
+        termination = format!("{:?}", report.termination);
+        if report.termination.was_successful() {
+            converged = true;
+            break;
+        }
+        if report.termination != TerminationReason::LostPatience {
+            break;
+        }
+        if previous - chi2 <= STALL {
+            converged = true;
+            termination = format!(
+                "Stalled (χ² fell by less than {STALL} in {} evaluations)",
+                CHUNK * (k + 1)
+            );
+            break;
+        }
+        previous = chi2;
+    }
     let p = problem.params();
     if p.iter().any(|v| !v.is_finite()) {
         return Err(AnalysisError::FitFailed {
             what,
-            reason: format!("non-finite parameters ({:?})", report.termination),
+            reason: format!("non-finite parameters ({termination})"),
         });
     }
     let r = problem
@@ -181,10 +231,7 @@ pub(crate) fn fit<M: Model>(
     if !(chi2.is_finite() && chi2 < BAD_RESIDUAL) {
         return Err(AnalysisError::FitFailed {
             what,
-            reason: format!(
-                "the model is not finite at the optimum ({:?})",
-                report.termination
-            ),
+            reason: format!("the model is not finite at the optimum ({termination})"),
         });
     }
     let dof = x.len() - k;
@@ -212,8 +259,8 @@ pub(crate) fn fit<M: Model>(
         dof,
         reduced_chi2: (dof > 0).then(|| chi2 / dof as f64),
         aic: chi2 + 2.0 * k as f64,
-        converged: report.termination.was_successful(),
-        termination: format!("{:?}", report.termination),
-        evaluations: report.number_of_evaluations,
+        converged,
+        termination,
+        evaluations,
     })
 }

@@ -28,7 +28,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::AnalysisError;
-use crate::fit::{fit, FitResult, Model};
+use crate::fit::{fit, FitResult, Model, MAX_CHUNKS};
 
 /// Which signal is histogrammed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -66,8 +66,12 @@ pub enum ChosenModel {
 
 /// How the histogram is built and which model describes it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct HistogramConfig {
-    /// Number of bins; `None`: the Freedman–Diaconis rule, clamped to 10–400 bins.
+    /// Number of bins; `None`: automatic, the Freedman–Diaconis width taken over the whole
+    /// sample and over its low and high classes (an Otsu split), whichever is smallest, so a
+    /// narrow quasi-absorbing peak next to a broad fluidized part spans several bins; at least
+    /// the Rice count 2 n^⅓, and 10–200 bins.
     pub bins: Option<usize>,
     /// The histogram covers [min, q] with q this quantile of the values (e.g. 0.999), so one
     /// far outlier does not make every bin wide. Values above q still count in the density's
@@ -281,9 +285,9 @@ pub fn fit_histogram(
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
     let n = sorted.len();
-    let q = |f: f64| sorted[((f * (n - 1) as f64).round() as usize).min(n - 1)];
     let lo = sorted[0];
-    let hi = q(config.upper_quantile);
+    let upper_index = ((config.upper_quantile * (n - 1) as f64).round() as usize).min(n - 1);
+    let hi = sorted[upper_index];
     if !(hi > lo) {
         return Err(AnalysisError::FitFailed {
             what: "histogram",
@@ -299,15 +303,7 @@ pub fn fit_histogram(
                 reason: "the number of bins must lie in 3..=100000",
             })
         }
-        None => {
-            let iqr = q(0.75) - q(0.25);
-            let h = 2.0 * iqr / (n as f64).cbrt();
-            if h > 0.0 {
-                (((hi - lo) / h).ceil() as usize).clamp(10, 400)
-            } else {
-                100
-            }
-        }
+        None => auto_bins(&sorted[..=upper_index], lo, hi),
     };
     let histogram = Histogram::build(values, lo, hi, bins);
     let x: Vec<f64> = (0..bins).map(|i| histogram.centre(i)).collect();
@@ -364,6 +360,8 @@ pub fn fit_histogram(
                     &y,
                     &neyman,
                     p0,
+                    // One chunk per start is enough to rank the starts; the winner is refined.
+                    1,
                 )
                 .ok()
             })
@@ -458,7 +456,7 @@ fn two_pass(
     scale: f64,
     p0: &[f64],
 ) -> Result<FitResult, AnalysisError> {
-    let first = fit(what, model, names, x, y, neyman, p0)?;
+    let first = fit(what, model, names, x, y, neyman, p0, MAX_CHUNKS)?;
     second_pass(what, model, names, x, y, scale, &first)
 }
 
@@ -476,7 +474,7 @@ fn second_pass(
         .iter()
         .map(|&xi| (model.value(xi, &p) * scale).max(1.0).sqrt() / scale)
         .collect();
-    fit(what, model, names, x, y, &pearson, &p)
+    fit(what, model, names, x, y, &pearson, &p, MAX_CHUNKS)
 }
 
 /// AIC = Poisson deviance + 2k, with μ_i the model's expected count in bin i.
@@ -587,29 +585,8 @@ fn f2_like_gaussian(w: f64, m: f64, s: f64) -> [f64; 5] {
 fn mixture_starts(h: &Histogram, x: &[f64], y: &[f64]) -> Vec<Vec<f64>> {
     let mut starts = Vec::new();
     let sqrt2pi = (2.0 * std::f64::consts::PI).sqrt();
-    // Otsu: the split that maximises the between-class variance.
     let bins = x.len();
-    let total: f64 = y.iter().sum();
-    let mut best = (0.0, 0usize);
-    let mut w0 = 0.0;
-    let mut s0 = 0.0;
-    let mean_all: f64 =
-        x.iter().zip(y).map(|(a, b)| a * b).sum::<f64>() / total.max(f64::MIN_POSITIVE);
-    for k in 0..bins.saturating_sub(1) {
-        w0 += y[k];
-        s0 += x[k] * y[k];
-        let w1 = total - w0;
-        if w0 <= 0.0 || w1 <= 0.0 {
-            continue;
-        }
-        let m0 = s0 / w0;
-        let m1 = (mean_all * total - s0) / w1;
-        let between = w0 * w1 * (m0 - m1).powi(2);
-        if between > best.0 {
-            best = (between, k + 1);
-        }
-    }
-    let split = best.1;
+    let split = otsu(x, y);
     if split > 0 && split < bins {
         if let (Some((wl, ml, sl)), Some((wu, mu, su))) = (
             moments(&x[..split], &y[..split]),
@@ -645,4 +622,62 @@ fn mixture_starts(h: &Histogram, x: &[f64], y: &[f64]) -> Vec<Vec<f64>> {
         }
     }
     starts
+}
+
+/// Otsu's split of a histogram (centres `x`, weights `y`): the bin index k that maximises the
+/// between-class variance of bins [0, k) and [k, n); 0 if there is no split.
+fn otsu(x: &[f64], y: &[f64]) -> usize {
+    let total: f64 = y.iter().sum();
+    let sum_all: f64 = x.iter().zip(y).map(|(a, b)| a * b).sum();
+    let (mut w0, mut s0) = (0.0, 0.0);
+    let mut best = (0.0, 0usize);
+    for k in 0..x.len().saturating_sub(1) {
+        w0 += y[k];
+        s0 += x[k] * y[k];
+        let w1 = total - w0;
+        if w0 <= 0.0 || w1 <= 0.0 {
+            continue;
+        }
+        let between = w0 * w1 * (s0 / w0 - (sum_all - s0) / w1).powi(2);
+        if between > best.0 {
+            best = (between, k + 1);
+        }
+    }
+    best.1
+}
+
+/// The automatic bin count for the sorted values in [lo, hi]: the bin width is the smallest
+/// Freedman–Diaconis width 2 IQR / n^⅓ of the whole sample and of its two Otsu classes (split on
+/// a fine preliminary histogram), so a narrow quasi-absorbing peak next to a broad fluidized
+/// part still spans several bins; at least the Rice count 2 n^⅓; clamped to 10–200 bins.
+fn auto_bins(sorted: &[f64], lo: f64, hi: f64) -> usize {
+    let fd_width = |v: &[f64]| {
+        let m = v.len();
+        if m < 8 {
+            return f64::INFINITY;
+        }
+        let q = |f: f64| v[((f * (m - 1) as f64).round() as usize).min(m - 1)];
+        let h = 2.0 * (q(0.75) - q(0.25)) / (m as f64).cbrt();
+        if h > 0.0 {
+            h
+        } else {
+            f64::INFINITY
+        }
+    };
+    let fine = Histogram::build(sorted, lo, hi, 400);
+    let x: Vec<f64> = (0..400).map(|i| fine.centre(i)).collect();
+    let y: Vec<f64> = fine.counts.iter().map(|&c| c as f64).collect();
+    let split_value = lo + otsu(&x, &y) as f64 * fine.width;
+    let cut = sorted.partition_point(|&v| v < split_value);
+    let h = fd_width(sorted)
+        .min(fd_width(&sorted[..cut]))
+        .min(fd_width(&sorted[cut..]));
+    let n = sorted.len() as f64;
+    let rice = (2.0 * n.cbrt()).ceil() as usize;
+    let fd = if h.is_finite() {
+        ((hi - lo) / h).ceil() as usize
+    } else {
+        0
+    };
+    fd.max(rice).clamp(10, 200)
 }

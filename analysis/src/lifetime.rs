@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::AnalysisError;
-use crate::fit::{fit, FitResult, Model};
+use crate::fit::{fit, FitResult, Model, MAX_CHUNKS};
 
 /// One point of ⟨τ⟩(Γ) with its standard error.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -203,9 +203,9 @@ pub fn fit_lifetime(points: &[LifetimePoint]) -> Result<LifetimeFits, AnalysisEr
             return None;
         };
         let r = if log {
-            fit(what, &Double, &NAMES, &x, &y, &s, &p0)
+            fit(what, &Double, &NAMES, &x, &y, &s, &p0, MAX_CHUNKS)
         } else {
-            fit(what, &Single, &NAMES, &x, &y, &s, &p0)
+            fit(what, &Single, &NAMES, &x, &y, &s, &p0, MAX_CHUNKS)
         };
         r.map_err(|e| notes.push(e.to_string())).ok()
     };

@@ -137,3 +137,46 @@ fn bisect(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
     }
     0.5 * (a + b)
 }
+
+#[test]
+fn the_reported_uncertainties_cover_the_scatter_over_seeds() {
+    // If the uncertainties were too small (or the fits biased), the pulls would be large: over
+    // 8 independent samples × 8 parameters their mean square must stay near 1.
+    let (w1, mu1, s1) = (0.35, 0.05, 0.02);
+    let (mu2, b, c, d) = (0.6, 0.15, 8.0, 2.0);
+    let a1 = w1 / (s1 * (2.0 * std::f64::consts::PI).sqrt());
+    let a2 = (1.0 - w1) / f2_integral(b, c, d);
+    let truth = [a1, mu1, s1, a2, mu2, b, c, d];
+    let mut pulls = Vec::new();
+    for seed in 100..108 {
+        let mut r = rng(seed);
+        let g = Normal::new(mu1, s1).unwrap();
+        let x: Vec<f64> = (0..15_000)
+            .map(|_| {
+                if rand::RngExt::random::<f64>(&mut r) < w1 {
+                    g.sample(&mut r)
+                } else {
+                    sample_f2(&mut r, mu2, b, c, d)
+                }
+            })
+            .collect();
+        let h = fit_histogram(&x, &HistogramConfig::default()).unwrap();
+        assert_eq!(
+            h.chosen,
+            ChosenModel::GaussianPlusGeneralized,
+            "seed {seed}: {:?}",
+            h.mixture_note
+        );
+        let f = h.mixture.as_ref().unwrap();
+        for (p, t) in f.params.iter().zip(truth) {
+            pulls.push((p.value - t) / p.sigma.unwrap());
+        }
+    }
+    let worst = pulls.iter().fold(0.0f64, |m, p| m.max(p.abs()));
+    let mean_square = pulls.iter().map(|p| p * p).sum::<f64>() / pulls.len() as f64;
+    assert!(worst < 4.0, "largest pull {worst}: {pulls:?}");
+    assert!(
+        mean_square < 2.0,
+        "mean square pull {mean_square}: {pulls:?}"
+    );
+}
