@@ -58,24 +58,38 @@ fn series(rate_hz: f64, duration_s: f64, seed: u64) -> Vec<f64> {
     out
 }
 
+/// CPU time of this process (user + system), s, from /proc/self/stat (Linux; clock ticks of
+/// 10 ms); `None` elsewhere. On a loaded machine wall time overstates the cost, CPU time not.
+fn cpu_time_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = after.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
 fn time(label: &str, run: &Run, config: &AnalysisConfig) {
     let mut times = Vec::new();
     let mut report = None;
+    let cpu0 = cpu_time_s();
     for _ in 0..7 {
         let t0 = Instant::now();
         report = Some(analyze(std::slice::from_ref(run), config).expect("analysis"));
         times.push(t0.elapsed().as_secs_f64());
     }
+    let cpu = cpu0.zip(cpu_time_s()).map(|(a, b)| (b - a) / 7.0);
     times.sort_by(f64::total_cmp);
     let r = report.expect("at least one run");
     let rr = &r.runs[0];
     println!(
-        "{label}: {} samples, SG window {} → median {:.1} ms (min {:.1}, max {:.1}) over 7 runs; K_int = {:.3}, K_c = {:.3}, {} stages, ⟨τ⟩ = {:.1} s",
+        "{label}: {} samples, SG window {} → wall median {:.1} ms (min {:.1}, max {:.1}) over 7 runs, CPU {} per run; K_int = {:.3}, K_c = {:.3}, {} stages, ⟨τ⟩ = {:.1} s",
         rr.samples,
         rr.smoothing_window,
         1e3 * times[3],
         1e3 * times[0],
         1e3 * times[6],
+        cpu.map_or("n/a".to_string(), |c| format!("{:.0} ms", 1e3 * c)),
         rr.k_int.unwrap_or(f64::NAN),
         rr.k_c.unwrap_or(f64::NAN),
         rr.stages.len(),

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::AnalysisError;
-use crate::series::check_finite;
+use crate::series::{check_finite, UniformSeries};
 
 /// The paper's voltage-to-energy factor a_v, V⁻¹ (Appendix A, `fig.voltagePID`).
 pub const DEFAULT_A_V_PER_VOLT: f64 = 5.0;
@@ -143,4 +143,19 @@ pub fn k_from_frame_pairs(
             Ok((p.time_s, k_n))
         })
         .collect()
+}
+
+/// [`k_from_frame_pairs`] as a [`UniformSeries`]: the pairs must be evenly spaced in time
+/// (every step within `rel_tol` of the median, e.g. 0.01; the paper's camera takes a pair every
+/// 200 ms, so 5 Hz).
+///
+/// # Errors
+/// As [`k_from_frame_pairs`] and [`UniformSeries::from_times`].
+pub fn k_series_from_frame_pairs(
+    pairs: &[FramePair],
+    scale: DriveScale,
+    rel_tol: f64,
+) -> Result<UniformSeries, AnalysisError> {
+    let (t, k): (Vec<f64>, Vec<f64>) = k_from_frame_pairs(pairs, scale)?.into_iter().unzip();
+    UniformSeries::from_times(&t, k, rel_tol)
 }

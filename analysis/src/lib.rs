@@ -18,6 +18,24 @@
 //! - [`analyze`](mod@analyze): the configuration, the whole pipeline and the [`Report`].
 //! - [`plots`]: the paper's figures as PNG and SVG.
 //! - [`error`]: the crate's error type, [`AnalysisError`].
+//!
+//! ```
+//! use analysis::{analyze, AnalysisConfig, Gamma, Run, ThresholdConfig, UniformSeries};
+//!
+//! // 5 Hz: absorbing 20 s, fluidized 60 s, absorbing 20 s.
+//! let mut k = vec![0.05; 100];
+//! k.extend(vec![1.0; 300]);
+//! k.extend(vec![0.05; 100]);
+//! let run = Run::new("demo", UniformSeries::new(0.0, 5.0, k)?).with_gamma(Gamma::Constant(2.29));
+//! let config = AnalysisConfig {
+//!     threshold: ThresholdConfig { fixed: Some(0.5), ..Default::default() },
+//!     ..Default::default()
+//! };
+//! let report = analyze(&[run], &config)?;
+//! let tau = report.runs[0].stages[0].tau_s;
+//! assert!((tau - 60.0).abs() < 0.2);
+//! # Ok::<(), analysis::AnalysisError>(())
+//! ```
 #![warn(missing_docs)]
 #![forbid(unsafe_code)]
 // Checks like `!(x > 0.0)` are written that way on purpose: they also reject NaN.

@@ -1,7 +1,8 @@
 //! K series helpers: K_V from the drive voltage and K_n from camera frame pairs.
 
 use analysis::kinetic::{
-    k_from_frame_pairs, synthetic_k_from_voltage, DriveScale, FramePair, DEFAULT_A_V_PER_VOLT,
+    k_from_frame_pairs, k_series_from_frame_pairs, synthetic_k_from_voltage, DriveScale, FramePair,
+    DEFAULT_A_V_PER_VOLT,
 };
 use analysis::AnalysisError;
 
@@ -51,6 +52,12 @@ fn grains_moving_at_the_plate_speed_have_k_n_one_half() {
     assert_eq!(k[0].0, 0.0);
     assert!((k[0].1 - 0.5).abs() < 1e-9, "{k:?}");
     assert_eq!(k[1], (0.2, 0.0));
+    let series = k_series_from_frame_pairs(&pairs, scale, 0.01).unwrap();
+    assert!(
+        (series.rate_hz - 5.0).abs() < 1e-9,
+        "one pair every 200 ms is 5 Hz"
+    );
+    assert_eq!(series.len(), 2);
 }
 
 #[test]

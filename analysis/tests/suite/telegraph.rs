@@ -138,3 +138,46 @@ fn a_run_that_stays_fluidized_gets_no_threshold_and_no_stages() {
     assert!(r.stages.is_empty() && r.censored.is_empty());
     assert!(report.lifetime.is_none());
 }
+
+#[test]
+fn a_gamma_series_gives_each_stage_the_mean_gamma_over_it() {
+    // Γ steps from 2.2 to 2.4 half-way; stages of 30 s in the first half, 10 s in the second.
+    let rate = 5.0;
+    let mut v = Vec::new();
+    let mut g = Vec::new();
+    for (gamma, fluid_s) in [(2.2, 30.0), (2.4, 10.0)] {
+        for _ in 0..5 {
+            for (level, seconds) in [(0.05, 20.0), (1.0, fluid_s)] {
+                let n = (seconds * rate) as usize;
+                v.extend(std::iter::repeat_n(level, n));
+                g.extend(std::iter::repeat_n(gamma, n));
+            }
+        }
+    }
+    v.extend(std::iter::repeat_n(0.05, 100));
+    g.extend(std::iter::repeat_n(2.4, 100));
+    let run =
+        Run::new("step", UniformSeries::new(0.0, rate, v).unwrap()).with_gamma(Gamma::Series(g));
+    let cfg = AnalysisConfig {
+        threshold: ThresholdConfig {
+            fixed: Some(0.5),
+            ..Default::default()
+        },
+        gamma_windows: 2,
+        ..seconds()
+    };
+    let report = analyze(&[run], &cfg).unwrap();
+    assert_eq!(report.measured_stages, 10);
+    assert_eq!(report.windows.len(), 2);
+    let (lo, hi) = (&report.windows[0], &report.windows[1]);
+    assert_eq!((lo.n, hi.n), (5, 5));
+    assert!((lo.gamma_mean - 2.2).abs() < 1e-12 && (hi.gamma_mean - 2.4).abs() < 1e-12);
+    assert!(
+        (lo.mean_tau - 30.0).abs() < 0.3 && (hi.mean_tau - 10.0).abs() < 0.3,
+        "{lo:?} {hi:?}"
+    );
+    assert!(
+        report.lifetime.is_none(),
+        "two windows cannot carry a 3-parameter fit"
+    );
+}
