@@ -12,7 +12,7 @@ use std::path::Path;
 use thiserror::Error;
 
 use crate::error::AnalysisError;
-use crate::series::UniformSeries;
+use crate::series::{Gamma, Run, UniformSeries};
 
 /// Why a CSV file cannot be read as a series.
 #[derive(Debug, Error)]
@@ -185,4 +185,24 @@ pub fn read_series_file(
         source,
     })?;
     read_series(std::io::BufReader::new(file), column, rate_hz)
+}
+
+/// Reads a run: column `k_column` as the kinetic-energy series sampled at `rate_hz` (Hz), and,
+/// if given, column `gamma_column` as its Γ per sample ([`Gamma::Series`]).
+///
+/// # Errors
+/// See [`CsvError`].
+pub fn read_run<R: Read>(
+    reader: R,
+    label: &str,
+    k_column: &str,
+    gamma_column: Option<&str>,
+    rate_hz: f64,
+) -> Result<Run, CsvError> {
+    let mut names = vec![k_column];
+    names.extend(gamma_column);
+    let mut cols = read_columns(reader, &names)?.into_iter();
+    let k = UniformSeries::new(0.0, rate_hz, cols.next().unwrap_or_default())?;
+    let gamma = cols.next().map_or(Gamma::Unknown, Gamma::Series);
+    Ok(Run::new(label, k).with_gamma(gamma))
 }

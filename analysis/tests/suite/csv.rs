@@ -102,3 +102,16 @@ fn a_bad_rate_and_a_missing_file_are_errors() {
     let e = read_series_file(std::path::Path::new("/nonexistent/run.csv"), "K", 5.0).unwrap_err();
     assert!(e.to_string().starts_with("/nonexistent/run.csv:"), "{e}");
 }
+
+#[test]
+fn a_run_with_a_gamma_column_is_read() {
+    use analysis::csv_input::read_run;
+    use analysis::Gamma;
+    let text = "t,K_V,Gamma\n0,0.1,2.2\n0.2,0.9,2.3\n";
+    let run = read_run(text.as_bytes(), "file.csv", "K_V", Some("Gamma"), 5.0).unwrap();
+    assert_eq!(run.label, "file.csv");
+    assert_eq!(run.k.values, vec![0.1, 0.9]);
+    assert_eq!(run.gamma, Gamma::Series(vec![2.2, 2.3]));
+    let run = read_run(text.as_bytes(), "file.csv", "K_V", None, 5.0).unwrap();
+    assert_eq!(run.gamma, Gamma::Unknown);
+}
