@@ -5,6 +5,12 @@
 //! whose start or end lies outside the series (the series starts or ends fluidized) is
 //! *censored*: its true duration is unknown (only a lower bound), so it is reported apart and
 //! never enters the statistics of τ.
+//!
+//! Resolution: the smoothing (6.2 s by default) removes stages, fluidized or absorbing, much
+//! shorter than its window. Lost short fluidized stages raise ⟨τ⟩ where ⟨τ⟩ is only a few
+//! windows long, and a lost short absorbing stage merges two fluidized ones: ⟨τ⟩ saturates at
+//! small values (the paper sees that saturation too, Sec. IV.C), which can make the single
+//! exponential look better there.
 
 use serde::{Deserialize, Serialize};
 

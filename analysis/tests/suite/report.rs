@@ -104,3 +104,19 @@ fn uneven_sample_times_are_rejected_with_the_index() {
     let ok = UniformSeries::from_times(&[1.0, 1.2, 1.4, 1.6], vec![0.0; 4], 0.01).unwrap();
     assert!((ok.rate_hz - 5.0).abs() < 1e-9 && ok.t0_s == 1.0);
 }
+
+#[test]
+fn a_partial_config_takes_defaults_and_a_misspelt_field_is_refused() {
+    use analysis::SmoothingWindow;
+    let cfg: AnalysisConfig =
+        serde_json::from_str(r#"{"gamma_windows": 10, "smoothing": {"window": {"seconds": 6.2}}}"#)
+            .unwrap();
+    assert_eq!(cfg.gamma_windows, 10);
+    assert_eq!(cfg.smoothing.window, SmoothingWindow::Seconds(6.2));
+    assert_eq!(cfg.smoothing.order, 2);
+    assert_eq!(cfg.threshold.factor, 2.0);
+    assert_eq!(cfg.smoothing.filter_for(70.0).unwrap().window, 435);
+    assert_eq!(cfg.smoothing.filter_for(5.0).unwrap().window, 31);
+    let e = serde_json::from_str::<AnalysisConfig>(r#"{"gamma_window": 10}"#).unwrap_err();
+    assert!(e.to_string().contains("gamma_window"), "{e}");
+}
