@@ -6,7 +6,7 @@
 //! F2(K) = A2 exp(−c √((K − μ2)² + b²) + d (K − μ2))
 //! ```
 //!
-//! The histogram is a probability density (counts / (N · bin width), unit 1/[K]), so A1 and
+//! The histogram is a probability density (counts / (N · bin width), in 1/(unit of K)), so A1 and
 //! A2 are densities and ∫(F1 + F2) ≈ 1. Each bin is compared with the model's mean over the
 //! bin (Simpson's rule on the bin's ends and centre), so a narrow quasi-absorbing peak a few
 //! bins wide is not biased by the binning.
@@ -116,7 +116,7 @@ impl Histogram {
         self.lo + (i as f64 + 0.5) * self.width
     }
 
-    /// The probability density of bin `i`, 1/[K].
+    /// The probability density of bin `i`, 1/(unit of K).
     pub fn density(&self, i: usize) -> f64 {
         self.counts[i] as f64 / (self.total as f64 * self.width)
     }
@@ -146,12 +146,12 @@ impl Histogram {
 pub struct HistogramFit {
     /// The histogram that was fitted.
     pub histogram: Histogram,
-    /// F1 alone: parameters `A1` (1/[K]), `mu1` ([K]), `sigma1` ([K]).
+    /// F1 alone: parameters `A1` (1/(unit of K)), `mu1` ((unit of K)), `sigma1` ((unit of K)).
     pub gaussian: Option<FitResult>,
     /// AIC on the Poisson deviance of the F1 fit.
     pub gaussian_aic: Option<f64>,
-    /// F1 + F2: `A1`, `mu1`, `sigma1`, `A2` (1/[K]), `mu2` ([K]), `b` ([K]), `c` (1/[K]),
-    /// `d` (1/[K]).
+    /// F1 + F2: `A1`, `mu1`, `sigma1`, `A2` (1/(unit of K)), `mu2` ((unit of K)), `b` ((unit of K)), `c` (1/(unit of K)),
+    /// `d` (1/(unit of K)).
     pub mixture: Option<FitResult>,
     /// AIC on the Poisson deviance of the F1 + F2 fit.
     pub mixture_aic: Option<f64>,
@@ -159,7 +159,7 @@ pub struct HistogramFit {
     pub mixture_note: Option<String>,
     /// The model chosen.
     pub chosen: ChosenModel,
-    /// Where F1 and F2 cross, between their maxima ([K]); `None` unless F1 + F2 is chosen.
+    /// Where F1 and F2 cross, between their maxima ((unit of K)); `None` unless F1 + F2 is chosen.
     pub k_int: Option<f64>,
 }
 

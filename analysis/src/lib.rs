@@ -4,7 +4,7 @@
 //! A crate of its own because the analysis does not depend on the daemon's runtime (no
 //! tokio, no MCAP, no devices) and is used on data from other setups too: particle-tracking
 //! output, CSV files, simulations. The daemon's `shakerd analyze` and `shakerd replay` are thin
-//! layers that turn logs into [`Run`]s and call [`analyze`].
+//! layers that turn logs into [`Run`]s and call [`analyze()`].
 //!
 //! - [`series`]: the input, a uniformly sampled [`UniformSeries`] and a [`Run`] (series + Γ).
 //! - [`kinetic`]: K_V from the drive voltage, K_n from camera frame pairs.
