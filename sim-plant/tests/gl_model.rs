@@ -125,6 +125,42 @@ fn crank_nicolson_multiplies_a_fourier_mode_by_its_factor() {
 }
 
 #[test]
+fn reference_step_multiplies_a_mode_by_the_crank_nicolson_factor() {
+    // Linearised around K1, one IMEX step maps a mode's amplitude by g + h Δt R'(K1), with
+    // g = (1 − z/2)/(1 + z/2), h = 1/(1 + z/2), z = DΔt|k|²: here z ≈ 2.9, far from e^{−z}.
+    let (n, dt) = (32, 0.01);
+    let params = Params {
+        eps: 0.14,
+        diff: 0.05,
+        noise: 0.0,
+    };
+    let k1 = params.states().k1.unwrap();
+    let rp = k1 * (1.0 - 2.0 * k1);
+    let (mx, my) = (10, 7);
+    let z = params.diff * dt * laplacian_eigenvalue(Laplacian::Spectral, n, mx, my);
+    let (g, h) = (crank_nicolson_factor(z), 1.0 / (1.0 + 0.5 * z));
+    let want = g + h * dt * rp;
+    assert!(
+        ((-z).exp() - want).abs() > 0.1,
+        "the mode must tell CN from exact"
+    );
+    let amp = 1e-7;
+    let mut s = solver(
+        params,
+        numerics(n, dt),
+        Scheme::Reference,
+        plane_wave(n, k1, amp, mx, my),
+        1,
+    );
+    s.step();
+    let got = mode_amplitude(s.field(), mx, my) / amp;
+    assert!(
+        (got - want).abs() < 1e-6,
+        "factor {got}, Crank–Nicolson {want}"
+    );
+}
+
+#[test]
 fn plane_waves_decay_at_the_linearised_rate() {
     // Around K1 the linearised equation gives δK ∝ exp((R'(K1) − D|k|²) t), R'(K1) = K1(1 − 2K1).
     let (n, dt, steps) = (32, 0.001, 1000);

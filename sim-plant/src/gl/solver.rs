@@ -65,6 +65,7 @@ pub struct Solver {
     field: Field,
     spectral: Spectral2d,
     stepper: Stepper,
+    scratch: Vec<f64>,
     rng: ChaCha8Rng,
     stats: SchemeStats,
 }
@@ -111,6 +112,7 @@ impl Solver {
             field: initial,
             spectral: Spectral2d::new(numerics.n),
             stepper,
+            scratch: Vec::with_capacity(numerics.n * numerics.n),
             rng,
             stats: SchemeStats::default(),
         })
@@ -120,7 +122,13 @@ impl Solver {
     pub fn step(&mut self) {
         let k = self.field.values_mut();
         match &self.stepper {
-            Stepper::Reference(s) => s.step(k, &mut self.spectral, &mut self.rng, &mut self.stats),
+            Stepper::Reference(s) => s.step(
+                k,
+                &mut self.scratch,
+                &mut self.spectral,
+                &mut self.rng,
+                &mut self.stats,
+            ),
             Stepper::Dcm(s) => s.step(k, &mut self.spectral, &mut self.rng, &mut self.stats),
         }
     }
