@@ -292,17 +292,11 @@ fn dcm_never_goes_negative_and_keeps_zero_absorbing() {
         Field::nucleus(n, 0.3, 0.0, k1),
         3,
     );
-    let mut saw_zero = false;
     for _ in 0..300 {
         s.step();
         let (lo, _) = s.field().min_max();
         assert!(lo >= 0.0, "K = {lo} < 0 at t = {}", s.time());
-        saw_zero |= s.field().zero_fraction() > 0.0;
     }
-    assert!(
-        saw_zero,
-        "the √K noise should drive some sites to exactly 0"
-    );
     // The absorbing state: K ≡ 0 stays exactly 0 under noise and diffusion.
     let mut z = solver(
         params,
@@ -313,7 +307,8 @@ fn dcm_never_goes_negative_and_keeps_zero_absorbing() {
     );
     z.advance(100);
     assert_eq!(z.field().zero_fraction(), 1.0);
-    // Without diffusion, a site at 0 never leaves it, whatever its neighbours do.
+    // Without diffusion every site is on its own: the √K noise drives sites to exactly 0 and
+    // none of them ever leaves it.
     let local = Params {
         diff: 0.0,
         ..params
@@ -322,14 +317,21 @@ fn dcm_never_goes_negative_and_keeps_zero_absorbing() {
         local,
         numerics(n, 0.01),
         Scheme::Dcm,
-        Field::nucleus(n, 0.3, 0.0, k1),
+        Field::uniform(n, 0.02),
         4,
     );
+    l.advance(50);
     let zeros: Vec<usize> = (0..n * n)
         .filter(|&i| l.field().values()[i] == 0.0)
         .collect();
+    assert!(
+        zeros.len() > n * n / 10,
+        "only {} sites went extinct",
+        zeros.len()
+    );
     l.advance(100);
     assert!(zeros.iter().all(|&i| l.field().values()[i] == 0.0));
+    assert!(l.field().zero_fraction() * (n * n) as f64 > zeros.len() as f64);
     // The reference scheme on the same nucleus needs clamping (the defect DCM removes).
     let mut r = solver(
         params,

@@ -2,21 +2,25 @@
 //! 100601, 2005), adapted to this model.
 //!
 //! One step of length Δt is the composition of three sub-steps, each of which maps K ≥ 0 to
-//! K ≥ 0 and K = 0 to K = 0 at a site without diffusive inflow:
-//! 1. **Diffusion**, D∇²K alone, integrated exactly in Fourier space: K̂ ← K̂ e^{−DΔtλ}. With
+//! K ≥ 0; the first two map K = 0 to K = 0 exactly:
+//! 1. **Linear decay and noise**, dK = −εK dt + σ√K dW with σ² = Γ_n/Δx², sampled exactly
+//!    (Feller / Cox–Ingersoll–Ross process, no drift at K = 0): n ~ Poisson(λ K e^{−εΔt}),
+//!    K ← Gamma(n, 1)/λ with λ = 2ε / (σ² (1 − e^{−εΔt})); n = 0 gives K = 0 exactly, so the
+//!    absorbing state stays absorbing. See [`LinearNoiseSampler`].
+//! 2. **Remaining local terms**, K² − K³ = K·(K − K²), integrated with the per-capita rate
+//!    frozen at its value K₀ at the start of the step: K ← K e^{Δt (K₀ − K₀²)}. This keeps the
+//!    sign and the zero of K, and with sub-step 1's exact e^{−εΔt} it makes the homogeneous
+//!    states K₀, K₁, K₂ exact fixed points of the noiseless step (K₁,₂ − K₁,₂² = ε).
+//! 3. **Diffusion**, D∇²K alone, integrated exactly in Fourier space: K̂ ← K̂ e^{−DΔtλ}. With
 //!    the default lattice Laplacian this is the heat semigroup of the 5-point Laplacian, a
 //!    positive kernel, so only FFT round-off (|K| ~ 10⁻¹⁷) can dip below 0; such values are set
 //!    to 0 and counted separately in [`SchemeStats`]. (DCM's original treats diffusion inside
 //!    the linear part with frozen neighbours, which misrepresents diffusion once
 //!    DΔt/Δx² ≳ 1, as at the paper's D = 0.05, Δt = 0.01, Δx = 0.01.)
-//! 2. **Linear decay and noise**, dK = −εK dt + σ√K dW with σ² = Γ_n/Δx², sampled exactly
-//!    (Feller / Cox–Ingersoll–Ross process, no drift at K = 0): n ~ Poisson(λ K e^{−εΔt}),
-//!    K ← Gamma(n, 1)/λ with λ = 2ε / (σ² (1 − e^{−εΔt})); n = 0 gives K = 0 exactly, so the
-//!    absorbing state stays absorbing. See [`LinearNoiseSampler`].
-//! 3. **Remaining local terms**, K² − K³ = K·(K − K²), integrated with the per-capita rate
-//!    frozen at its value K_d after sub-step 1: K ← K e^{Δt (K_d − K_d²)}. This keeps the sign
-//!    and the zero of K, and with sub-step 2's exact e^{−εΔt} it makes the homogeneous states
-//!    K₀, K₁, K₂ exact fixed points of the noiseless step (K₁,₂ − K₁,₂² = ε).
+//!
+//! Diffusion comes last so that the field seen between steps has had its fresh lattice-scale
+//! noise smoothed, as in the reference scheme, where the fresh increment is damped by
+//! 1/(1 + DΔtλ/2); the order is otherwise a cyclic permutation of the same splitting.
 //!
 //! The splitting error is O(Δt) per unit time, as for the reference scheme.
 
@@ -167,25 +171,27 @@ impl DcmStep {
         stats: &mut SchemeStats,
     ) {
         let dt = self.dt;
-        if self.params.diff > 0.0 {
-            spectral.apply_multiplier(k, &self.heat);
+        for v in k.iter_mut() {
+            let k0 = *v;
+            let lin = match &self.sampler {
+                Some(s) => s.sample(k0, rng),
+                None => k0 * self.decay,
+            };
+            *v = lin * (dt * k0 * (1.0 - k0)).exp();
         }
         let mut negatives = 0u64;
         let mut worst = stats.max_roundoff_negative;
-        for v in k.iter_mut() {
-            let mut kd = *v;
-            if kd.is_nan() || kd < 0.0 {
-                negatives += 1;
-                if kd.is_finite() {
-                    worst = worst.max(-kd);
+        if self.params.diff > 0.0 {
+            spectral.apply_multiplier(k, &self.heat);
+            for v in k.iter_mut() {
+                if v.is_nan() || *v < 0.0 {
+                    negatives += 1;
+                    if v.is_finite() {
+                        worst = worst.max(-*v);
+                    }
+                    *v = 0.0;
                 }
-                kd = 0.0;
             }
-            let lin = match &self.sampler {
-                Some(s) => s.sample(kd, rng),
-                None => kd * self.decay,
-            };
-            *v = lin * (dt * kd * (1.0 - kd)).exp();
         }
         stats.steps += 1;
         stats.roundoff_negatives += negatives;
