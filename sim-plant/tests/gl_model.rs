@@ -482,7 +482,18 @@ fn bad_input_is_an_error_not_a_panic() {
     let v = r.values();
     assert_eq!(v.len(), 12);
     assert_eq!((v[0], v[11]), (0.14, 0.25));
-    for bad in ["", "a:b:c", "0.1:0.2", "0.1:0.2:0", "0.1:inf:3"] {
+    let l: Range = "0.001:0.1:3:log".parse().unwrap();
+    let lv = l.values();
+    assert!((lv[1] - 0.01).abs() < 1e-15 && lv[2] == 0.1);
+    for bad in [
+        "",
+        "a:b:c",
+        "0.1:0.2",
+        "0.1:0.2:0",
+        "0.1:inf:3",
+        "0:1:3:log",
+        "0.1:1:3:lin",
+    ] {
         assert!(bad.parse::<Range>().is_err(), "{bad:?} parsed");
     }
     let p = Params {

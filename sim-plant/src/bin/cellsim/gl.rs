@@ -173,7 +173,7 @@ struct DiagramArgs {
     /// eps values: start:end:count.
     #[arg(long)]
     eps: Range,
-    /// D values: start:end:count.
+    /// D values: start:end:count or start:end:count:log.
     #[arg(long = "diff")]
     diff: Range,
     /// Noise intensity Gamma_n.

@@ -24,8 +24,8 @@ pub type Progress<'a> = &'a (dyn Fn(u64) + Sync);
 /// A no-op progress sink.
 pub fn no_progress(_: u64) {}
 
-/// `n` evenly spaced values from `a` to `b` inclusive, parsed from `a:b:n` (or a single
-/// value `a`).
+/// `n` values from `a` to `b` inclusive, evenly spaced (`a:b:n`) or geometrically spaced
+/// (`a:b:n:log`, a and b > 0), or a single value `a`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Range {
     /// First value.
@@ -34,6 +34,9 @@ pub struct Range {
     pub end: f64,
     /// Number of values (≥ 1).
     pub count: usize,
+    /// Geometric instead of even spacing.
+    #[serde(default)]
+    pub log: bool,
 }
 
 impl Range {
@@ -42,13 +45,16 @@ impl Range {
         if self.count <= 1 {
             return vec![self.start];
         }
-        let h = (self.end - self.start) / (self.count - 1) as f64;
+        let last = (self.count - 1) as f64;
         (0..self.count)
             .map(|i| {
+                let f = i as f64 / last;
                 if i + 1 == self.count {
                     self.end
+                } else if self.log {
+                    self.start * (self.end / self.start).powf(f)
                 } else {
-                    self.start + h * i as f64
+                    self.start + (self.end - self.start) * f
                 }
             })
             .collect()
@@ -78,22 +84,35 @@ impl std::str::FromStr for Range {
                     start: a,
                     end: a,
                     count: 1,
+                    log: false,
                 })
             }
-            [a, b, n] => {
+            [a, b, n] | [a, b, n, _] => {
+                let log = match parts.get(3) {
+                    None => false,
+                    Some(&"log") => true,
+                    Some(_) => return Err(err("the fourth field can only be \"log\"")),
+                };
                 let count = n
                     .trim()
                     .parse::<usize>()
                     .ok()
                     .filter(|&c| c >= 1)
                     .ok_or_else(|| err("the count must be an integer >= 1"))?;
+                let (start, end) = (num(a)?, num(b)?);
+                if log && !(start > 0.0 && end > 0.0) {
+                    return Err(err("a log range needs bounds > 0"));
+                }
                 Ok(Self {
-                    start: num(a)?,
-                    end: num(b)?,
+                    start,
+                    end,
                     count,
+                    log,
                 })
             }
-            _ => Err(err("expected a value or start:end:count")),
+            _ => Err(err(
+                "expected a value, start:end:count or start:end:count:log",
+            )),
         }
     }
 }
