@@ -332,7 +332,7 @@ fn draw_snapshots<DB: DrawingBackend>(
     for (panel, snap) in panels.iter().zip(snapshots) {
         let n = snap.field.n();
         let mut chart = ChartBuilder::on(panel)
-            .caption(format!("t = {:.1}", snap.t), ("sans-serif", 16))
+            .caption(format!("t = {:.2}", snap.t), ("sans-serif", 16))
             .margin(8)
             .build_cartesian_2d(0.0..1.0, 0.0..1.0)
             .map_err(s)?;
