@@ -340,6 +340,11 @@ fn cmd_run(a: RunArgs) -> Result<()> {
                 .iter()
                 .map(|e| e.stats.roundoff_negatives)
                 .sum();
+            let worst = r
+                .realizations
+                .iter()
+                .map(|e| e.stats.max_roundoff_negative)
+                .fold(0.0, f64::max);
             let mean_end: f64 = r
                 .realizations
                 .iter()
@@ -347,7 +352,7 @@ fn cmd_run(a: RunArgs) -> Result<()> {
                 .sum::<f64>()
                 / r.realizations.len().max(1) as f64;
             println!(
-                "{}: eps {} D {} noise {} K1 {:.6}: {}/{} absorbed within t = {} (mean time {}), final <K> {:.6}, clamped sites {clamped} (mass {mass:.3e}), round-off negatives {round}, {:.0} steps/s",
+                "{}: eps {} D {} noise {} K1 {:.6}: {}/{} absorbed within t = {} (mean time {}), final <K> {:.6}, clamped sites {clamped} (mass {mass:.3e}), round-off negatives {round} (largest {worst:.1e}), {:.0} steps/s",
                 r.config.scheme.name(),
                 a.eps,
                 a.diff,
@@ -512,7 +517,7 @@ fn cmd_diagram(a: DiagramArgs) -> Result<()> {
         if !a.common.json {
             for p in &report.points {
                 println!(
-                    "{}: eps {:.4} D {:.4e}: {:?} ({}/{} absorbed; times {:?}), clamped sites {}",
+                    "{}: eps {:.4} D {:.4e}: {:?} ({}/{} absorbed; times {:?}), clamped sites {} (mass {:.3e}), round-off negatives {} (largest {:.1e})",
                     scheme.name(),
                     p.eps,
                     p.diff,
@@ -520,7 +525,10 @@ fn cmd_diagram(a: DiagramArgs) -> Result<()> {
                     p.absorbed,
                     p.runs,
                     p.times,
-                    p.clamped_sites
+                    p.clamped_sites,
+                    p.clamped_mass,
+                    p.roundoff_negatives,
+                    p.max_roundoff_negative
                 );
             }
         }

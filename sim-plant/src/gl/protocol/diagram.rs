@@ -60,6 +60,10 @@ pub struct DiagramPoint {
     pub clamped_sites: u64,
     /// Reference scheme: K added by clamping, summed over realizations (K · box area).
     pub clamped_mass: f64,
+    /// DCM scheme: round-off negatives set to 0 after diffusion, summed over realizations.
+    pub roundoff_negatives: u64,
+    /// DCM scheme: the largest such round-off magnitude (K).
+    pub max_roundoff_negative: f64,
 }
 
 /// The diagram.
@@ -154,6 +158,11 @@ pub fn diagram(config: &DiagramConfig, progress: Progress) -> Result<DiagramRepo
                 times,
                 clamped_sites: chunk.iter().map(|o| o.2.clamped_sites).sum(),
                 clamped_mass: chunk.iter().map(|o| o.2.clamped_mass).sum(),
+                roundoff_negatives: chunk.iter().map(|o| o.2.roundoff_negatives).sum(),
+                max_roundoff_negative: chunk
+                    .iter()
+                    .map(|o| o.2.max_roundoff_negative)
+                    .fold(0.0, f64::max),
             }
         })
         .collect();
