@@ -63,7 +63,11 @@ impl SampleBatch {
 
     /// The samples of channel `c`, frame by frame.
     pub fn channel(&self, c: usize) -> impl Iterator<Item = f32> + '_ {
-        self.data.iter().skip(c).step_by(self.channels.max(1)).copied()
+        self.data
+            .iter()
+            .skip(c)
+            .step_by(self.channels.max(1))
+            .copied()
     }
 }
 

@@ -157,7 +157,7 @@ impl DcmStep {
         })
     }
 
-    /// The sampler of sub-step 2, `None` without noise.
+    /// The sampler of sub-step 1, `None` without noise.
     pub fn sampler(&self) -> Option<&LinearNoiseSampler> {
         self.sampler.as_ref()
     }
