@@ -125,6 +125,42 @@ fn crank_nicolson_multiplies_a_fourier_mode_by_its_factor() {
 }
 
 #[test]
+fn reference_step_multiplies_a_mode_by_the_crank_nicolson_factor() {
+    // Linearised around K1, one IMEX step maps a mode's amplitude by g + h Δt R'(K1), with
+    // g = (1 − z/2)/(1 + z/2), h = 1/(1 + z/2), z = DΔt|k|²: here z ≈ 2.9, far from e^{−z}.
+    let (n, dt) = (32, 0.01);
+    let params = Params {
+        eps: 0.14,
+        diff: 0.05,
+        noise: 0.0,
+    };
+    let k1 = params.states().k1.unwrap();
+    let rp = k1 * (1.0 - 2.0 * k1);
+    let (mx, my) = (10, 7);
+    let z = params.diff * dt * laplacian_eigenvalue(Laplacian::Spectral, n, mx, my);
+    let (g, h) = (crank_nicolson_factor(z), 1.0 / (1.0 + 0.5 * z));
+    let want = g + h * dt * rp;
+    assert!(
+        ((-z).exp() - want).abs() > 0.1,
+        "the mode must tell CN from exact"
+    );
+    let amp = 1e-7;
+    let mut s = solver(
+        params,
+        numerics(n, dt),
+        Scheme::Reference,
+        plane_wave(n, k1, amp, mx, my),
+        1,
+    );
+    s.step();
+    let got = mode_amplitude(s.field(), mx, my) / amp;
+    assert!(
+        (got - want).abs() < 1e-6,
+        "factor {got}, Crank–Nicolson {want}"
+    );
+}
+
+#[test]
 fn plane_waves_decay_at_the_linearised_rate() {
     // Around K1 the linearised equation gives δK ∝ exp((R'(K1) − D|k|²) t), R'(K1) = K1(1 − 2K1).
     let (n, dt, steps) = (32, 0.001, 1000);
@@ -256,17 +292,11 @@ fn dcm_never_goes_negative_and_keeps_zero_absorbing() {
         Field::nucleus(n, 0.3, 0.0, k1),
         3,
     );
-    let mut saw_zero = false;
     for _ in 0..300 {
         s.step();
         let (lo, _) = s.field().min_max();
         assert!(lo >= 0.0, "K = {lo} < 0 at t = {}", s.time());
-        saw_zero |= s.field().zero_fraction() > 0.0;
     }
-    assert!(
-        saw_zero,
-        "the √K noise should drive some sites to exactly 0"
-    );
     // The absorbing state: K ≡ 0 stays exactly 0 under noise and diffusion.
     let mut z = solver(
         params,
@@ -277,7 +307,8 @@ fn dcm_never_goes_negative_and_keeps_zero_absorbing() {
     );
     z.advance(100);
     assert_eq!(z.field().zero_fraction(), 1.0);
-    // Without diffusion, a site at 0 never leaves it, whatever its neighbours do.
+    // Without diffusion every site is on its own: the √K noise drives sites to exactly 0 and
+    // none of them ever leaves it.
     let local = Params {
         diff: 0.0,
         ..params
@@ -286,14 +317,21 @@ fn dcm_never_goes_negative_and_keeps_zero_absorbing() {
         local,
         numerics(n, 0.01),
         Scheme::Dcm,
-        Field::nucleus(n, 0.3, 0.0, k1),
+        Field::uniform(n, 0.02),
         4,
     );
+    l.advance(50);
     let zeros: Vec<usize> = (0..n * n)
         .filter(|&i| l.field().values()[i] == 0.0)
         .collect();
+    assert!(
+        zeros.len() > n * n / 10,
+        "only {} sites went extinct",
+        zeros.len()
+    );
     l.advance(100);
     assert!(zeros.iter().all(|&i| l.field().values()[i] == 0.0));
+    assert!(l.field().zero_fraction() * (n * n) as f64 > zeros.len() as f64);
     // The reference scheme on the same nucleus needs clamping (the defect DCM removes).
     let mut r = solver(
         params,
@@ -444,7 +482,18 @@ fn bad_input_is_an_error_not_a_panic() {
     let v = r.values();
     assert_eq!(v.len(), 12);
     assert_eq!((v[0], v[11]), (0.14, 0.25));
-    for bad in ["", "a:b:c", "0.1:0.2", "0.1:0.2:0", "0.1:inf:3"] {
+    let l: Range = "0.001:0.1:3:log".parse().unwrap();
+    let lv = l.values();
+    assert!((lv[1] - 0.01).abs() < 1e-15 && lv[2] == 0.1);
+    for bad in [
+        "",
+        "a:b:c",
+        "0.1:0.2",
+        "0.1:0.2:0",
+        "0.1:inf:3",
+        "0:1:3:log",
+        "0.1:1:3:lin",
+    ] {
         assert!(bad.parse::<Range>().is_err(), "{bad:?} parsed");
     }
     let p = Params {
