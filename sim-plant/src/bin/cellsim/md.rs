@@ -1,0 +1,332 @@
+//! The MD commands: fixed-point, homogeneous, nucleus, bench.
+
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use clap::Args;
+use rayon::prelude::*;
+use serde_json::json;
+use sim_plant::cell::protocols::{self, RunOutcome};
+use sim_plant::cell::{Cell, Parameters};
+
+use crate::common::{peak_rss_kib, progress, write_trace, CommonArgs};
+
+/// `cellsim fixed-point`.
+#[derive(Args, Debug)]
+pub struct FixedPointArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Period budget.
+    #[arg(long, default_value_t = 5000)]
+    max_periods: usize,
+    /// Convergence tolerance on the stroboscopic (height, v_z), σ and √(gσ).
+    #[arg(long, default_value_t = 1e-10)]
+    tol: f64,
+}
+
+pub fn fixed_point(a: FixedPointArgs) -> anyhow::Result<()> {
+    let p = a.common.parameters(None)?;
+    let fp = protocols::fixed_point(&p, a.max_periods, a.tol)?;
+    if a.common.json {
+        println!(
+            "{}",
+            json!({ "command": "fixed-point", "params": a.common.params, "fixed_point": fp })
+        );
+    } else {
+        println!(
+            "fixed point ({}): period {} T, bottom impact at phase {:.6} with relative speed {:.6} √(gσ), {} impact(s) per orbit",
+            if fp.converged { "converged" } else { "NOT converged" },
+            fp.period,
+            fp.impact_phase,
+            fp.impact_speed,
+            fp.impacts_per_orbit
+        );
+        println!(
+            "at phase 0: height above contact {:.6} σ, v_z {:.6} √(gσ); horizontal speed {:.2e}, spin {:.2e}",
+            fp.height, fp.vz, fp.horizontal_speed, fp.spin
+        );
+        println!(
+            "converged after {} periods, residual {:.2e}",
+            fp.periods, fp.residual
+        );
+    }
+    Ok(())
+}
+
+/// `cellsim homogeneous`.
+#[derive(Args, Debug)]
+pub struct HomogeneousArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Number of grains (overrides the parameter set).
+    #[arg(long)]
+    n: Option<usize>,
+    /// Independent runs (seeds seed, seed+1, …), spread over the cores.
+    #[arg(long, default_value_t = 8)]
+    runs: usize,
+    /// Time limit per run, periods T.
+    #[arg(long, default_value_t = 20000.0)]
+    t_max: f64,
+}
+
+fn summarise(outs: &[RunOutcome]) -> serde_json::Value {
+    let taus: Vec<f64> = outs.iter().filter_map(|o| o.tau).collect();
+    let st = protocols::stats(&taus);
+    json!({
+        "absorbed": taus.len(),
+        "runs": outs.len(),
+        "absorbed_fraction": taus.len() as f64 / outs.len().max(1) as f64,
+        "tau_mean": st.mean, "tau_std": st.std, "tau_stderr": st.stderr,
+    })
+}
+
+fn run_many(
+    seeds: Vec<u64>,
+    t_max: f64,
+    label: &str,
+    f: impl Fn(u64, &(dyn Fn() + Sync)) -> Result<RunOutcome, sim_plant::cell::CellError> + Sync,
+) -> anyhow::Result<Vec<RunOutcome>> {
+    let pb = progress((seeds.len() as f64 * t_max) as u64, label);
+    let tick = || pb.inc(1);
+    let outs: Result<Vec<RunOutcome>, _> = seeds
+        .par_iter()
+        .map(|&s| {
+            let o = f(s, &tick);
+            if let Ok(o) = &o {
+                pb.inc((t_max - o.t_end).max(0.0) as u64);
+            }
+            o.with_context(|| format!("run with seed {s}"))
+        })
+        .collect();
+    pb.finish_and_clear();
+    outs
+}
+
+pub fn homogeneous(a: HomogeneousArgs) -> anyhow::Result<()> {
+    let p = a.common.parameters(a.n)?;
+    if a.runs == 0 || !(a.t_max > 0.0) {
+        bail!("--runs and --t-max must be positive");
+    }
+    let seeds: Vec<u64> = (0..a.runs as u64).map(|k| a.common.seed + k).collect();
+    let keep = a.common.trace.is_some();
+    let t0 = Instant::now();
+    let outs = run_many(seeds, a.t_max, "homogeneous", |s, tick| {
+        protocols::homogeneous_run(&p, s, a.t_max, keep, tick)
+    })?;
+    let wall = t0.elapsed().as_secs_f64();
+    if let Some(path) = &a.common.trace {
+        let rows: Vec<(String, &[(f64, f64)])> = outs
+            .iter()
+            .map(|o| (o.seed.to_string(), &o.trace[..]))
+            .collect();
+        write_trace(path, &rows)?;
+    }
+    let summary = summarise(&outs);
+    let paper = protocols::paper_tau(p.n);
+    if a.common.json {
+        let runs: Vec<_> = outs
+            .iter()
+            .map(|o| json!({"seed": o.seed, "tau": o.tau, "t_end": o.t_end, "events": o.events, "collisions": o.collisions}))
+            .collect();
+        println!(
+            "{}",
+            json!({"command": "homogeneous", "params": a.common.params, "n": p.n, "t_max": a.t_max,
+                   "summary": summary, "paper_tau": paper, "runs": runs, "wall_seconds": wall})
+        );
+    } else {
+        for o in &outs {
+            match o.tau {
+                Some(t) => println!("seed {}: τ = {t} T", o.seed),
+                None => println!("seed {}: not absorbed within {} T", o.seed, o.t_end),
+            }
+        }
+        println!(
+            "N = {}: absorbed {}/{}; ⟨τ⟩ = {:.1} T, σ_τ = {:.1} T, s.e. {:.1} T (absorbed runs); paper fit {:.1} T; {:.1} s",
+            p.n, summary["absorbed"], summary["runs"], summary["tau_mean"].as_f64().unwrap_or(f64::NAN),
+            summary["tau_std"].as_f64().unwrap_or(f64::NAN), summary["tau_stderr"].as_f64().unwrap_or(f64::NAN),
+            paper, wall
+        );
+    }
+    Ok(())
+}
+
+/// `cellsim nucleus`.
+#[derive(Args, Debug)]
+pub struct NucleusArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Number of grains (overrides the parameter set).
+    #[arg(long)]
+    n: Option<usize>,
+    /// Nucleus radii, σ: a list `10,20,30` or a range `start:stop:step` (inclusive).
+    #[arg(long)]
+    radius: String,
+    /// Runs per radius.
+    #[arg(long, default_value_t = 8)]
+    runs: usize,
+    /// Time limit per run, periods T (the paper's t_nucl).
+    #[arg(long, default_value_t = 1400.0)]
+    t_nucl: f64,
+}
+
+fn parse_radii(s: &str) -> anyhow::Result<Vec<f64>> {
+    let bad = || format!("bad --radius {s:?}: want a list 10,20 or a range start:stop:step");
+    if s.contains(':') {
+        let v: Vec<f64> = s
+            .split(':')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .with_context(bad)?;
+        let [a, b, d] = v[..] else { bail!(bad()) };
+        if !(d > 0.0 && b >= a && ((b - a) / d) < 1e4) {
+            bail!(bad());
+        }
+        let k = ((b - a) / d + 1e-9).floor() as usize;
+        Ok((0..=k).map(|i| a + i as f64 * d).collect())
+    } else {
+        s.split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .with_context(bad)
+    }
+}
+
+pub fn nucleus(a: NucleusArgs) -> anyhow::Result<()> {
+    let p = a.common.parameters(a.n)?;
+    let radii = parse_radii(&a.radius)?;
+    if radii.iter().any(|r| !(r.is_finite() && *r >= 0.0)) || a.runs == 0 {
+        bail!("radii must be finite and >= 0, --runs positive");
+    }
+    let fp = protocols::fixed_point(&p, 5000, 1e-10)?;
+    if !fp.converged {
+        bail!("the fixed point did not converge: {fp:?}");
+    }
+    let t0 = Instant::now();
+    let mut per_radius = Vec::new();
+    let mut traces = Vec::new();
+    for (ri, &r) in radii.iter().enumerate() {
+        let seeds: Vec<u64> = (0..a.runs as u64)
+            .map(|k| a.common.seed + 1000 * ri as u64 + k)
+            .collect();
+        let keep = a.common.trace.is_some();
+        let outs = run_many(seeds, a.t_nucl, &format!("R = {r}"), |s, tick| {
+            protocols::nucleus_run(&p, &fp, s, r, a.t_nucl, keep, tick)
+        })?;
+        let absorbed = outs.iter().filter(|o| o.tau.is_some()).count();
+        let lambda = absorbed as f64 / outs.len() as f64;
+        if !a.common.json {
+            println!("R = {r} σ: λ = {lambda:.3} ({absorbed}/{})", outs.len());
+        }
+        for o in &outs {
+            traces.push((format!("R{r}-{}", o.seed), o.trace.clone()));
+        }
+        per_radius.push((r, lambda, summarise(&outs)));
+    }
+    if let Some(path) = &a.common.trace {
+        let rows: Vec<(String, &[(f64, f64)])> =
+            traces.iter().map(|(n, t)| (n.clone(), &t[..])).collect();
+        write_trace(path, &rows)?;
+    }
+    let pts: Vec<(f64, f64)> = per_radius.iter().map(|(r, l, _)| (*r, *l)).collect();
+    let fit = protocols::fit_tanh(&pts);
+    let wall = t0.elapsed().as_secs_f64();
+    if a.common.json {
+        let rows: Vec<_> = per_radius
+            .iter()
+            .map(|(r, l, s)| json!({"radius": r, "lambda": l, "summary": s}))
+            .collect();
+        println!(
+            "{}",
+            json!({"command": "nucleus", "params": a.common.params, "n": p.n, "t_nucl": a.t_nucl, "fixed_point": fp,
+                   "lambda": rows, "fit": fit.map(|(rc, d)| json!({"r_c": rc, "delta": d})), "wall_seconds": wall})
+        );
+    } else if let Some((rc, d)) = fit {
+        println!("tanh fit: R_c = {rc:.2} σ, Δ = {d:.2} σ ({wall:.1} s)");
+    }
+    Ok(())
+}
+
+/// `cellsim bench`.
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Grains for the paper-md part.
+    #[arg(long, default_value_t = 5160)]
+    n: usize,
+    /// Periods to fluidize before measuring.
+    #[arg(long, default_value_t = 20.0)]
+    warmup: f64,
+    /// Periods measured for paper-md.
+    #[arg(long, default_value_t = 100.0)]
+    periods: f64,
+    /// Periods simulated for the experiment cell (70 Hz: 700 periods = 10 s).
+    #[arg(long, default_value_t = 700.0)]
+    exp_periods: f64,
+}
+
+fn measure(
+    p: &Parameters,
+    seed: u64,
+    warmup: f64,
+    periods: f64,
+) -> anyhow::Result<serde_json::Value> {
+    let mut cell = Cell::new(p.clone(), seed)?;
+    let t_per = p.period();
+    cell.advance_to(warmup * t_per)?;
+    let c0 = *cell.counters();
+    let t0 = Instant::now();
+    cell.advance_to((warmup + periods) * t_per)?;
+    let wall = t0.elapsed().as_secs_f64();
+    let c1 = *cell.counters();
+    let coll = (c1.collisions() - c0.collisions()) as f64;
+    let sim_md = periods * t_per;
+    Ok(json!({
+        "n": p.n, "periods": periods, "wall_seconds": wall,
+        "collisions_per_s": coll / wall,
+        "pair_collisions_per_s": (c1.pair_collisions - c0.pair_collisions) as f64 / wall,
+        "plate_collisions_per_s": (c1.plate_collisions - c0.plate_collisions) as f64 / wall,
+        "events_per_s": (c1.events - c0.events) as f64 / wall,
+        "stale_per_event": (c1.stale - c0.stale) as f64 / (c1.events - c0.events).max(1) as f64,
+        "periods_per_s": periods / wall,
+        "md_time_per_wall_second": sim_md / wall,
+        "collisions_per_grain_per_period": coll / (p.n as f64 * periods),
+        "k_n_end": cell.normalised_kinetic_energy(),
+        "queue_len": cell.queue_len(),
+    }))
+}
+
+pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
+    let p = a.common.parameters(Some(a.n))?;
+    let paper = measure(&p, a.common.seed, a.warmup, a.periods)?;
+    let e = Parameters::experiment();
+    let mut exp = measure(&e, a.common.seed, 10.0, a.exp_periods)?;
+    // σ = 3 mm: one MD time unit is √(σ/g) = 17.49 ms.
+    let unit_s = (0.003f64 / 9.81).sqrt();
+    let md_rate = exp["md_time_per_wall_second"].as_f64().unwrap_or(f64::NAN);
+    exp["sim_seconds_per_wall_second"] = json!(md_rate * unit_s);
+    let rss = peak_rss_kib();
+    if a.common.json {
+        println!(
+            "{}",
+            json!({"command": "bench", "paper_md": paper, "experiment": exp, "peak_rss_kib": rss,
+                              "threads": 1})
+        );
+    } else {
+        println!(
+            "paper-md N = {}: {:.3e} collisions/s, {:.3e} events/s, {:.2} periods/s",
+            a.n,
+            paper["collisions_per_s"].as_f64().unwrap_or(f64::NAN),
+            paper["events_per_s"].as_f64().unwrap_or(f64::NAN),
+            paper["periods_per_s"].as_f64().unwrap_or(f64::NAN)
+        );
+        println!(
+            "experiment N = 400: {:.1} simulated s per wall s",
+            md_rate * unit_s
+        );
+        if let Some(r) = rss {
+            println!("peak RSS {r} KiB");
+        }
+    }
+    Ok(())
+}

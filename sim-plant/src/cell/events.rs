@@ -1,0 +1,304 @@
+//! Phase 3, processing: pop events in time order, drop stale ones, apply the rule.
+
+use super::collision::{collide_grains, collide_wall};
+use super::math::Vec3;
+use super::queue::{kind, Event};
+use super::state::Stuck;
+use super::{Cell, CellError};
+
+/// Gap below which an event counts as a contact (σ, or σ² for pairs); larger gaps at an
+/// event mean a conservative re-check from the safeguarded solver.
+const CONTACT_TOL: f64 = 1e-9;
+/// Events between stall checks.
+const STALL_CHECK: u64 = 1 << 18;
+
+impl Cell {
+    fn is_live(&self, e: &Event) -> bool {
+        let i = e.i as usize;
+        self.g.own_ver[i] == e.own
+            && (e.kind >= kind::FIRST_SPECIAL || self.g.traj_ver[e.kind as usize] == e.partner_ver)
+    }
+
+    /// Process every event with time ≤ `t_end`, then set the clock to `t_end`.
+    pub(super) fn run_until(&mut self, t_end: f64) -> Result<(), CellError> {
+        while let Some(tn) = self.queue.peek_time() {
+            if tn > t_end {
+                break;
+            }
+            let Some(e) = self.queue.pop() else { break };
+            if !self.is_live(&e) {
+                self.counters.stale += 1;
+                // The owner's live event was with a partner whose trajectory has changed:
+                // everything else the owner predicted is still later, so predict again now.
+                if self.g.own_ver[e.i as usize] == e.own {
+                    self.now = e.t.max(self.now);
+                    self.schedule(e.i as usize);
+                }
+                continue;
+            }
+            self.now = e.t.max(self.now);
+            self.process(e)?;
+        }
+        if t_end > self.now {
+            self.now = t_end;
+        }
+        Ok(())
+    }
+
+    /// Move grain `i`'s stored state to now, booking the pressing impulse of a stuck grain.
+    pub(super) fn advance(&mut self, i: usize) {
+        let t = self.now;
+        let (r, v) = self.g.at(i, t, &self.wall, self.params.lz);
+        match self.g.stuck[i] {
+            Stuck::Free => {}
+            st => {
+                // Impulse of the plate on the grain over the interval: m(Δu + g Δt).
+                let p = (v.z - self.g.v[i].z) + (t - self.g.t[i]);
+                self.g.stuck_impulse[i] += p;
+                if st == Stuck::Bottom {
+                    self.impulse.bottom -= p;
+                } else {
+                    self.impulse.lid -= p;
+                }
+            }
+        }
+        self.g.r[i] = r;
+        self.g.v[i] = v;
+        self.g.t[i] = t;
+    }
+
+    /// Advance every stuck grain to now (books their impulses).
+    pub(super) fn flush_stuck(&mut self) {
+        for i in 0..self.g.len() {
+            if self.g.stuck[i] != Stuck::Free {
+                self.advance(i);
+            }
+        }
+    }
+
+    fn process(&mut self, e: Event) -> Result<(), CellError> {
+        let i = e.i as usize;
+        self.counters.events += 1;
+        if self.counters.events - self.stall_mark.0 >= STALL_CHECK {
+            let (e0, t0) = self.stall_mark;
+            let n = self.g.len().max(1) as f64;
+            let dt = self.now - t0;
+            let events = self.counters.events - e0;
+            if dt * n * self.params.max_event_rate < events as f64 {
+                return Err(CellError::Stalled { events, dt, t: t0 });
+            }
+            self.stall_mark = (self.counters.events, self.now);
+        }
+        match e.kind {
+            j if j < kind::FIRST_SPECIAL => self.pair(i, j as usize)?,
+            kind::BOTTOM | kind::LID => self.plate(i, e.kind == kind::LID)?,
+            kind::WALL_X_LO => self.side_wall(i, Vec3::x(), 0)?,
+            kind::WALL_X_HI => self.side_wall(i, -Vec3::x(), 0)?,
+            kind::WALL_Y_LO => self.side_wall(i, Vec3::y(), 1)?,
+            kind::WALL_Y_HI => self.side_wall(i, -Vec3::y(), 1)?,
+            kind::CROSS_X => self.cross(i, 0),
+            kind::CROSS_Y => self.cross(i, 1),
+            kind::RELEASE => self.release(i),
+            _ => {
+                self.counters.rechecks += 1;
+                self.schedule(i);
+            }
+        }
+        #[cfg(debug_assertions)]
+        self.check_grain(i)?;
+        Ok(())
+    }
+
+    fn finite(&self, i: usize) -> Result<(), CellError> {
+        let ok = self.g.r[i]
+            .iter()
+            .chain(self.g.v[i].iter())
+            .chain(self.g.w[i].iter())
+            .all(|x| x.is_finite());
+        if ok {
+            Ok(())
+        } else {
+            Err(CellError::NonFinite { i, t: self.now })
+        }
+    }
+
+    fn pair(&mut self, i: usize, j: usize) -> Result<(), CellError> {
+        self.advance(i);
+        self.advance(j);
+        let d = self.min_image(self.g.r[i] - self.g.r[j]);
+        let d2 = d.norm_squared();
+        if d2 > 1.0 + CONTACT_TOL {
+            self.counters.rechecks += 1;
+            self.schedule(i);
+            return Ok(());
+        }
+        let n = d / d2.sqrt();
+        let approaching = (self.g.v[i] - self.g.v[j]).dot(&n) < 0.0;
+        if approaching {
+            self.unstick(i);
+            self.unstick(j);
+            let c = self.params.grain;
+            let (mut vi, mut wi, mut vj, mut wj) =
+                (self.g.v[i], self.g.w[i], self.g.v[j], self.g.w[j]);
+            collide_grains(&mut vi, &mut wi, &mut vj, &mut wj, &n, &c);
+            self.g.v[i] = vi;
+            self.g.w[i] = wi;
+            self.g.v[j] = vj;
+            self.g.w[j] = wj;
+            self.counters.pair_collisions += 1;
+        }
+        self.g.traj_ver[i] = self.g.traj_ver[i].wrapping_add(1);
+        self.g.traj_ver[j] = self.g.traj_ver[j].wrapping_add(1);
+        self.finite(i)?;
+        self.finite(j)?;
+        self.schedule(i);
+        self.schedule(j);
+        Ok(())
+    }
+
+    fn plate(&mut self, i: usize, lid: bool) -> Result<(), CellError> {
+        self.advance(i);
+        let zw = self.wall.z(self.now);
+        let lz = self.params.lz;
+        let (contact_z, n) = if lid {
+            (zw + lz - 0.5, -Vec3::z())
+        } else {
+            (zw + 0.5, Vec3::z())
+        };
+        let gap = if lid {
+            contact_z - self.g.r[i].z
+        } else {
+            self.g.r[i].z - contact_z
+        };
+        if gap > CONTACT_TOL {
+            self.counters.rechecks += 1;
+            self.schedule(i);
+            return Ok(());
+        }
+        self.g.r[i].z = contact_z;
+        let u = self.wall.u(self.now);
+        let uw = Vec3::new(0.0, 0.0, u);
+        let c = self.params.wall;
+        let (mut v, mut w) = (self.g.v[i], self.g.w[i]);
+        let incoming = (v.z - u).abs();
+        if let Some(j) = collide_wall(&mut v, &mut w, &uw, &n, &c) {
+            self.g.v[i] = v;
+            self.g.w[i] = w;
+            if lid {
+                self.impulse.lid -= j.z;
+            } else {
+                self.impulse.bottom -= j.z;
+                if let Some(log) = self.impact_log.as_mut() {
+                    log.push((self.now, incoming));
+                }
+            }
+            self.plate_kicks(i, j.z.abs());
+            self.maybe_stick(i, lid, u);
+            self.counters.plate_collisions += 1;
+        }
+        self.g.traj_ver[i] = self.g.traj_ver[i].wrapping_add(1);
+        self.finite(i)?;
+        self.schedule(i);
+        Ok(())
+    }
+
+    fn side_wall(&mut self, i: usize, n: Vec3, axis: usize) -> Result<(), CellError> {
+        self.advance(i);
+        let l = if axis == 0 {
+            self.params.lx
+        } else {
+            self.params.ly
+        };
+        let contact = if n[axis] > 0.0 { 0.5 } else { l - 0.5 };
+        if (self.g.r[i][axis] - contact).abs() > CONTACT_TOL {
+            self.counters.rechecks += 1;
+            self.schedule(i);
+            return Ok(());
+        }
+        self.g.r[i][axis] = contact;
+        if self.g.v[i].dot(&n) < 0.0 {
+            self.unstick(i);
+            let uw = Vec3::new(0.0, 0.0, self.wall.u(self.now));
+            let c = self.params.wall;
+            let (mut v, mut w) = (self.g.v[i], self.g.w[i]);
+            if let Some(j) = collide_wall(&mut v, &mut w, &uw, &n, &c) {
+                self.impulse.bottom -= j.z;
+            }
+            self.g.v[i] = v;
+            self.g.w[i] = w;
+            self.counters.wall_collisions += 1;
+        }
+        self.g.traj_ver[i] = self.g.traj_ver[i].wrapping_add(1);
+        self.finite(i)?;
+        self.schedule(i);
+        Ok(())
+    }
+
+    fn cross(&mut self, i: usize, axis: usize) {
+        self.advance(i);
+        let c = self.g.cell[i] as usize;
+        let (nx, ny) = (self.cells.nx, self.cells.ny);
+        let (mut cx, mut cy) = (c % nx, c / nx);
+        let v = self.g.v[i][axis];
+        if axis == 0 {
+            if v > 0.0 {
+                cx += 1;
+                if cx == nx {
+                    cx = 0;
+                    self.g.r[i].x -= self.params.lx;
+                }
+            } else if cx == 0 {
+                cx = nx - 1;
+                self.g.r[i].x += self.params.lx;
+            } else {
+                cx -= 1;
+            }
+        } else if v > 0.0 {
+            cy += 1;
+            if cy == ny {
+                cy = 0;
+                self.g.r[i].y -= self.params.ly;
+            }
+        } else if cy == 0 {
+            cy = ny - 1;
+            self.g.r[i].y += self.params.ly;
+        } else {
+            cy -= 1;
+        }
+        let nc = cy * nx + cx;
+        self.cells.remove(i as u32, c);
+        self.cells.insert(i as u32, nc);
+        self.g.cell[i] = nc as u32;
+        self.counters.crossings += 1;
+        self.schedule(i);
+    }
+
+    /// At the start of an external piece: stuck grains are released or re-predicted, free
+    /// grains get the plate contacts the new piece brings.
+    pub(super) fn new_piece_sweep(&mut self) {
+        let acc = self.wall.acc(self.now);
+        for i in 0..self.g.len() {
+            match self.g.stuck[i] {
+                Stuck::Free => {
+                    let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
+                    if let Some((t, k)) = self
+                        .plate_contact(r.z, v.z)
+                        .filter(|&(_, k)| k != kind::RECHECK)
+                    {
+                        self.improve(i, t, k);
+                    }
+                }
+                st => {
+                    let release =
+                        (st == Stuck::Bottom && acc < -1.0) || (st == Stuck::Lid && acc > -1.0);
+                    if release {
+                        self.advance(i);
+                        self.unstick(i);
+                        self.g.traj_ver[i] = self.g.traj_ver[i].wrapping_add(1);
+                    }
+                    self.schedule(i);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,391 @@
+//! Phase 1, prediction: a grain's earliest event from now.
+
+use super::math::{earliest_gap_root, safeguarded_root, SafeRoot, Vec3};
+use super::queue::{kind, Event};
+use super::state::Stuck;
+use super::wall_motion::WallMotion;
+use super::{Boundary, Cell};
+
+/// Number of parabolic pieces (half periods for the bi-parabolic drive) scanned for a plate
+/// contact before a re-check is scheduled; a free grain in a 0.8σ gap meets a plate within
+/// about two periods.
+const PLATE_PIECES: usize = 4;
+
+impl Cell {
+    /// Predict grain `i`'s earliest event and push it as its live event.
+    pub(super) fn schedule(&mut self, i: usize) {
+        self.g.own_ver[i] = self.g.own_ver[i].wrapping_add(1);
+        match self.predict(i) {
+            Some((t, k)) => {
+                let partner_ver = if k < kind::FIRST_SPECIAL {
+                    self.g.traj_ver[k as usize]
+                } else {
+                    0
+                };
+                self.queue.push(Event {
+                    t,
+                    i: i as u32,
+                    kind: k,
+                    own: self.g.own_ver[i],
+                    partner_ver,
+                });
+                self.next_t[i] = t;
+            }
+            None => self.next_t[i] = f64::INFINITY,
+        }
+    }
+
+    /// Push `(t, k)` as grain `i`'s live event if it is earlier than the current one.
+    pub(super) fn improve(&mut self, i: usize, t: f64, k: u32) {
+        if t < self.next_t[i] {
+            self.g.own_ver[i] = self.g.own_ver[i].wrapping_add(1);
+            self.queue.push(Event {
+                t,
+                i: i as u32,
+                kind: k,
+                own: self.g.own_ver[i],
+                partner_ver: 0,
+            });
+            self.next_t[i] = t;
+        }
+    }
+
+    /// End of the window over which a stuck grain's motion is known in closed form, and
+    /// whether it is released there (`Some(true)`), re-checked (`Some(false)`), or handled by
+    /// the next external piece (`None`).
+    pub(super) fn stuck_window(&self, stuck: Stuck, t: f64) -> (f64, Option<bool>) {
+        match self.wall {
+            WallMotion::Biparabolic { .. } => match self.wall.piece_at(t) {
+                Some((_, end, _)) => (end, Some(false)),
+                None => (f64::INFINITY, None),
+            },
+            WallMotion::External { start, piece } => (start + piece.duration, None),
+            WallMotion::Sinusoid { .. } => {
+                let cap = t + 0.125 * self.params.period();
+                match self.wall.sinusoid_release(t, stuck == Stuck::Lid) {
+                    Some(r) if r <= cap => (r, Some(true)),
+                    _ => (cap, Some(false)),
+                }
+            }
+        }
+    }
+
+    /// Earliest plate contact of a free grain at height `z`, vertical velocity `vz` now:
+    /// `(time, BOTTOM | LID | RECHECK)`, or `None` if there is none within the external piece.
+    pub(super) fn plate_contact(&self, z: f64, vz: f64) -> Option<(f64, u32)> {
+        let lz = self.params.lz;
+        let now = self.now;
+        if let WallMotion::Sinusoid { amplitude, omega } = self.wall {
+            let m = 1.0 + amplitude * omega * omega;
+            let window = self.params.period();
+            let bottom = safeguarded_root(
+                |s| {
+                    let ph = omega * (now + s);
+                    (
+                        z + s * (vz - 0.5 * s) - amplitude * ph.sin() - 0.5,
+                        vz - s - amplitude * omega * ph.cos(),
+                    )
+                },
+                m,
+                window,
+            );
+            let lid = safeguarded_root(
+                |s| {
+                    let ph = omega * (now + s);
+                    (
+                        amplitude * ph.sin() + lz - 0.5 - z - s * (vz - 0.5 * s),
+                        amplitude * omega * ph.cos() - vz + s,
+                    )
+                },
+                m,
+                window,
+            );
+            let pick = |r: SafeRoot, k: u32| match r {
+                SafeRoot::Found(s) => (s, k),
+                SafeRoot::Unfinished(s) => (s, kind::RECHECK),
+                SafeRoot::None => (window, kind::RECHECK),
+            };
+            let (sb, kb) = pick(bottom, kind::BOTTOM);
+            let (sl, kl) = pick(lid, kind::LID);
+            return Some(if sb <= sl {
+                (now + sb, kb)
+            } else {
+                (now + sl, kl)
+            });
+        }
+        let external = self.wall.is_external();
+        let (mut ts, mut z, mut vz) = (now, z, vz);
+        for _ in 0..PLATE_PIECES {
+            let (ps, pe, p) = self.wall.piece_at(ts)?;
+            let s_max = (pe - ts).max(0.0);
+            let zw = p.position(ts - ps);
+            let uw = p.velocity(ts - ps);
+            let b = earliest_gap_root(z - zw - 0.5, vz - uw, 0.5 * (-1.0 - p.a), s_max);
+            let l = earliest_gap_root(zw + lz - 0.5 - z, uw - vz, 0.5 * (p.a + 1.0), s_max);
+            match (b, l) {
+                (Some(sb), Some(sl)) if sl < sb => return Some((ts + sl, kind::LID)),
+                (Some(sb), _) => return Some((ts + sb, kind::BOTTOM)),
+                (None, Some(sl)) => return Some((ts + sl, kind::LID)),
+                (None, None) => {}
+            }
+            if external {
+                return None;
+            }
+            z += s_max * (vz - 0.5 * s_max);
+            vz -= s_max;
+            ts = pe;
+        }
+        Some((ts, kind::RECHECK))
+    }
+
+    /// Earliest event of grain `i` from now.
+    pub(super) fn predict(&self, i: usize) -> Option<(f64, u32)> {
+        let now = self.now;
+        let lz = self.params.lz;
+        let (ri, vi) = self.g.at(i, now, &self.wall, lz);
+        let si = self.g.stuck[i];
+        let mut best = (f64::INFINITY, kind::RECHECK);
+        let take = |t: f64, k: u32, best: &mut (f64, u32)| {
+            if t < best.0 {
+                *best = (t, k);
+            }
+        };
+        // Plates, or the end of the sticking window.
+        let window_i = match si {
+            Stuck::Free => {
+                if let Some((t, k)) = self.plate_contact(ri.z, vi.z) {
+                    take(t, k, &mut best);
+                }
+                f64::INFINITY
+            }
+            _ => {
+                let (end, rel) = self.stuck_window(si, now);
+                match rel {
+                    Some(true) => take(end, kind::RELEASE, &mut best),
+                    Some(false) => {
+                        let k = if matches!(self.wall, WallMotion::Biparabolic { .. }) {
+                            kind::RELEASE
+                        } else {
+                            kind::RECHECK
+                        };
+                        take(end, k, &mut best)
+                    }
+                    None => {}
+                }
+                end
+            }
+        };
+        // Side walls (grain centres stay in [0.5, L − 0.5]).
+        let (lx, ly) = (self.params.lx, self.params.ly);
+        if self.params.boundary == Boundary::Walls {
+            if vi.x < 0.0 {
+                take(
+                    now + ((ri.x - 0.5) / -vi.x).max(0.0),
+                    kind::WALL_X_LO,
+                    &mut best,
+                );
+            } else if vi.x > 0.0 {
+                take(
+                    now + ((lx - 0.5 - ri.x) / vi.x).max(0.0),
+                    kind::WALL_X_HI,
+                    &mut best,
+                );
+            }
+            if vi.y < 0.0 {
+                take(
+                    now + ((ri.y - 0.5) / -vi.y).max(0.0),
+                    kind::WALL_Y_LO,
+                    &mut best,
+                );
+            } else if vi.y > 0.0 {
+                take(
+                    now + ((ly - 0.5 - ri.y) / vi.y).max(0.0),
+                    kind::WALL_Y_HI,
+                    &mut best,
+                );
+            }
+        }
+        // Cell crossings.
+        let c = self.g.cell[i] as usize;
+        let (nx, ny) = (self.cells.nx, self.cells.ny);
+        let (cx, cy) = (c % nx, c / nx);
+        let walls = !self.periodic;
+        if vi.x > 0.0 && !(walls && cx + 1 == nx) {
+            take(
+                now + (((cx + 1) as f64 * self.cells.wx - ri.x) / vi.x).max(0.0),
+                kind::CROSS_X,
+                &mut best,
+            );
+        } else if vi.x < 0.0 && !(walls && cx == 0) {
+            take(
+                now + ((cx as f64 * self.cells.wx - ri.x) / vi.x).max(0.0),
+                kind::CROSS_X,
+                &mut best,
+            );
+        }
+        if vi.y > 0.0 && !(walls && cy + 1 == ny) {
+            take(
+                now + (((cy + 1) as f64 * self.cells.wy - ri.y) / vi.y).max(0.0),
+                kind::CROSS_Y,
+                &mut best,
+            );
+        } else if vi.y < 0.0 && !(walls && cy == 0) {
+            take(
+                now + ((cy as f64 * self.cells.wy - ri.y) / vi.y).max(0.0),
+                kind::CROSS_Y,
+                &mut best,
+            );
+        }
+        // Pairs.
+        let (xs, ys): (&[isize], &[isize]) = (&[-1, 0, 1], &[-1, 0, 1]);
+        for &dy in ys {
+            let mut ccy = cy as isize + dy;
+            if ccy < 0 || ccy >= ny as isize {
+                if walls {
+                    continue;
+                }
+                ccy = ccy.rem_euclid(ny as isize);
+            }
+            for &dx in xs {
+                let mut ccx = cx as isize + dx;
+                if ccx < 0 || ccx >= nx as isize {
+                    if walls {
+                        continue;
+                    }
+                    ccx = ccx.rem_euclid(nx as isize);
+                }
+                let cc = ccy as usize * nx + ccx as usize;
+                self.cells.for_each_in(cc, |j| {
+                    let j = j as usize;
+                    if j == i {
+                        return;
+                    }
+                    let limit = best.0;
+                    if let Some(t) = self.pair_contact(i, &ri, &vi, si, window_i, j, limit) {
+                        take(t, j as u32, &mut best);
+                    }
+                });
+            }
+        }
+        best.0.is_finite().then_some(best)
+    }
+
+    /// Minimum-image displacement `b − a` in the plane.
+    #[inline]
+    pub(super) fn min_image(&self, mut d: Vec3) -> Vec3 {
+        if self.periodic {
+            let (lx, ly) = (self.params.lx, self.params.ly);
+            if d.x > 0.5 * lx {
+                d.x -= lx;
+            } else if d.x < -0.5 * lx {
+                d.x += lx;
+            }
+            if d.y > 0.5 * ly {
+                d.y -= ly;
+            } else if d.y < -0.5 * ly {
+                d.y += ly;
+            }
+        }
+        d
+    }
+
+    /// Contact time of grains `i` (state `ri`, `vi` now) and `j`, if before `limit`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn pair_contact(
+        &self,
+        i: usize,
+        ri: &Vec3,
+        vi: &Vec3,
+        si: Stuck,
+        window_i: f64,
+        j: usize,
+        limit: f64,
+    ) -> Option<f64> {
+        let _ = i;
+        let now = self.now;
+        let lz = self.params.lz;
+        let (rj, vj) = self.g.at(j, now, &self.wall, lz);
+        let dr = self.min_image(rj - ri);
+        let dv = vj - vi;
+        let sj = self.g.stuck[j];
+        if si == Stuck::Free && sj == Stuck::Free {
+            let b = dr.dot(&dv);
+            if b >= 0.0 {
+                return None;
+            }
+            let c = dr.norm_squared() - 1.0;
+            let v2 = dv.norm_squared();
+            let disc = b * b - v2 * c;
+            if disc < 0.0 {
+                return None;
+            }
+            let s = if c <= 0.0 {
+                0.0
+            } else {
+                c / (-b + disc.sqrt())
+            };
+            let t = now + s;
+            return (t < limit).then_some(t);
+        }
+        // At least one grain moves with a plate: the gap is not a quadratic; solve it with
+        // the safeguarded root finder over the common window.
+        let window_j = if sj == Stuck::Free {
+            f64::INFINITY
+        } else {
+            self.stuck_window(sj, now).0
+        };
+        let end = window_i.min(window_j).min(limit);
+        if !(end > now) {
+            return None;
+        }
+        let s_end = end - now;
+        let (hx, hy, vx, vy) = (dr.x, dr.y, dv.x, dv.y);
+        let h2 = hx * hx + hy * hy;
+        let hb = hx * vx + hy * vy;
+        if h2 >= 1.0 && hb >= 0.0 {
+            return None;
+        }
+        let vh2 = vx * vx + vy * vy;
+        // Horizontal closest approach within the window must come within 1σ.
+        let smin = if vh2 > 0.0 {
+            (-hb / vh2).clamp(0.0, s_end)
+        } else {
+            0.0
+        };
+        if h2 + 2.0 * hb * smin + vh2 * smin * smin >= 1.0 {
+            return None;
+        }
+        let wall = self.wall;
+        let zi0 = ri.z;
+        let zj0 = rj.z;
+        let (vzi, vzj) = (vi.z, vj.z);
+        let zf = |st: Stuck, z0: f64, vz0: f64, s: f64| -> (f64, f64) {
+            match st {
+                Stuck::Free => (z0 + s * (vz0 - 0.5 * s), vz0 - s),
+                Stuck::Bottom => (wall.z(now + s) + 0.5, wall.u(now + s)),
+                Stuck::Lid => (wall.z(now + s) + lz - 0.5, wall.u(now + s)),
+            }
+        };
+        let bacc = 1.0 + wall.acc_bound();
+        let dzv0 = (vzj - vzi).abs();
+        let m = 2.0 * (vh2 + (dzv0 + bacc * s_end).powi(2) + bacc);
+        let f = |s: f64| {
+            let (zi, wi) = zf(si, zi0, vzi, s);
+            let (zj, wj) = zf(sj, zj0, vzj, s);
+            let (x, y) = (hx + vx * s, hy + vy * s);
+            let dz = zj - zi;
+            let dzv = wj - wi;
+            (
+                x * x + y * y + dz * dz - 1.0,
+                2.0 * (x * vx + y * vy + dz * dzv),
+            )
+        };
+        match safeguarded_root(f, m, s_end) {
+            SafeRoot::Found(s) => Some(now + s),
+            // Grazing: look again from there (a conservative event with this partner).
+            SafeRoot::Unfinished(s) => Some(now + s),
+            SafeRoot::None => None,
+        }
+    }
+}

@@ -1,0 +1,90 @@
+//! Sticking to and release from the plates, and the imperfect-plate extensions.
+//!
+//! A grain that leaves a plate slower than `stick_speed` while the plate presses it (bottom:
+//! plate acceleration above −g; lid: below −g) sticks and moves with the plate: this is the
+//! limit of the inelastic-collapse sequence, which would otherwise need infinitely many
+//! bounces in finite time. It keeps its horizontal velocity and spin while stuck (no
+//! tangential force acts in the collapse limit once the slip has been removed by the
+//! bounces). It is released when the plate stops pressing, or freed by any collision.
+
+use rand_distr::{Distribution, StandardNormal};
+
+use super::math::Vec3;
+use super::state::Stuck;
+use super::wall_motion::WallMotion;
+use super::Cell;
+
+impl Cell {
+    /// After a plate collision of grain `i` (plate velocity `u`): stick if slow and pressed.
+    pub(super) fn maybe_stick(&mut self, i: usize, lid: bool, u: f64) {
+        let acc = self.wall.acc(self.now);
+        let w = self.g.v[i].z - u;
+        let (stick, st) = if lid {
+            (-w < self.params.stick_speed && acc < -1.0, Stuck::Lid)
+        } else {
+            (w < self.params.stick_speed && acc > -1.0, Stuck::Bottom)
+        };
+        if stick {
+            self.g.v[i].z = u;
+            self.g.stuck[i] = st;
+            self.g.stuck_impulse[i] = 0.0;
+            self.counters.sticks += 1;
+        }
+    }
+
+    /// Free a stuck grain, giving it the tilt kick of its pressing impulse.
+    pub(super) fn unstick(&mut self, i: usize) {
+        if self.g.stuck[i] == Stuck::Free {
+            return;
+        }
+        self.g.stuck[i] = Stuck::Free;
+        let p = self.g.stuck_impulse[i].abs();
+        self.g.stuck_impulse[i] = 0.0;
+        if self.params.plate_tilt > 0.0 {
+            self.tilt_kick(i, p);
+        }
+    }
+
+    /// Horizontal impulse θ·`jn` towards the cell centre.
+    fn tilt_kick(&mut self, i: usize, jn: f64) {
+        let c = Vec3::new(0.5 * self.params.lx, 0.5 * self.params.ly, 0.0);
+        let mut d = c - self.g.r[i];
+        d.z = 0.0;
+        let dn = d.norm();
+        if dn > 1e-9 {
+            self.g.v[i] += d * (self.params.plate_tilt * jn / dn);
+        }
+    }
+
+    /// Tilt and roughness kicks after a plate collision with normal impulse `jn`.
+    pub(super) fn plate_kicks(&mut self, i: usize, jn: f64) {
+        if self.params.plate_tilt > 0.0 {
+            self.tilt_kick(i, jn);
+        }
+        let k = self.params.roughness_kick;
+        if k > 0.0 {
+            let s = k * std::f64::consts::FRAC_1_SQRT_2;
+            let ax: f64 = StandardNormal.sample(&mut self.rng);
+            let ay: f64 = StandardNormal.sample(&mut self.rng);
+            self.g.v[i].x += s * ax;
+            self.g.v[i].y += s * ay;
+        }
+    }
+
+    /// End of a sticking window.
+    pub(super) fn release(&mut self, i: usize) {
+        self.advance(i);
+        let acc = self.wall.acc(self.now);
+        let st = self.g.stuck[i];
+        let release = match self.wall {
+            WallMotion::Sinusoid { .. } => true,
+            _ => (st == Stuck::Bottom && acc < -1.0) || (st == Stuck::Lid && acc > -1.0),
+        };
+        if release && st != Stuck::Free {
+            self.unstick(i);
+            self.g.traj_ver[i] = self.g.traj_ver[i].wrapping_add(1);
+            self.counters.releases += 1;
+        }
+        self.schedule(i);
+    }
+}

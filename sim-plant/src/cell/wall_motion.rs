@@ -1,0 +1,137 @@
+//! Plate motion z_w(t): bi-parabolic, sinusoidal, or one externally supplied parabolic piece.
+
+use crate::wall::WallPiece;
+
+/// The bottom plate's trajectory (the lid is `lz` above it), MD units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum WallMotion {
+    /// physics.md §2: z_w = A[1 − (1 − 4τ/T)²] on the first half period, −A[…] on the second.
+    Biparabolic { amplitude: f64, period: f64 },
+    /// z_w = A sin ωt.
+    Sinusoid { amplitude: f64, omega: f64 },
+    /// The current caller-supplied piece, starting at MD time `start`.
+    External { start: f64, piece: WallPiece },
+}
+
+impl WallMotion {
+    /// The parabolic piece containing `t`: `(start, end, piece)`, or `None` for the sinusoid.
+    #[inline]
+    pub fn piece_at(&self, t: f64) -> Option<(f64, f64, WallPiece)> {
+        match *self {
+            WallMotion::Biparabolic { amplitude, period } => {
+                let h = 0.5 * period;
+                // Start and end from the same products, so that `piece_at(end)` is the next
+                // piece whatever the rounding of t / h.
+                let mut k = (t / h).floor();
+                if t >= (k + 1.0) * h {
+                    k += 1.0;
+                } else if t < k * h {
+                    k -= 1.0;
+                }
+                let start = k * h;
+                let end = (k + 1.0) * h;
+                let v = 8.0 * amplitude / period;
+                let a = 32.0 * amplitude / (period * period);
+                let even = (k as i64).rem_euclid(2) == 0;
+                let piece = if even {
+                    WallPiece {
+                        duration: h,
+                        z0: 0.0,
+                        v0: v,
+                        a: -a,
+                    }
+                } else {
+                    WallPiece {
+                        duration: h,
+                        z0: 0.0,
+                        v0: -v,
+                        a,
+                    }
+                };
+                Some((start, end, piece))
+            }
+            WallMotion::Sinusoid { .. } => None,
+            WallMotion::External { start, piece } => Some((start, start + piece.duration, piece)),
+        }
+    }
+
+    /// Plate height at `t`, σ.
+    #[inline]
+    pub fn z(&self, t: f64) -> f64 {
+        match *self {
+            WallMotion::Sinusoid { amplitude, omega } => amplitude * (omega * t).sin(),
+            _ => match self.piece_at(t) {
+                Some((s, _, p)) => p.position(t - s),
+                None => 0.0,
+            },
+        }
+    }
+
+    /// Plate velocity at `t`, √(gσ).
+    #[inline]
+    pub fn u(&self, t: f64) -> f64 {
+        match *self {
+            WallMotion::Sinusoid { amplitude, omega } => amplitude * omega * (omega * t).cos(),
+            _ => match self.piece_at(t) {
+                Some((s, _, p)) => p.velocity(t - s),
+                None => 0.0,
+            },
+        }
+    }
+
+    /// Plate acceleration at `t`, g.
+    #[inline]
+    pub fn acc(&self, t: f64) -> f64 {
+        match *self {
+            WallMotion::Sinusoid { amplitude, omega } => {
+                -amplitude * omega * omega * (omega * t).sin()
+            }
+            _ => match self.piece_at(t) {
+                Some((_, _, p)) => p.a,
+                None => 0.0,
+            },
+        }
+    }
+
+    /// Bound on |acceleration| over all time (external: the current piece), g.
+    pub fn acc_bound(&self) -> f64 {
+        match *self {
+            WallMotion::Biparabolic { amplitude, period } => 32.0 * amplitude / (period * period),
+            WallMotion::Sinusoid { amplitude, omega } => amplitude * omega * omega,
+            WallMotion::External { piece, .. } => piece.a.abs(),
+        }
+    }
+
+    /// Whether motion beyond the current piece is known (false for external pieces).
+    pub fn is_external(&self) -> bool {
+        matches!(self, WallMotion::External { .. })
+    }
+
+    /// Earliest time `≥ t` at which a grain stuck to the bottom (`lid = false`) or the lid
+    /// is released, for the sinusoid (closed form); `None` if never (Γ ≤ 1).
+    pub fn sinusoid_release(&self, t: f64, lid: bool) -> Option<f64> {
+        let WallMotion::Sinusoid { amplitude, omega } = *self else {
+            return None;
+        };
+        let gamma = amplitude * omega * omega;
+        if gamma <= 1.0 {
+            return None;
+        }
+        // Bottom: released where −Aω² sin ωt falls below −1, i.e. sin ωt rises through 1/Γ.
+        // Lid: released where sin ωt falls back through 1/Γ.
+        let phi0 = (1.0 / gamma).asin();
+        let target = if lid {
+            std::f64::consts::PI - phi0
+        } else {
+            phi0
+        };
+        let tau = std::f64::consts::TAU;
+        let ph = omega * t;
+        let k = ((ph - target) / tau).ceil();
+        let mut tr = (target + k * tau) / omega;
+        if tr < t {
+            tr += tau / omega;
+        }
+        Some(tr)
+    }
+}
