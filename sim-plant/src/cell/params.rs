@@ -243,7 +243,7 @@ impl Parameters {
                 return Err(CellError::Config(format!("{name} must be finite and >= 0")));
             }
         }
-        if !(self.max_event_rate > 0.0) {
+        if self.max_event_rate.is_nan() || self.max_event_rate <= 0.0 {
             return bad("max_event_rate must be positive");
         }
         Ok(())

@@ -336,7 +336,7 @@ impl Cell {
             self.stuck_window(sj, now).0
         };
         let end = window_i.min(window_j).min(limit);
-        if !(end > now) {
+        if end.is_nan() || end <= now {
             return None;
         }
         let s_end = end - now;

@@ -104,7 +104,7 @@ fn run_many(
 
 pub fn homogeneous(a: HomogeneousArgs) -> anyhow::Result<()> {
     let p = a.common.parameters(a.n)?;
-    if a.runs == 0 || !(a.t_max > 0.0) {
+    if a.runs == 0 || a.t_max.is_nan() || a.t_max <= 0.0 {
         bail!("--runs and --t-max must be positive");
     }
     let seeds: Vec<u64> = (0..a.runs as u64).map(|k| a.common.seed + k).collect();
