@@ -17,12 +17,13 @@ fn unit() -> impl Strategy<Value = Vec3> {
 }
 
 fn contact() -> impl Strategy<Value = Contact> {
-    (0.0f64..=1.0, -1.0f64..=1.0, 0.0f64..1.0, 0.0f64..1.0).prop_map(
-        |(alpha_n, alpha_t, mu_s, mu_d)| Contact {
+    // μ_d ≤ μ_s, as Parameters::validate demands.
+    (0.0f64..=1.0, -1.0f64..=1.0, 0.0f64..1.0, 0.0f64..=1.0).prop_map(
+        |(alpha_n, alpha_t, mu_s, f)| Contact {
             alpha_n,
             alpha_t,
             mu_s,
-            mu_d,
+            mu_d: f * mu_s,
         },
     )
 }

@@ -31,12 +31,12 @@ impl Cell {
                 // The owner's live event was with a partner whose trajectory has changed:
                 // everything else the owner predicted is still later, so predict again now.
                 if self.g.own_ver[e.i as usize] == e.own {
-                    self.now = e.t.max(self.now);
+                    self.now = e.t().max(self.now);
                     self.schedule(e.i as usize);
                 }
                 continue;
             }
-            self.now = e.t.max(self.now);
+            self.now = e.t().max(self.now);
             self.process(e)?;
         }
         if t_end > self.now {
@@ -172,6 +172,7 @@ impl Cell {
         };
         if gap > CONTACT_TOL {
             self.counters.rechecks += 1;
+            self.invalidate_plate_cache(i);
             self.schedule(i);
             return Ok(());
         }
@@ -281,10 +282,9 @@ impl Cell {
             match self.g.stuck[i] {
                 Stuck::Free => {
                     let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
-                    if let Some((t, k)) = self
-                        .plate_contact(r.z, v.z)
-                        .filter(|&(_, k)| k != kind::RECHECK)
-                    {
+                    let pc = self.plate_contact(r.z, v.z);
+                    self.set_plate_cache(i, pc);
+                    if let Some((t, k)) = pc.filter(|&(_, k)| k != kind::RECHECK) {
                         self.improve(i, t, k);
                     }
                 }

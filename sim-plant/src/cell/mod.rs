@@ -107,6 +107,24 @@ pub enum CellError {
     WrongDrive(&'static str),
 }
 
+/// A cached plate prediction (`t = ∞` for none).
+#[derive(Debug, Clone, Copy)]
+struct PlateCache {
+    traj: u32,
+    epoch: u32,
+    t: f64,
+    kind: u32,
+}
+
+impl PlateCache {
+    const INVALID: PlateCache = PlateCache {
+        traj: u32::MAX,
+        epoch: u32::MAX,
+        t: f64::NAN,
+        kind: 0,
+    };
+}
+
 /// The simulated cell.
 #[derive(Debug, Clone)]
 pub struct Cell {
@@ -117,6 +135,11 @@ pub struct Cell {
     queue: EventQueue,
     /// Time of each grain's live event (∞ if none).
     next_t: Vec<f64>,
+    /// Each free grain's plate prediction, reused while its trajectory and the wall piece
+    /// are unchanged (cell crossings and stale partners do not change either).
+    plate_cache: Vec<PlateCache>,
+    /// Bumped at every new external wall piece.
+    wall_epoch: u32,
     now: f64,
     impulse: PlateImpulse,
     rng: ChaCha8Rng,
@@ -271,6 +294,8 @@ impl Cell {
             cells,
             queue: EventQueue::default(),
             next_t: vec![f64::INFINITY; n],
+            plate_cache: vec![PlateCache::INVALID; n],
+            wall_epoch: 0,
             now: t0,
             impulse: PlateImpulse::default(),
             rng,

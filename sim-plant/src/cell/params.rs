@@ -45,7 +45,7 @@ pub struct Contact {
     pub alpha_t: f64,
     /// Static friction μ_s ≥ 0: the sticking impulse is used while |J_t| ≤ μ_s |J_n|. Default 0.16.
     pub mu_s: f64,
-    /// Dynamic (sliding) friction μ_d ≥ 0. Default 0.13.
+    /// Dynamic (sliding) friction, 0 ≤ μ_d ≤ μ_s. Default 0.13.
     pub mu_d: f64,
 }
 
@@ -225,10 +225,9 @@ impl Parameters {
                     "{name}.alpha_t must lie in [-1, 1]"
                 )));
             }
-            if !(c.mu_s >= 0.0 && c.mu_d >= 0.0 && fin(c.mu_d)) {
-                return Err(CellError::Config(format!(
-                    "{name}: mu_s, mu_d must be >= 0"
-                )));
+            // A sliding impulse larger than the sticking one would create energy.
+            if !(c.mu_s >= 0.0 && c.mu_d >= 0.0 && fin(c.mu_d) && c.mu_d <= c.mu_s) {
+                return Err(CellError::Config(format!("{name}: need 0 <= mu_d <= mu_s")));
             }
         }
         for (name, x) in [

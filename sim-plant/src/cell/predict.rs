@@ -4,7 +4,7 @@ use super::math::{earliest_gap_root, safeguarded_root, SafeRoot, Vec3};
 use super::queue::{kind, Event};
 use super::state::Stuck;
 use super::wall_motion::WallMotion;
-use super::{Boundary, Cell};
+use super::{Boundary, Cell, PlateCache};
 
 /// Number of parabolic pieces (half periods for the bi-parabolic drive) scanned for a plate
 /// contact before a re-check is scheduled; a free grain in a 0.8σ gap meets a plate within
@@ -15,6 +15,9 @@ impl Cell {
     /// Predict grain `i`'s earliest event and push it as its live event.
     pub(super) fn schedule(&mut self, i: usize) {
         self.g.own_ver[i] = self.g.own_ver[i].wrapping_add(1);
+        if self.g.stuck[i] == Stuck::Free {
+            self.refresh_plate_cache(i);
+        }
         match self.predict(i) {
             Some((t, k)) => {
                 let partner_ver = if k < kind::FIRST_SPECIAL {
@@ -22,13 +25,8 @@ impl Cell {
                 } else {
                     0
                 };
-                self.queue.push(Event {
-                    t,
-                    i: i as u32,
-                    kind: k,
-                    own: self.g.own_ver[i],
-                    partner_ver,
-                });
+                self.queue
+                    .push(Event::new(t, i as u32, k, self.g.own_ver[i], partner_ver));
                 self.next_t[i] = t;
             }
             None => self.next_t[i] = f64::INFINITY,
@@ -39,15 +37,38 @@ impl Cell {
     pub(super) fn improve(&mut self, i: usize, t: f64, k: u32) {
         if t < self.next_t[i] {
             self.g.own_ver[i] = self.g.own_ver[i].wrapping_add(1);
-            self.queue.push(Event {
-                t,
-                i: i as u32,
-                kind: k,
-                own: self.g.own_ver[i],
-                partner_ver: 0,
-            });
+            self.queue
+                .push(Event::new(t, i as u32, k, self.g.own_ver[i], 0));
             self.next_t[i] = t;
         }
+    }
+
+    /// Recompute grain `i`'s cached plate prediction unless it is still valid.
+    fn refresh_plate_cache(&mut self, i: usize) {
+        let c = self.plate_cache[i];
+        let valid = c.traj == self.g.traj_ver[i]
+            && c.epoch == self.wall_epoch
+            && (c.kind != kind::RECHECK || c.t > self.now);
+        if !valid {
+            let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
+            self.set_plate_cache(i, self.plate_contact(r.z, v.z));
+        }
+    }
+
+    /// Store a plate prediction for grain `i`'s current trajectory.
+    pub(super) fn set_plate_cache(&mut self, i: usize, p: Option<(f64, u32)>) {
+        let (t, kind) = p.unwrap_or((f64::INFINITY, kind::RECHECK));
+        self.plate_cache[i] = PlateCache {
+            traj: self.g.traj_ver[i],
+            epoch: self.wall_epoch,
+            t,
+            kind,
+        };
+    }
+
+    /// Forget grain `i`'s plate prediction.
+    pub(super) fn invalidate_plate_cache(&mut self, i: usize) {
+        self.plate_cache[i] = PlateCache::INVALID;
     }
 
     /// End of the window over which a stuck grain's motion is known in closed form, and
@@ -153,8 +174,9 @@ impl Cell {
         // Plates, or the end of the sticking window.
         let window_i = match si {
             Stuck::Free => {
-                if let Some((t, k)) = self.plate_contact(ri.z, vi.z) {
-                    take(t, k, &mut best);
+                let c = self.plate_cache[i];
+                if c.t.is_finite() {
+                    take(c.t, c.kind, &mut best);
                 }
                 f64::INFINITY
             }

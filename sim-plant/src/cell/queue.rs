@@ -34,14 +34,50 @@ pub(crate) mod kind {
     pub const FIRST_SPECIAL: u32 = u32::MAX - 9;
 }
 
-/// One scheduled event.
+/// Order-preserving map of an f64 onto a u64 (total order, −0 < +0).
+#[inline(always)]
+fn key_of(t: f64) -> u64 {
+    let b = t.to_bits();
+    if b >> 63 == 0 {
+        b | (1 << 63)
+    } else {
+        !b
+    }
+}
+
+#[inline(always)]
+fn time_of(k: u64) -> f64 {
+    f64::from_bits(if k >> 63 == 1 { k & !(1 << 63) } else { !k })
+}
+
+/// One scheduled event. The time is kept as an order-preserving integer key: the heap's
+/// comparisons are then plain integer compares.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Event {
-    pub t: f64,
+    key: u64,
     pub i: u32,
     pub kind: u32,
     pub own: u32,
     pub partner_ver: u32,
+}
+
+impl Event {
+    #[inline(always)]
+    pub fn new(t: f64, i: u32, kind: u32, own: u32, partner_ver: u32) -> Self {
+        Event {
+            key: key_of(t),
+            i,
+            kind,
+            own,
+            partner_ver,
+        }
+    }
+
+    /// Event time, √(σ/g).
+    #[inline(always)]
+    pub fn t(&self) -> f64 {
+        time_of(self.key)
+    }
 }
 
 impl PartialEq for Event {
@@ -58,10 +94,9 @@ impl PartialOrd for Event {
 impl Ord for Event {
     /// Reversed (earliest first in a max-heap), ties broken by grain and kind so the order
     /// is deterministic.
+    #[inline(always)]
     fn cmp(&self, o: &Self) -> Ordering {
-        o.t.total_cmp(&self.t)
-            .then(o.i.cmp(&self.i))
-            .then(o.kind.cmp(&self.kind))
+        (o.key, o.i, o.kind).cmp(&(self.key, self.i, self.kind))
     }
 }
 
@@ -76,12 +111,38 @@ impl EventQueue {
         self.heap.push(e);
     }
     pub fn peek_time(&self) -> Option<f64> {
-        self.heap.peek().map(|e| e.t)
+        self.heap.peek().map(|e| e.t())
     }
     pub fn pop(&mut self) -> Option<Event> {
         self.heap.pop()
     }
     pub fn len(&self) -> usize {
         self.heap.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_preserve_order_and_round_trip() {
+        let ts = [
+            -3.5,
+            -1e-300,
+            -0.0,
+            0.0,
+            1e-300,
+            0.5,
+            1.0,
+            7.25e9,
+            f64::INFINITY,
+        ];
+        for w in ts.windows(2) {
+            assert!(key_of(w[0]) < key_of(w[1]) || (w[0] == 0.0 && w[1] == 0.0));
+        }
+        for t in ts {
+            assert_eq!(time_of(key_of(t)).to_bits(), t.to_bits());
+        }
     }
 }

@@ -64,7 +64,7 @@ impl Grains {
     }
 
     /// Position and velocity of grain `i` at time `t` without changing the stored state.
-    #[inline]
+    #[inline(always)]
     pub fn at(&self, i: usize, t: f64, wall: &WallMotion, lz: f64) -> (Vec3, Vec3) {
         let dt = t - self.t[i];
         let r = self.r[i];
