@@ -137,7 +137,14 @@ impl Cell {
         if approaching {
             self.unstick(i);
             self.unstick(j);
-            let c = self.params.grain;
+            let mut c = self.params.grain;
+            let tc = self.params.tc_time;
+            if self.now - self.last_pair[i] < tc || self.now - self.last_pair[j] < tc {
+                c.alpha_n = 1.0;
+                self.counters.tc_collisions += 1;
+            }
+            self.last_pair[i] = self.now;
+            self.last_pair[j] = self.now;
             let (mut vi, mut wi, mut vj, mut wj) =
                 (self.g.v[i], self.g.w[i], self.g.v[j], self.g.w[j]);
             collide_grains(&mut vi, &mut wi, &mut vj, &mut wj, &n, &c);
@@ -271,7 +278,7 @@ impl Cell {
         self.cells.insert(i as u32, nc);
         self.g.cell[i] = nc as u32;
         self.counters.crossings += 1;
-        self.schedule(i);
+        self.schedule_crossed(i, axis, if v > 0.0 { 1 } else { -1 });
     }
 
     /// At the start of an external piece: stuck grains are released or re-predicted, free

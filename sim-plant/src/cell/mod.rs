@@ -125,6 +125,24 @@ impl PlateCache {
     };
 }
 
+/// A grain's best predicted event other than plate contacts and crossings.
+#[derive(Debug, Clone, Copy)]
+struct PairCand {
+    t: f64,
+    kind: u32,
+    partner_ver: u32,
+    own_traj: u32,
+}
+
+impl PairCand {
+    const INVALID: PairCand = PairCand {
+        t: f64::NAN,
+        kind: 0,
+        partner_ver: 0,
+        own_traj: u32::MAX,
+    };
+}
+
 /// The simulated cell.
 #[derive(Debug, Clone)]
 pub struct Cell {
@@ -138,6 +156,11 @@ pub struct Cell {
     /// Each free grain's plate prediction, reused while its trajectory and the wall piece
     /// are unchanged (cell crossings and stale partners do not change either).
     plate_cache: Vec<PlateCache>,
+    /// Each grain's best event other than plate contacts and crossings, from its last
+    /// prediction.
+    pair_cand: Vec<PairCand>,
+    /// Time of each grain's last grain–grain collision (TC model).
+    last_pair: Vec<f64>,
     /// Bumped at every new external wall piece.
     wall_epoch: u32,
     now: f64,
@@ -296,6 +319,8 @@ impl Cell {
             next_t: vec![f64::INFINITY; n],
             plate_cache: vec![PlateCache::INVALID; n],
             wall_epoch: 0,
+            last_pair: vec![f64::NEG_INFINITY; n],
+            pair_cand: vec![PairCand::INVALID; n],
             now: t0,
             impulse: PlateImpulse::default(),
             rng,

@@ -14,6 +14,8 @@ pub struct Counters {
     pub stale: u64,
     /// Grain–grain collisions.
     pub pair_collisions: u64,
+    /// Grain–grain collisions made elastic by the TC rule (within `tc_time` of another).
+    pub tc_collisions: u64,
     /// Grain–plate collisions (bottom and lid).
     pub plate_collisions: u64,
     /// Grain–side-wall collisions.

@@ -90,6 +90,12 @@ pub struct Parameters {
     /// it affects have lost all memory of their bounce; it ends inelastic collapse after
     /// ~70 bounces at α_n = 0.87.
     pub stick_speed: f64,
+    /// TC-model time, √(σ/g) (Luding & McNamara 1998): a grain–grain collision within this
+    /// time of either grain's previous collision is elastic in the normal direction. This
+    /// removes inelastic collapse in clusters (a grain wedged between a plate and a
+    /// neighbour), which sticking alone cannot. Default 1e-6, four orders below the mean
+    /// time between collisions (~0.1), so ordinary collisions are untouched.
+    pub tc_time: f64,
     /// Slope of imperfect plates towards the cell centre, rad (physics.md §6). Each plate
     /// impulse J_n (and the pressing impulse over a sticking interval) gives the grain a
     /// horizontal impulse θ·J_n towards (Lx/2, Ly/2). Default 0: perfect plates (paper-md).
@@ -125,6 +131,7 @@ impl Default for Parameters {
             grain: Contact::default(),
             wall: Contact::default(),
             stick_speed: 1e-4,
+            tc_time: 1e-6,
             plate_tilt: 0.0,
             roughness_kick: 0.0,
             absorbing_threshold: 1e-6,
@@ -232,6 +239,7 @@ impl Parameters {
         }
         for (name, x) in [
             ("stick_speed", self.stick_speed),
+            ("tc_time", self.tc_time),
             ("plate_tilt", self.plate_tilt),
             ("roughness_kick", self.roughness_kick),
             ("absorbing_threshold", self.absorbing_threshold),

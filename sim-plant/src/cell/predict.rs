@@ -4,7 +4,7 @@ use super::math::{earliest_gap_root, safeguarded_root, SafeRoot, Vec3};
 use super::queue::{kind, Event};
 use super::state::Stuck;
 use super::wall_motion::WallMotion;
-use super::{Boundary, Cell, PlateCache};
+use super::{Boundary, Cell, PairCand, PlateCache};
 
 /// Number of parabolic pieces (half periods for the bi-parabolic drive) scanned for a plate
 /// contact before a re-check is scheduled; a free grain in a 0.8σ gap meets a plate within
@@ -14,17 +14,42 @@ const PLATE_PIECES: usize = 4;
 impl Cell {
     /// Predict grain `i`'s earliest event and push it as its live event.
     pub(super) fn schedule(&mut self, i: usize) {
+        self.schedule_with(i, None);
+    }
+
+    /// Like [`Cell::schedule`] after a cell crossing along `axis` in direction `dir`: only
+    /// the new neighbour cells are scanned if the kept candidate is still valid.
+    pub(super) fn schedule_crossed(&mut self, i: usize, axis: usize, dir: isize) {
+        let c = self.pair_cand[i];
+        let valid = self.g.stuck[i] == Stuck::Free
+            && c.own_traj == self.g.traj_ver[i]
+            && c.t >= self.now
+            && (c.kind >= kind::FIRST_SPECIAL || self.g.traj_ver[c.kind as usize] == c.partner_ver);
+        self.schedule_with(i, valid.then_some((axis, dir)));
+    }
+
+    fn schedule_with(&mut self, i: usize, crossed: Option<(usize, isize)>) {
         self.g.own_ver[i] = self.g.own_ver[i].wrapping_add(1);
         if self.g.stuck[i] == Stuck::Free {
             self.refresh_plate_cache(i);
         }
-        match self.predict(i) {
+        let (best, rest) = self.predict(i, crossed);
+        let ver = |k: u32| {
+            if k < kind::FIRST_SPECIAL {
+                self.g.traj_ver[k as usize]
+            } else {
+                0
+            }
+        };
+        self.pair_cand[i] = PairCand {
+            t: rest.0,
+            kind: rest.1,
+            partner_ver: ver(rest.1),
+            own_traj: self.g.traj_ver[i],
+        };
+        match best {
             Some((t, k)) => {
-                let partner_ver = if k < kind::FIRST_SPECIAL {
-                    self.g.traj_ver[k as usize]
-                } else {
-                    0
-                };
+                let partner_ver = ver(k);
                 self.queue
                     .push(Event::new(t, i as u32, k, self.g.own_ver[i], partner_ver));
                 self.next_t[i] = t;
@@ -159,79 +184,135 @@ impl Cell {
         Some((ts, kind::RECHECK))
     }
 
-    /// Earliest event of grain `i` from now.
-    pub(super) fn predict(&self, i: usize) -> Option<(f64, u32)> {
+    /// Earliest event of grain `i` from now, and its best event other than plate contacts
+    /// and cell crossings (to keep for later crossings).
+    ///
+    /// With `crossed = Some((axis, dir))` the grain has just moved one cell along `axis`
+    /// in direction `dir` and its stored candidate is still valid: only the newly adjacent
+    /// row or column of cells is scanned.
+    pub(super) fn predict(
+        &self,
+        i: usize,
+        crossed: Option<(usize, isize)>,
+    ) -> (Option<(f64, u32)>, (f64, u32)) {
         let now = self.now;
         let lz = self.params.lz;
         let (ri, vi) = self.g.at(i, now, &self.wall, lz);
         let si = self.g.stuck[i];
-        let mut best = (f64::INFINITY, kind::RECHECK);
         let take = |t: f64, k: u32, best: &mut (f64, u32)| {
             if t < best.0 {
                 *best = (t, k);
             }
         };
+        let mut plate = (f64::INFINITY, kind::RECHECK);
+        let mut rest = (f64::INFINITY, kind::RECHECK);
         // Plates, or the end of the sticking window.
         let window_i = match si {
             Stuck::Free => {
                 let c = self.plate_cache[i];
                 if c.t.is_finite() {
-                    take(c.t, c.kind, &mut best);
+                    plate = (c.t, c.kind);
                 }
                 f64::INFINITY
             }
             _ => {
                 let (end, rel) = self.stuck_window(si, now);
                 match rel {
-                    Some(true) => take(end, kind::RELEASE, &mut best),
+                    Some(true) => take(end, kind::RELEASE, &mut rest),
                     Some(false) => {
                         let k = if matches!(self.wall, WallMotion::Biparabolic { .. }) {
                             kind::RELEASE
                         } else {
                             kind::RECHECK
                         };
-                        take(end, k, &mut best)
+                        take(end, k, &mut rest)
                     }
                     None => {}
                 }
                 end
             }
         };
-        // Side walls (grain centres stay in [0.5, L − 0.5]).
-        let (lx, ly) = (self.params.lx, self.params.ly);
-        if self.params.boundary == Boundary::Walls {
-            if vi.x < 0.0 {
-                take(
-                    now + ((ri.x - 0.5) / -vi.x).max(0.0),
-                    kind::WALL_X_LO,
-                    &mut best,
-                );
-            } else if vi.x > 0.0 {
-                take(
-                    now + ((lx - 0.5 - ri.x) / vi.x).max(0.0),
-                    kind::WALL_X_HI,
-                    &mut best,
-                );
-            }
-            if vi.y < 0.0 {
-                take(
-                    now + ((ri.y - 0.5) / -vi.y).max(0.0),
-                    kind::WALL_Y_LO,
-                    &mut best,
-                );
-            } else if vi.y > 0.0 {
-                take(
-                    now + ((ly - 0.5 - ri.y) / vi.y).max(0.0),
-                    kind::WALL_Y_HI,
-                    &mut best,
-                );
-            }
-        }
-        // Cell crossings.
         let c = self.g.cell[i] as usize;
         let (nx, ny) = (self.cells.nx, self.cells.ny);
         let (cx, cy) = (c % nx, c / nx);
         let walls = !self.periodic;
+        let (xs, ys): (&[isize], &[isize]) = match crossed {
+            Some((0, d)) => {
+                rest = (self.pair_cand[i].t, self.pair_cand[i].kind);
+                (if d > 0 { &[1] } else { &[-1] }, &[-1, 0, 1])
+            }
+            Some((_, d)) => {
+                rest = (self.pair_cand[i].t, self.pair_cand[i].kind);
+                (&[-1, 0, 1], if d > 0 { &[1] } else { &[-1] })
+            }
+            None => {
+                // Side walls (grain centres stay in [0.5, L − 0.5]).
+                let (lx, ly) = (self.params.lx, self.params.ly);
+                if self.params.boundary == Boundary::Walls {
+                    if vi.x < 0.0 {
+                        take(
+                            now + ((ri.x - 0.5) / -vi.x).max(0.0),
+                            kind::WALL_X_LO,
+                            &mut rest,
+                        );
+                    } else if vi.x > 0.0 {
+                        take(
+                            now + ((lx - 0.5 - ri.x) / vi.x).max(0.0),
+                            kind::WALL_X_HI,
+                            &mut rest,
+                        );
+                    }
+                    if vi.y < 0.0 {
+                        take(
+                            now + ((ri.y - 0.5) / -vi.y).max(0.0),
+                            kind::WALL_Y_LO,
+                            &mut rest,
+                        );
+                    } else if vi.y > 0.0 {
+                        take(
+                            now + ((ly - 0.5 - ri.y) / vi.y).max(0.0),
+                            kind::WALL_Y_HI,
+                            &mut rest,
+                        );
+                    }
+                }
+                (&[-1, 0, 1], &[-1, 0, 1])
+            }
+        };
+        // Pairs. Pruning by the plate event is safe (the plate contact re-predicts
+        // everything); pruning by a crossing would not be, as crossings keep `rest`.
+        for &dy in ys {
+            let mut ccy = cy as isize + dy;
+            if ccy < 0 || ccy >= ny as isize {
+                if walls {
+                    continue;
+                }
+                ccy = ccy.rem_euclid(ny as isize);
+            }
+            for &dx in xs {
+                let mut ccx = cx as isize + dx;
+                if ccx < 0 || ccx >= nx as isize {
+                    if walls {
+                        continue;
+                    }
+                    ccx = ccx.rem_euclid(nx as isize);
+                }
+                let cc = ccy as usize * nx + ccx as usize;
+                self.cells.for_each_in(cc, |j| {
+                    let j = j as usize;
+                    if j == i {
+                        return;
+                    }
+                    let limit = rest.0.min(plate.0);
+                    if let Some(t) = self.pair_contact(i, &ri, &vi, si, window_i, j, limit) {
+                        take(t, j as u32, &mut rest);
+                    }
+                });
+            }
+        }
+        let mut best = rest;
+        take(plate.0, plate.1, &mut best);
+        // Cell crossings.
         if vi.x > 0.0 && !(walls && cx + 1 == nx) {
             take(
                 now + (((cx + 1) as f64 * self.cells.wx - ri.x) / vi.x).max(0.0),
@@ -258,38 +339,7 @@ impl Cell {
                 &mut best,
             );
         }
-        // Pairs.
-        let (xs, ys): (&[isize], &[isize]) = (&[-1, 0, 1], &[-1, 0, 1]);
-        for &dy in ys {
-            let mut ccy = cy as isize + dy;
-            if ccy < 0 || ccy >= ny as isize {
-                if walls {
-                    continue;
-                }
-                ccy = ccy.rem_euclid(ny as isize);
-            }
-            for &dx in xs {
-                let mut ccx = cx as isize + dx;
-                if ccx < 0 || ccx >= nx as isize {
-                    if walls {
-                        continue;
-                    }
-                    ccx = ccx.rem_euclid(nx as isize);
-                }
-                let cc = ccy as usize * nx + ccx as usize;
-                self.cells.for_each_in(cc, |j| {
-                    let j = j as usize;
-                    if j == i {
-                        return;
-                    }
-                    let limit = best.0;
-                    if let Some(t) = self.pair_contact(i, &ri, &vi, si, window_i, j, limit) {
-                        take(t, j as u32, &mut best);
-                    }
-                });
-            }
-        }
-        best.0.is_finite().then_some(best)
+        (best.0.is_finite().then_some(best), rest)
     }
 
     /// Minimum-image displacement `b − a` in the plane.

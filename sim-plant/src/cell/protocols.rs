@@ -59,7 +59,7 @@ pub fn fixed_point(
     let s = GrainState {
         r: [4.0, 4.0, z0],
         v: [0.1, 0.05, 0.0],
-        w: [0.3, -0.2, 0.1],
+        w: [0.3, -0.2, 0.0],
     };
     let mut cell = Cell::from_states(p.clone(), &[s], 0.0, 0)?;
     cell.log_impacts(true);

@@ -80,26 +80,51 @@ fn summarise(outs: &[RunOutcome]) -> serde_json::Value {
     })
 }
 
+/// Runs that failed: (seed, error).
+type Failures = Vec<(u64, String)>;
+
+/// Run every seed (in parallel); a failed run is reported, not fatal to the others.
 fn run_many(
     seeds: Vec<u64>,
     t_max: f64,
     label: &str,
     f: impl Fn(u64, &(dyn Fn() + Sync)) -> Result<RunOutcome, sim_plant::cell::CellError> + Sync,
-) -> anyhow::Result<Vec<RunOutcome>> {
+) -> anyhow::Result<(Vec<RunOutcome>, Failures)> {
     let pb = progress((seeds.len() as f64 * t_max) as u64, label);
     let tick = || pb.inc(1);
-    let outs: Result<Vec<RunOutcome>, _> = seeds
+    let results: Vec<(u64, Result<RunOutcome, String>)> = seeds
         .par_iter()
         .map(|&s| {
             let o = f(s, &tick);
             if let Ok(o) = &o {
                 pb.inc((t_max - o.t_end).max(0.0) as u64);
             }
-            o.with_context(|| format!("run with seed {s}"))
+            (s, o.map_err(|e| e.to_string()))
         })
         .collect();
     pb.finish_and_clear();
-    outs
+    let mut outs = Vec::new();
+    let mut failed = Vec::new();
+    for (s, r) in results {
+        match r {
+            Ok(o) => outs.push(o),
+            Err(e) => {
+                eprintln!("cellsim: run with seed {s} failed: {e}");
+                failed.push((s, e));
+            }
+        }
+    }
+    if outs.is_empty() {
+        bail!("every run failed");
+    }
+    Ok((outs, failed))
+}
+
+fn failures_json(f: &Failures) -> serde_json::Value {
+    json!(f
+        .iter()
+        .map(|(s, e)| json!({"seed": s, "error": e}))
+        .collect::<Vec<_>>())
 }
 
 pub fn homogeneous(a: HomogeneousArgs) -> anyhow::Result<()> {
@@ -110,7 +135,7 @@ pub fn homogeneous(a: HomogeneousArgs) -> anyhow::Result<()> {
     let seeds: Vec<u64> = (0..a.runs as u64).map(|k| a.common.seed + k).collect();
     let keep = a.common.trace.is_some();
     let t0 = Instant::now();
-    let outs = run_many(seeds, a.t_max, "homogeneous", |s, tick| {
+    let (outs, failed) = run_many(seeds, a.t_max, "homogeneous", |s, tick| {
         protocols::homogeneous_run(&p, s, a.t_max, keep, tick)
     })?;
     let wall = t0.elapsed().as_secs_f64();
@@ -131,7 +156,8 @@ pub fn homogeneous(a: HomogeneousArgs) -> anyhow::Result<()> {
         println!(
             "{}",
             json!({"command": "homogeneous", "params": a.common.params, "n": p.n, "t_max": a.t_max,
-                   "summary": summary, "paper_tau": paper, "runs": runs, "wall_seconds": wall})
+                   "summary": summary, "paper_tau": paper, "runs": runs, "failed": failures_json(&failed),
+                   "wall_seconds": wall})
         );
     } else {
         for o in &outs {
@@ -209,7 +235,7 @@ pub fn nucleus(a: NucleusArgs) -> anyhow::Result<()> {
             .map(|k| a.common.seed + 1000 * ri as u64 + k)
             .collect();
         let keep = a.common.trace.is_some();
-        let outs = run_many(seeds, a.t_nucl, &format!("R = {r}"), |s, tick| {
+        let (outs, failed) = run_many(seeds, a.t_nucl, &format!("R = {r}"), |s, tick| {
             protocols::nucleus_run(&p, &fp, s, r, a.t_nucl, keep, tick)
         })?;
         let absorbed = outs.iter().filter(|o| o.tau.is_some()).count();
@@ -220,7 +246,9 @@ pub fn nucleus(a: NucleusArgs) -> anyhow::Result<()> {
         for o in &outs {
             traces.push((format!("R{r}-{}", o.seed), o.trace.clone()));
         }
-        per_radius.push((r, lambda, summarise(&outs)));
+        let mut summary = summarise(&outs);
+        summary["failed"] = failures_json(&failed);
+        per_radius.push((r, lambda, summary));
     }
     if let Some(path) = &a.common.trace {
         let rows: Vec<(String, &[(f64, f64)])> =
