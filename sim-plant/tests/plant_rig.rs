@@ -551,11 +551,23 @@ fn the_config_table_is_strict_inside_and_tolerant_outside() {
     let bad = text.replace("sample_rate_hz = 10240.0", "sample_rate_hz = -1.0");
     let e = PlantConfig::from_toml_str(&bad).expect_err("negative rate");
     assert!(e.to_string().contains("daq.sample_rate_hz"), "{e}");
-    let mass = text.replace("kind = \"empty\"", "kind = \"rigid-mass\"\nmass_kg = 0.05");
-    let cfg = PlantConfig::from_toml_str(&mass).expect("rigid mass load");
+    // Swap the load table for another.
+    let (head, rest) = text.split_at(text.find("[plant.cell.load]").expect("load table"));
+    let tail = &rest[rest.find("[plant.truth]").expect("truth table")..];
+    let with_load = |load: &str| format!("{head}[plant.cell.load]\n{load}\n\n{tail}");
+    let cfg = PlantConfig::from_toml_str(&with_load("kind = \"rigid-mass\"\nmass_kg = 0.05"))
+        .expect("rigid mass load");
     assert_eq!(cfg.cell.load, LoadConfig::RigidMass { mass_kg: 0.05 });
-    let unknown_kind = text.replace("kind = \"empty\"", "kind = \"sand\"");
-    assert!(PlantConfig::from_toml_str(&unknown_kind).is_err());
+    assert!(PlantConfig::from_toml_str(&with_load("kind = \"sand\"")).is_err());
+    // The MD table is strict too, and a partial one keeps the MD's defaults.
+    let md = PlantConfig::from_toml_str(&with_load("kind = \"md\"\n[plant.cell.load.md]\nn = 10"))
+        .expect("partial md table");
+    assert!(matches!(md.cell.load, LoadConfig::Md { ref md } if md.n == 10));
+    let e = PlantConfig::from_toml_str(&with_load(
+        "kind = \"md\"\n[plant.cell.load.md]\ngrians = 10",
+    ))
+    .expect_err("typo in the md table");
+    assert!(e.to_string().contains("grians"), "{e}");
 }
 
 #[test]
