@@ -469,11 +469,7 @@ impl Controller {
         severity: Severity,
         message: String,
     ) {
-        match severity {
-            Severity::Info => tracing::info!(t_s = self.t_now_s, kind, "{message}"),
-            Severity::Warning => tracing::warn!(t_s = self.t_now_s, kind, "{message}"),
-            Severity::Fault => tracing::error!(t_s = self.t_now_s, kind, "{message}"),
-        }
+        // Logged to tracing by the recorder thread: stderr may block, the control path may not.
         self.counters.events.push(kind.to_string());
         if let Ok(mut s) = self.shared.status.try_lock() {
             s.last_event = format!("{kind}: {message}");
@@ -606,6 +602,7 @@ impl Controller {
         let mut guard = 0;
         while self.phase == Phase::Stopping && guard < 100_000 {
             std::thread::sleep(std::time::Duration::from_secs_f64(step));
+            self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
             self.ramp_down(rig, sink, step);
             guard += 1;
         }

@@ -25,7 +25,7 @@ use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 
 use crate::config::RecorderConfig;
-use crate::records::{self, Record, SamplesRecord};
+use crate::records::{self, Record, SamplesRecord, Severity};
 
 /// The topics written, in channel order.
 pub const TOPICS: [&str; 5] = ["/samples", "/control", "/events", "/triggers", "/truth"];
@@ -371,7 +371,16 @@ impl Recorder {
         match r {
             Record::Samples(s) => self.add_samples(s)?,
             Record::Cycle(c) => self.write_json(1, c.t_s, &c)?,
-            Record::Event(e) => self.write_json(2, e.t_s, &e)?,
+            Record::Event(e) => {
+                // The control thread's events reach tracing here, off the control path.
+                let (t_s, kind, msg) = (e.t_s, e.kind, e.message.as_str());
+                match e.severity {
+                    Severity::Info => tracing::info!(t_s, kind, "{msg}"),
+                    Severity::Warning => tracing::warn!(t_s, kind, "{msg}"),
+                    Severity::Fault => tracing::error!(t_s, kind, "{msg}"),
+                }
+                self.write_json(2, e.t_s, &e)?
+            }
             Record::Trigger(t) => self.write_json(3, t.acknowledged_s, &t)?,
             Record::Truth(t) => self.write_json(4, t.t_s, &t)?,
         }

@@ -332,7 +332,7 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
     let (ctl, dropped_records) = control
         .join()
         .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
-    watchdog.stop();
+    let watchdog_tripped = watchdog.stop();
     let report = rec_handle
         .join()
         .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))??;
@@ -359,7 +359,15 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         frames: ctl.counters.frames,
         triggers: ctl.counters.triggers,
         videos: ctl.counters.videos,
-        events: ctl.counters.events.clone(),
+        events: {
+            let mut e = ctl.counters.events.clone();
+            // The watchdog acts behind a stalled control thread, which logs the event only
+            // if it resumes; the summary says it either way.
+            if watchdog_tripped && !e.iter().any(|k| k == "watchdog_tripped") {
+                e.push("watchdog_tripped".into());
+            }
+            e
+        },
         latency_p50_s: ctl.latency.quantile(0.5),
         latency_p99_s: ctl.latency.quantile(0.99),
         device_s: ctl.time_s(),

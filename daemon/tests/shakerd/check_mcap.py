@@ -103,7 +103,28 @@ def main():
             result["message_count"] = stats.message_count
             result["metadata"] = [m.name for m in reader.iter_metadata()]
             result["attachments"] = [a.name for a in reader.iter_attachments()]
+        if not cut:
+            result["protobuf_decoder"] = check_with_protobuf_decoder(path)
     print(json.dumps(result))
+
+
+def check_with_protobuf_decoder(path):
+    """Decode /samples with mcap-protobuf-support (what Foxglove-like tools do: only the
+    schema in the file), if installed; compare with the hand decoder."""
+    try:
+        from mcap_protobuf.decoder import DecoderFactory
+    except ImportError:
+        return None
+    n = 0
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, _, message, decoded in reader.iter_decoded_messages(topics=["/samples"]):
+            mine = decode_samples(message.data)
+            assert decoded.first_index == mine.get("first_index", 0)
+            assert list(decoded.accel) == mine["accel"]
+            assert list(getattr(decoded, "ref")) == mine["ref"]
+            n += 1
+    return n
 
 
 if __name__ == "__main__":

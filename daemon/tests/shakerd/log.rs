@@ -82,6 +82,9 @@ fn finished_file_decodes_in_rust_and_python() {
             .unwrap()
             .iter()
             .any(|m| m == "config.toml"));
+        if let Some(n) = py["protobuf_decoder"].as_u64() {
+            assert_eq!(Some(n), s.recorder.messages.get("/samples").copied());
+        }
         if let Some(f) = py["descriptor_fields"].as_array() {
             if !f.is_empty() {
                 assert!(
@@ -291,4 +294,31 @@ fn control_api_over_the_socket() {
         assert!(events.contains(&kind), "no {kind} in {events:?}");
     }
     assert!(!sock.exists());
+}
+
+/// Rotation by duration: every file is complete on its own (schemas, channels, config) and
+/// together they hold every message, the raw samples contiguous across files.
+#[test]
+fn rotation_splits_the_run_into_valid_files() {
+    let text = config_text("", &[], "[recorder]\nrotate_duration_s = 2.0\n");
+    let s = util::run("rotation", &text, 5.0, None);
+    assert!(s.recorder.files.len() >= 3, "{:?}", s.recorder.files);
+    let mut total = std::collections::BTreeMap::<String, u64>::new();
+    let mut next = 0u64;
+    for f in &s.recorder.files {
+        let buf = std::fs::read(f).unwrap();
+        let summary = mcap::Summary::read(&buf).unwrap().expect("a summary");
+        assert_eq!(summary.channels.len(), daemon::recorder::TOPICS.len());
+        assert!(summary.metadata_indexes.iter().any(|m| m.name == "config"));
+        let msgs = util::read_mcap(f, false);
+        for (t, v) in &msgs {
+            *total.entry(t.clone()).or_default() += v.len() as u64;
+        }
+        for b in util::samples(&msgs) {
+            assert_eq!(b.first_index, next);
+            next += b.accel.len() as u64;
+        }
+    }
+    assert_eq!(total, s.recorder.messages);
+    assert_eq!(next, s.frames);
 }
