@@ -195,7 +195,7 @@ impl Stats {
     }
 }
 
-/// Histogram of latencies, 10 µs bins up to 1 s (no allocation after construction).
+/// Histogram of latencies, 1 µs bins up to 1 s (no allocation after construction).
 #[derive(Debug, Clone)]
 pub struct LatencyHistogram {
     bins: Vec<u32>,
@@ -207,7 +207,7 @@ pub struct LatencyHistogram {
 impl Default for LatencyHistogram {
     fn default() -> Self {
         LatencyHistogram {
-            bins: vec![0; 100_000],
+            bins: vec![0; 1_000_000],
             overflow: 0,
             n: 0,
             max_s: 0.0,
@@ -216,7 +216,7 @@ impl Default for LatencyHistogram {
 }
 
 impl LatencyHistogram {
-    const BIN_S: f64 = 1e-5;
+    const BIN_S: f64 = 1e-6;
     /// Record a latency, in s.
     pub fn push(&mut self, s: f64) {
         self.n += 1;
@@ -317,6 +317,8 @@ pub struct Controller {
     pub running_stats: Stats,
     /// Latency from the last sample of a cycle to its drive command.
     pub latency: LatencyHistogram,
+    /// The host part of it: from the batch's arrival to the drive command.
+    pub host_latency: LatencyHistogram,
     /// Counters for the summary.
     pub counters: Counters,
     /// The shared state.
@@ -417,6 +419,7 @@ impl Controller {
             duration_s,
             running_stats: Stats::default(),
             latency: LatencyHistogram::default(),
+            host_latency: LatencyHistogram::default(),
             counters: Counters::default(),
             shared,
             cfg: cfg.clone(),
@@ -1063,9 +1066,11 @@ impl Controller {
                             }
                             pid_update = true;
                             self.counters.pid_updates += 1;
-                            latency = end_index.saturating_sub(m.closing_index) as f64 * self.dt
-                                + received.elapsed().as_secs_f64();
+                            let host = received.elapsed().as_secs_f64();
+                            latency =
+                                end_index.saturating_sub(m.closing_index) as f64 * self.dt + host;
                             self.latency.push(latency);
+                            self.host_latency.push(host);
                         }
                     }
                 }

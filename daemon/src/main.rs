@@ -109,6 +109,9 @@ fn print_summary(s: &Summary) {
     if let (Some(a), Some(b)) = (s.latency_p50_s, s.latency_p99_s) {
         println!("latency p50 / p99    {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
     }
+    if let (Some(a), Some(b)) = (s.host_latency_p50_s, s.host_latency_p99_s) {
+        println!("  host part p50/p99  {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
+    }
     println!(
         "device / wall / CPU  {:.2} s / {:.2} s / {:.2} s",
         s.device_s, s.wall_s, s.cpu_s

@@ -80,6 +80,11 @@ pub struct Summary {
     pub latency_p50_s: Option<f64>,
     /// The same, 99th percentile, in s.
     pub latency_p99_s: Option<f64>,
+    /// Host part of the latency (batch arrival to drive command), median, in s. The rest is
+    /// the samples that follow the cycle's last one in its batch.
+    pub host_latency_p50_s: Option<f64>,
+    /// The same, 99th percentile, in s.
+    pub host_latency_p99_s: Option<f64>,
     /// Device time covered, in s.
     pub device_s: f64,
     /// Wall time, in s.
@@ -370,6 +375,8 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         },
         latency_p50_s: ctl.latency.quantile(0.5),
         latency_p99_s: ctl.latency.quantile(0.99),
+        host_latency_p50_s: ctl.host_latency.quantile(0.5),
+        host_latency_p99_s: ctl.host_latency.quantile(0.99),
         device_s: ctl.time_s(),
         wall_s: wall0.elapsed().as_secs_f64(),
         cpu_s: process_cpu_s() - cpu0,
