@@ -41,8 +41,8 @@ pub struct Config {
 pub struct RunConfig {
     /// Seed of the simulated plant's random numbers. Default 1.
     pub seed: u64,
-    /// Length of the run on the device clock, in s, soft stop included; `0` = until the
-    /// protocol ends or a signal arrives. `--duration` overrides it. Default 0.
+    /// Device time at which the run begins its soft stop, in s; `0` = only when the protocol
+    /// ends or a signal arrives. `--duration` overrides it. Default 60 s.
     pub duration_s: f64,
     /// Directory the MCAP files go to; `--out` overrides it. Default `"runs"`.
     pub out_dir: PathBuf,
@@ -52,7 +52,7 @@ impl Default for RunConfig {
     fn default() -> Self {
         RunConfig {
             seed: 1,
-            duration_s: 0.0,
+            duration_s: 60.0,
             out_dir: PathBuf::from("runs"),
         }
     }

@@ -565,6 +565,7 @@ impl Controller {
         }
         self.pid.set_mode(Mode::Manual);
         self.phase = Phase::Stopping;
+        self.last_cmd_t_s = self.t_now_s;
         self.event(
             sink,
             kind,
@@ -802,8 +803,11 @@ impl Controller {
         let prev_end = self.batch_end_s;
         self.batch_end_s = end_index as f64 * self.dt;
         self.t_now_s = self.batch_end_s;
-        if self.phase == Phase::Stopping {
-            self.ramp_down(rig, sink, (self.batch_end_s - prev_end).max(0.0));
+        // The soft stop steps once per cycle; a batch without cycles (reference lost) steps
+        // it here.
+        if self.phase == Phase::Stopping && self.last_cmd_t_s <= prev_end {
+            let dt = (self.t_now_s - self.last_cmd_t_s).max(0.0);
+            self.ramp_down(rig, sink, dt);
         }
         self.batch_checks(rig, sink);
         self.collect_truth(rig, sink);
@@ -1096,7 +1100,11 @@ impl Controller {
                     self.running_stats.push_error(self.setpoint - m.gamma);
                 }
             }
-            Phase::Stopping | Phase::Safe => {}
+            Phase::Stopping => {
+                let dt = (m.end_s - self.last_cmd_t_s).max(0.0);
+                self.ramp_down(rig, sink, dt);
+            }
+            Phase::Safe => {}
         }
 
         let o = self.last_output;

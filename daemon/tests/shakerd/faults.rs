@@ -108,11 +108,16 @@ fn dead_amplifier_loses_the_reference() {
 /// Γ above the abort limit (an open-loop drive of 5 V gives Γ ≈ 3.3): drive safe at once.
 #[test]
 fn gamma_above_the_abort_limit_aborts() {
-    let text = config_text("", &[], "[limits]\ngamma_abort = 3.1\n");
+    let text = config_text(
+        "",
+        &[],
+        "[limits]\ngamma_abort = 3.1\nslew_rate_v_per_s = 2.0\n",
+    );
     let s = util::run("abort_gamma", &text, 30.0, Some(5.0));
     assert_ends_safe(&s, "abort_gamma");
     let msgs = util::read_mcap(&s.recorder.files[0], false);
     let control = util::json(&msgs, "/control");
+    util::assert_drive_limits(&control, 5.0, 2.0);
     // No cycle above the limit is followed by a non-zero drive.
     let i = control
         .iter()

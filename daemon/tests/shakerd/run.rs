@@ -29,6 +29,7 @@ fn holds_the_setpoint_and_logs_everything() {
     let msgs = util::read_mcap(&s.recorder.files[0], false);
     let control = util::json(&msgs, "/control");
     assert_eq!(control.len() as u64, s.cycles);
+    util::assert_drive_limits(&control, 5.0, 5.0);
     let frames: usize = util::samples(&msgs).iter().map(|b| b.accel.len()).sum();
     assert_eq!(frames as u64, s.frames);
     // The soft stop ramps the drive down to 0 V.

@@ -99,3 +99,29 @@ pub fn event_kinds(msgs: &Messages) -> Vec<String> {
         .map(|e| e["kind"].as_str().unwrap().to_string())
         .collect()
 }
+
+/// The drive never exceeds `max_v` and never moves faster than `slew_v_per_s` between
+/// consecutive cycles, except down to 0 V (an abort).
+pub fn assert_drive_limits(control: &[serde_json::Value], max_v: f64, slew_v_per_s: f64) {
+    for w in control.windows(2) {
+        let (t0, v0) = (
+            w[0]["t_s"].as_f64().unwrap(),
+            w[0]["drive_v"].as_f64().unwrap(),
+        );
+        let (t1, v1) = (
+            w[1]["t_s"].as_f64().unwrap(),
+            w[1]["drive_v"].as_f64().unwrap(),
+        );
+        assert!(
+            v1 <= max_v + 1e-12,
+            "drive {v1} V above {max_v} V at t = {t1}"
+        );
+        if v1 != 0.0 {
+            assert!(
+                (v1 - v0).abs() <= slew_v_per_s * (t1 - t0) + 1e-9,
+                "drive {v0} → {v1} V in {} s at t = {t1}",
+                t1 - t0
+            );
+        }
+    }
+}
