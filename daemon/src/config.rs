@@ -591,6 +591,10 @@ impl Config {
             "must be at least 1".into(),
         )?;
 
+        c.gains()
+            .validate()
+            .map_err(|e| ("control".to_string(), format!("PID gains refused: {e}")))?;
+
         if let Some(p) = &c.plant {
             use sim_plant::plant::PlantError;
             if let Err(e) = p.validate() {

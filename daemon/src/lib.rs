@@ -2,6 +2,21 @@
 //! vibrated granular cell with a PID loop, supervises the drive, fires the camera and records
 //! everything to MCAP files.
 //!
+//! ```text
+//! shakerd run [--config FILE] [--duration S] [--out DIR] [--socket PATH] [--paced]
+//!             [--open-loop VOLTS] [--name NAME] [--json]
+//! shakerd check-config FILE
+//! shakerd recover FILE [-o OUT]
+//! shakerd ctl --socket PATH status|setpoint G|ramp G S|video-start S|video-stop|manual V|auto|stop|abort
+//! ```
+//! Without `--config` the run uses the embedded `configs/sim.toml`: the in-process plant in
+//! virtual time (deterministic for `run.seed`); `--paced` ties it to the wall clock and reads
+//! it from a separate source thread through a ring, as a DAQ would be read. Logging:
+//! `RUST_LOG` (default `warn`; `RUST_LOG=daemon=info` shows every supervisor event).
+//!
+//! One run writes `{out}/{name}_{NNN}.mcap` (see [`records`] for the topics, encodings and
+//! schemas): metadata `config` (the TOML text) and `run`, attachment `config.toml`.
+//!
 //! - [`config`]: the TOML configuration, documented key by key.
 //! - [`gamma`]: per-cycle Γ by synchronous demodulation against the phase reference.
 //! - [`control`]: the control path: supervisor, PID, drive, camera, per batch and cycle.

@@ -127,3 +127,13 @@ fn gamma_above_the_abort_limit_aborts() {
         .iter()
         .all(|c| c["drive_v"].as_f64() == Some(0.0)));
 }
+
+/// A wrong calibration (sensitivity 1000× too small) makes the very first cycles read
+/// Γ ≈ 33: implausible, drive safe at once.
+#[test]
+fn implausible_gamma_makes_the_drive_safe() {
+    let text = config_text("", &[], "[sensor]\naccel_sensitivity_v_per_g = 0.0001\n");
+    let s = util::run("implausible", &text, 10.0, None);
+    assert_ends_safe(&s, "sensor_implausible");
+    assert!(s.device_s < 1.0, "{}", s.device_s);
+}
