@@ -159,6 +159,9 @@ pub struct Shared {
     /// Set by the watchdog: the drive was made safe behind the control thread's back; the
     /// controller must not drive again.
     pub watchdog_tripped: AtomicBool,
+    /// Set by the control thread once the drive is safe and it no longer drives: the
+    /// watchdog stops watching (the thread may then wait on a slow source to close).
+    pub control_done: AtomicBool,
 }
 
 /// Running mean and variance (Welford).

@@ -282,6 +282,7 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
             } else {
                 inline_loop(&mut ctl, &mut rig, samples, &mut sink, &mut cmd_cons);
             }
+            ctl.shared.control_done.store(true, Ordering::Release);
             let dropped = sink.dropped();
             sink.close();
             (ctl, dropped)
@@ -503,6 +504,7 @@ fn threaded_loop<R: Rig>(
             std::thread::park_timeout(Duration::from_millis(5));
         }
     }
+    ctl.shared.control_done.store(true, Ordering::Release);
     stop.store(true, Ordering::Release);
     if let Ok(h) = source {
         let _ = h.join();

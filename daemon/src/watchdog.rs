@@ -30,6 +30,9 @@ impl Watchdog {
             let poll = (timeout / 10).max(Duration::from_millis(1));
             while !thread_stop.load(Ordering::Acquire) {
                 std::thread::sleep(poll);
+                if shared.control_done.load(Ordering::Acquire) {
+                    return false;
+                }
                 let now = shared.heartbeat.load(Ordering::Relaxed);
                 if now != last {
                     last = now;

@@ -137,3 +137,26 @@ fn implausible_gamma_makes_the_drive_safe() {
     assert_ends_safe(&s, "sensor_implausible");
     assert!(s.device_s < 1.0, "{}", s.device_s);
 }
+
+/// A paced source that delivers nothing for longer than `supervisor.sensor_timeout_s` (here
+/// a DAQ whose batches are 2 s long, the timeout 0.3 s): sensor loss, drive ramped down on
+/// the wall clock and made safe, the run ends.
+#[test]
+fn no_samples_for_the_timeout_is_sensor_loss() {
+    let text = config_text(
+        "",
+        &[("batch_frames = 512", "batch_frames = 20480")],
+        "[supervisor]\nsensor_timeout_s = 0.3\n",
+    );
+    let cfg = daemon::config::Config::parse(&text, "timeout").unwrap();
+    let opts = daemon::runtime::RunOptions {
+        duration_s: Some(30.0),
+        out_dir: Some(util::out_dir("sensor_timeout")),
+        paced: Some(true),
+        name: Some("sensor_timeout".into()),
+        ..Default::default()
+    };
+    let s = daemon::runtime::run(&cfg, &text, &opts).unwrap();
+    assert!(s.paced);
+    assert_ends_safe(&s, "sensor_timeout");
+}
