@@ -194,7 +194,8 @@ pub struct SupervisorConfig {
     /// Open loop: how long the condition must last, in s of device time. Default 1 s.
     pub open_loop_time_s: f64,
     /// Watchdog: the control thread must make progress at least this often (wall clock), in
-    /// s; otherwise the watchdog makes the drive safe. Default 1 s.
+    /// s; otherwise the watchdog makes the drive safe. In virtual time the control thread
+    /// computes the plant itself, so a plant batch slower than this trips it too. Default 1 s.
     pub watchdog_timeout_s: f64,
 }
 

@@ -160,3 +160,31 @@ fn no_samples_for_the_timeout_is_sensor_loss() {
     assert!(s.paced);
     assert_ends_safe(&s, "sensor_timeout");
 }
+
+/// The control thread stalls longer than the watchdog allows (here: one 60 s batch of
+/// virtual time to compute against a 20 ms watchdog): the watchdog makes the drive safe on
+/// its own handle, and the control thread, when it resumes, stops driving and says why.
+#[test]
+fn stalled_control_thread_trips_the_watchdog() {
+    let text = config_text(
+        "",
+        &[("batch_frames = 512", "batch_frames = 614400")],
+        "[supervisor]\nwatchdog_timeout_s = 0.02\n",
+    );
+    let s = util::run("watchdog", &text, 100.0, None);
+    assert!(
+        s.events.iter().any(|e| e == "watchdog_tripped"),
+        "{:?}",
+        s.events
+    );
+    assert!(
+        !s.events.iter().any(|e| e == "duration_reached"),
+        "{:?}",
+        s.events
+    );
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    let ev = util::json(&msgs, "/events");
+    let e = ev.iter().find(|e| e["kind"] == "watchdog_tripped").unwrap();
+    assert_eq!(e["severity"], "fault");
+    assert_eq!(ev.last().unwrap()["drive_v"].as_f64(), Some(0.0));
+}
