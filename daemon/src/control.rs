@@ -268,8 +268,6 @@ pub struct Counters {
     pub triggers: u64,
     /// Videos completed or stopped.
     pub videos: u32,
-    /// Ground-truth state transitions seen (fluid ↔ absorbing).
-    pub transitions: u64,
     /// Event kinds, in order.
     pub events: Vec<String>,
 }
@@ -300,6 +298,7 @@ pub struct Controller {
     protocol_t0: Option<f64>,
     batch_end_s: f64,
     next_index: Option<u64>,
+    stop_t_s: Option<f64>,
     lock_cycles: u32,
     acc_n: u32,
     acc_gamma: f64,
@@ -312,7 +311,6 @@ pub struct Controller {
     last_output: pid::Output,
     camera: CameraScheduler,
     truth_buf: Vec<TruthRecord>,
-    last_truth_absorbing: Option<bool>,
     manual_hold: Option<f64>,
     open_loop_drive: Option<f64>,
     duration_s: f64,
@@ -395,6 +393,7 @@ impl Controller {
             protocol_t0: None,
             batch_end_s: 0.0,
             next_index: None,
+            stop_t_s: None,
             lock_cycles: 0,
             acc_n: 0,
             acc_gamma: 0.0,
@@ -416,7 +415,6 @@ impl Controller {
             },
             camera: CameraScheduler::new(&cfg.camera, &cfg.protocol.video),
             truth_buf: Vec::with_capacity(1024),
-            last_truth_absorbing: None,
             manual_hold: None,
             open_loop_drive,
             duration_s,
@@ -447,6 +445,12 @@ impl Controller {
     /// The setpoint in force.
     pub fn setpoint(&self) -> f64 {
         self.setpoint
+    }
+
+    /// Device-time span of the `running` phase so far: from its start to the stop (or now).
+    pub fn running_window(&self) -> Option<(f64, f64)> {
+        self.protocol_t0
+            .map(|t0| (t0, self.stop_t_s.unwrap_or(self.t_now_s)))
     }
 
     /// Whether the run is over (drive safe).
@@ -547,6 +551,7 @@ impl Controller {
         self.pid.set_mode(Mode::Manual);
         self.drive_v = 0.0;
         self.phase = Phase::Safe;
+        self.stop_t_s.get_or_insert(self.t_now_s);
         let _ = self.camera.stop(rig.trigger());
         let message = match res {
             Ok(()) => message,
@@ -569,6 +574,7 @@ impl Controller {
         self.pid.set_mode(Mode::Manual);
         self.phase = Phase::Stopping;
         self.last_cmd_t_s = self.t_now_s;
+        self.stop_t_s.get_or_insert(self.t_now_s);
         self.event(
             sink,
             kind,
@@ -866,16 +872,7 @@ impl Controller {
     fn collect_truth<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
         self.truth_buf.clear();
         rig.drain_truth(&mut self.truth_buf);
-        for i in 0..self.truth_buf.len() {
-            let t = self.truth_buf[i];
-            if t.has_grains {
-                if let Some(prev) = self.last_truth_absorbing {
-                    if prev != t.absorbing {
-                        self.counters.transitions += 1;
-                    }
-                }
-                self.last_truth_absorbing = Some(t.absorbing);
-            }
+        for &t in &self.truth_buf {
             sink.push(Record::Truth(t));
         }
     }

@@ -102,6 +102,16 @@ fn print_summary(s: &Summary) {
     );
     println!("largest |error|      {:.4}", s.max_abs_error);
     println!("transitions seen     {}", s.transitions);
+    if let Some(st) = &s.stages {
+        println!(
+            "  Γ fluid / absorbing {:.4} / {:.4}; V_s {:.4} / {:.4} V ({:+.2} %)",
+            st.gamma_fluid.mean,
+            st.gamma_absorbing.mean,
+            st.drive_fluid_v.mean,
+            st.drive_absorbing_v.mean,
+            st.drive_rise_percent
+        );
+    }
     println!("dropped samples      {}", s.dropped_samples);
     println!("dropped records      {}", s.dropped_records);
     println!("cycles / PID updates {} / {}", s.cycles, s.pid_updates);

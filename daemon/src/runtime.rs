@@ -16,6 +16,7 @@ use drivers::{DriveOutput, SampleBatch, SampleSource};
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use serde::Serialize;
+use sim_plant::plant::stages::MeanSd;
 use sim_plant::plant::{CellState, Plant, PlantDrive, PlantSamples, PlantTrigger, SharedPlant};
 
 use crate::config::Config;
@@ -62,8 +63,11 @@ pub struct Summary {
     pub rejected_cycles: u64,
     /// PID updates.
     pub pid_updates: u64,
-    /// Ground-truth transitions (fluid ↔ absorbing) seen.
+    /// Transitions (fluid → absorbing and back) in the `running` phase, from the plant's
+    /// ground truth with the plant's stage detection (simulation only; 0 without grains).
     pub transitions: u64,
+    /// Stage analysis of the `running` phase (simulation only).
+    pub stages: Option<StageReport>,
     /// Frames lost before the control thread (must be 0).
     pub dropped_samples: u64,
     /// Records dropped on the way to the recorder (must be 0).
@@ -122,6 +126,9 @@ struct PlantRig {
     drive: PlantDrive,
     trigger: PlantTrigger,
     truth: Vec<sim_plant::plant::GroundTruth>,
+    /// Every period's ground truth, for the stage analysis of the summary (simulation only;
+    /// reserved for the run's length up front).
+    history: Vec<sim_plant::plant::GroundTruth>,
 }
 
 impl Rig for PlantRig {
@@ -136,6 +143,7 @@ impl Rig for PlantRig {
     fn drain_truth(&mut self, out: &mut Vec<TruthRecord>) {
         self.truth.clear();
         self.plant.lock().drain_truth(&mut self.truth);
+        self.history.extend_from_slice(&self.truth);
         out.extend(self.truth.iter().map(|g| TruthRecord {
             t_s: g.end_time_s,
             cycle: g.cycle,
@@ -259,6 +267,12 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
     let mut ctl = Controller::new(cfg, &stream, duration_s, opts.open_loop_v, shared.clone())?;
     let sensor_timeout = Duration::from_secs_f64(cfg.supervisor.sensor_timeout_s);
     let control_plant = shared_plant.clone();
+    let history_capacity = if duration_s > 0.0 {
+        ((duration_s + 30.0) * cfg.sensor.drive_frequency_hz * 1.2) as usize
+    } else {
+        1 << 16
+    };
+    let truth_threshold = plant_cfg.truth.absorbing_below_kn;
     let control = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || {
@@ -267,6 +281,7 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
                 trigger: control_plant.trigger(),
                 plant: control_plant.clone(),
                 truth: Vec::with_capacity(1024),
+                history: Vec::with_capacity(history_capacity),
             };
             let samples = control_plant.samples();
             ctl.start(&mut rig, &mut sink);
@@ -285,7 +300,7 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
             ctl.shared.control_done.store(true, Ordering::Release);
             let dropped = sink.dropped();
             sink.close();
-            (ctl, dropped)
+            (ctl, dropped, rig.history)
         })?;
 
     // Signals and the API on tokio, until the control thread is done.
@@ -335,7 +350,7 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         }
         anyhow::Ok(())
     })?;
-    let (ctl, dropped_records) = control
+    let (ctl, dropped_records, history) = control
         .join()
         .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
     let watchdog_tripped = watchdog.stop();
@@ -343,6 +358,10 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         .join()
         .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))??;
 
+    let stages = ctl
+        .running_window()
+        .map(|(t0, t1)| stage_report(&history, t0, t1, truth_threshold))
+        .filter(|r| r.periods > 0);
     let st = ctl.running_stats;
     let setpoint = ctl.setpoint();
     Ok(Summary {
@@ -359,7 +378,10 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         cycles: ctl.counters.cycles,
         rejected_cycles: ctl.counters.rejected_cycles,
         pid_updates: ctl.counters.pid_updates,
-        transitions: ctl.counters.transitions,
+        transitions: stages.as_ref().map_or(0, |r| {
+            (r.transitions_to_absorbing + r.refluidizations) as u64
+        }),
+        stages,
         dropped_samples: ctl.counters.dropped_samples,
         dropped_records,
         frames: ctl.counters.frames,
@@ -513,4 +535,72 @@ fn threaded_loop<R: Rig>(
     // last one; count whichever is larger.
     let overflow = overflow.load(Ordering::Relaxed);
     ctl.counters.dropped_samples = ctl.counters.dropped_samples.max(overflow);
+}
+
+/// What the grains did during the `running` phase, and what the drive did about it.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageReport {
+    /// Drive periods analysed.
+    pub periods: usize,
+    /// Fluid → absorbing transitions.
+    pub transitions_to_absorbing: usize,
+    /// Absorbing → fluid refluidizations.
+    pub refluidizations: usize,
+    /// True Γ over settled fluid periods.
+    pub gamma_fluid: MeanSd,
+    /// True Γ over settled absorbing periods.
+    pub gamma_absorbing: MeanSd,
+    /// Drive amplitude V_s over settled fluid periods, in V.
+    pub drive_fluid_v: MeanSd,
+    /// Drive amplitude V_s over settled absorbing periods, in V.
+    pub drive_absorbing_v: MeanSd,
+    /// `drive_absorbing_v / drive_fluid_v − 1`, in %: the PID's answer to the grains'
+    /// extra dissipation (the paper's `fig.voltagePID`).
+    pub drive_rise_percent: f64,
+    /// Fraction of periods in absorbing stages.
+    pub absorbing_fraction: f64,
+}
+
+/// Smoothing window and settling of the stage detection, in drive periods (as `cellsim
+/// plant`'s defaults).
+const STAGE_WINDOW: usize = 35;
+const STAGE_SETTLE: usize = 105;
+
+fn stage_report(
+    history: &[sim_plant::plant::GroundTruth],
+    t0: f64,
+    t1: f64,
+    threshold: f64,
+) -> StageReport {
+    let recs: Vec<_> = history
+        .iter()
+        .filter(|g| g.end_time_s >= t0 && g.end_time_s <= t1 && g.state != CellState::NoGrains)
+        .copied()
+        .collect();
+    let sum = sim_plant::plant::stages::stages(&recs, threshold, STAGE_WINDOW, STAGE_SETTLE);
+    let drive = |absorbing: bool| {
+        MeanSd::of(
+            sum.stages
+                .iter()
+                .filter(|s| s.absorbing == absorbing)
+                .flat_map(|s| recs[(s.start + STAGE_SETTLE).min(s.end)..s.end].iter())
+                .map(|g| g.drive_amplitude_v),
+        )
+    };
+    let (df, da) = (drive(false), drive(true));
+    StageReport {
+        periods: recs.len(),
+        transitions_to_absorbing: sum.transitions_to_absorbing,
+        refluidizations: sum.refluidizations,
+        gamma_fluid: sum.gamma_fluid,
+        gamma_absorbing: sum.gamma_absorbing,
+        drive_rise_percent: if df.n > 0 && da.n > 0 && df.mean > 0.0 {
+            100.0 * (da.mean / df.mean - 1.0)
+        } else {
+            0.0
+        },
+        drive_fluid_v: df,
+        drive_absorbing_v: da,
+        absorbing_fraction: sum.absorbing_fraction,
+    }
 }
