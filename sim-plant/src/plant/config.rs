@@ -40,6 +40,13 @@ pub enum LoadConfig {
         /// The added mass, in kg.
         mass_kg: f64,
     },
+    /// The MD cell ([`crate::cell`]): its parameters in MD units. The drive fields are
+    /// overridden: the plates follow the shaker (`drive = "external"`), and `omega` is set
+    /// from the generator frequency (it only scales the MD's own K_n).
+    Md {
+        /// The cell's parameters (a partial table keeps the paper-md defaults).
+        md: crate::cell::Parameters,
+    },
 }
 
 /// The cell: the grain scale (MD units) and what moves with the plates.

@@ -48,6 +48,12 @@ pub trait CellLoad {
     fn positions(&self, out: &mut Vec<[f64; 3]>) {
         out.clear();
     }
+
+    /// Where the load believes the bottom plate is now: `(z, v)` in σ and √(gσ), if it
+    /// tracks it (for checking that the load and the shaker agree).
+    fn plate(&self) -> Option<(f64, f64)> {
+        None
+    }
 }
 
 impl<T: CellLoad + ?Sized> CellLoad for Box<T> {
@@ -62,6 +68,9 @@ impl<T: CellLoad + ?Sized> CellLoad for Box<T> {
     }
     fn positions(&self, out: &mut Vec<[f64; 3]>) {
         T::positions(self, out)
+    }
+    fn plate(&self) -> Option<(f64, f64)> {
+        T::plate(self)
     }
 }
 

@@ -23,6 +23,7 @@ pub mod config;
 pub mod coupling;
 pub mod daq;
 pub mod generator;
+mod md_load;
 pub mod rig;
 pub mod shaker;
 pub mod stages;

@@ -146,12 +146,25 @@ impl Plant {
     pub fn from_config(cfg: &PlantConfig, seed: u64) -> Result<Plant, PlantError> {
         cfg.validate()?;
         let units = units_of(cfg);
-        let load: Box<dyn CellLoad + Send> = match &cfg.cell.load {
-            LoadConfig::Empty => Box::new(EmptyCell),
-            LoadConfig::RigidMass { mass_kg } => Box::new(RigidMass {
-                mass: mass_kg / units.grain_mass_kg,
-            }),
-        };
+        let load: Box<dyn CellLoad + Send> =
+            match &cfg.cell.load {
+                LoadConfig::Empty => Box::new(EmptyCell),
+                LoadConfig::RigidMass { mass_kg } => Box::new(RigidMass {
+                    mass: mass_kg / units.grain_mass_kg,
+                }),
+                LoadConfig::Md { md } => {
+                    let mut params = md.clone();
+                    params.omega = TAU * cfg.generator.frequency_hz * units.time_s();
+                    // The cell gets its own stream, decorrelated from the sensors'.
+                    let cell_seed = seed ^ 0x9e37_79b9_7f4a_7c15;
+                    let cell = crate::cell::Cell::new_external(params, cell_seed, 0.0, 0.0)
+                        .map_err(|e| PlantError::Config {
+                            field: "cell.load.md".into(),
+                            reason: e.to_string(),
+                        })?;
+                    Box::new(cell)
+                }
+            };
         Self::with_load(cfg, seed, load)
     }
 
