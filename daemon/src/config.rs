@@ -41,8 +41,8 @@ pub struct Config {
 pub struct RunConfig {
     /// Seed of the simulated plant's random numbers. Default 1.
     pub seed: u64,
-    /// Length of the run on the device clock, in s, soft stop included; `0` = until the
-    /// protocol ends or a signal arrives. `--duration` overrides it. Default 0.
+    /// Device time at which the run begins its soft stop, in s; `0` = only when the protocol
+    /// ends or a signal arrives. `--duration` overrides it. Default 60 s.
     pub duration_s: f64,
     /// Directory the MCAP files go to; `--out` overrides it. Default `"runs"`.
     pub out_dir: PathBuf,
@@ -52,7 +52,7 @@ impl Default for RunConfig {
     fn default() -> Self {
         RunConfig {
             seed: 1,
-            duration_s: 0.0,
+            duration_s: 60.0,
             out_dir: PathBuf::from("runs"),
         }
     }
@@ -194,7 +194,8 @@ pub struct SupervisorConfig {
     /// Open loop: how long the condition must last, in s of device time. Default 1 s.
     pub open_loop_time_s: f64,
     /// Watchdog: the control thread must make progress at least this often (wall clock), in
-    /// s; otherwise the watchdog makes the drive safe. Default 1 s.
+    /// s; otherwise the watchdog makes the drive safe. In virtual time the control thread
+    /// computes the plant itself, so a plant batch slower than this trips it too. Default 1 s.
     pub watchdog_timeout_s: f64,
 }
 
@@ -590,6 +591,10 @@ impl Config {
             "recorder.frames_per_message",
             "must be at least 1".into(),
         )?;
+
+        c.gains()
+            .validate()
+            .map_err(|e| ("control".to_string(), format!("PID gains refused: {e}")))?;
 
         if let Some(p) = &c.plant {
             use sim_plant::plant::PlantError;

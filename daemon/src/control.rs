@@ -159,6 +159,9 @@ pub struct Shared {
     /// Set by the watchdog: the drive was made safe behind the control thread's back; the
     /// controller must not drive again.
     pub watchdog_tripped: AtomicBool,
+    /// Set by the control thread once the drive is safe and it no longer drives: the
+    /// watchdog stops watching (the thread may then wait on a slow source to close).
+    pub control_done: AtomicBool,
 }
 
 /// Running mean and variance (Welford).
@@ -195,7 +198,7 @@ impl Stats {
     }
 }
 
-/// Histogram of latencies, 10 µs bins up to 1 s (no allocation after construction).
+/// Histogram of latencies, 1 µs bins up to 1 s (no allocation after construction).
 #[derive(Debug, Clone)]
 pub struct LatencyHistogram {
     bins: Vec<u32>,
@@ -207,7 +210,7 @@ pub struct LatencyHistogram {
 impl Default for LatencyHistogram {
     fn default() -> Self {
         LatencyHistogram {
-            bins: vec![0; 100_000],
+            bins: vec![0; 1_000_000],
             overflow: 0,
             n: 0,
             max_s: 0.0,
@@ -216,7 +219,7 @@ impl Default for LatencyHistogram {
 }
 
 impl LatencyHistogram {
-    const BIN_S: f64 = 1e-5;
+    const BIN_S: f64 = 1e-6;
     /// Record a latency, in s.
     pub fn push(&mut self, s: f64) {
         self.n += 1;
@@ -265,8 +268,6 @@ pub struct Counters {
     pub triggers: u64,
     /// Videos completed or stopped.
     pub videos: u32,
-    /// Ground-truth state transitions seen (fluid ↔ absorbing).
-    pub transitions: u64,
     /// Event kinds, in order.
     pub events: Vec<String>,
 }
@@ -297,6 +298,7 @@ pub struct Controller {
     protocol_t0: Option<f64>,
     batch_end_s: f64,
     next_index: Option<u64>,
+    stop_t_s: Option<f64>,
     lock_cycles: u32,
     acc_n: u32,
     acc_gamma: f64,
@@ -309,7 +311,6 @@ pub struct Controller {
     last_output: pid::Output,
     camera: CameraScheduler,
     truth_buf: Vec<TruthRecord>,
-    last_truth_absorbing: Option<bool>,
     manual_hold: Option<f64>,
     open_loop_drive: Option<f64>,
     duration_s: f64,
@@ -317,6 +318,8 @@ pub struct Controller {
     pub running_stats: Stats,
     /// Latency from the last sample of a cycle to its drive command.
     pub latency: LatencyHistogram,
+    /// The host part of it: from the batch's arrival to the drive command.
+    pub host_latency: LatencyHistogram,
     /// Counters for the summary.
     pub counters: Counters,
     /// The shared state.
@@ -390,6 +393,7 @@ impl Controller {
             protocol_t0: None,
             batch_end_s: 0.0,
             next_index: None,
+            stop_t_s: None,
             lock_cycles: 0,
             acc_n: 0,
             acc_gamma: 0.0,
@@ -411,12 +415,12 @@ impl Controller {
             },
             camera: CameraScheduler::new(&cfg.camera, &cfg.protocol.video),
             truth_buf: Vec::with_capacity(1024),
-            last_truth_absorbing: None,
             manual_hold: None,
             open_loop_drive,
             duration_s,
             running_stats: Stats::default(),
             latency: LatencyHistogram::default(),
+            host_latency: LatencyHistogram::default(),
             counters: Counters::default(),
             shared,
             cfg: cfg.clone(),
@@ -441,6 +445,12 @@ impl Controller {
     /// The setpoint in force.
     pub fn setpoint(&self) -> f64 {
         self.setpoint
+    }
+
+    /// Device-time span of the `running` phase so far: from its start to the stop (or now).
+    pub fn running_window(&self) -> Option<(f64, f64)> {
+        self.protocol_t0
+            .map(|t0| (t0, self.stop_t_s.unwrap_or(self.t_now_s)))
     }
 
     /// Whether the run is over (drive safe).
@@ -469,11 +479,7 @@ impl Controller {
         severity: Severity,
         message: String,
     ) {
-        match severity {
-            Severity::Info => tracing::info!(t_s = self.t_now_s, kind, "{message}"),
-            Severity::Warning => tracing::warn!(t_s = self.t_now_s, kind, "{message}"),
-            Severity::Fault => tracing::error!(t_s = self.t_now_s, kind, "{message}"),
-        }
+        // Logged to tracing by the recorder thread: stderr may block, the control path may not.
         self.counters.events.push(kind.to_string());
         if let Ok(mut s) = self.shared.status.try_lock() {
             s.last_event = format!("{kind}: {message}");
@@ -545,6 +551,7 @@ impl Controller {
         self.pid.set_mode(Mode::Manual);
         self.drive_v = 0.0;
         self.phase = Phase::Safe;
+        self.stop_t_s.get_or_insert(self.t_now_s);
         let _ = self.camera.stop(rig.trigger());
         let message = match res {
             Ok(()) => message,
@@ -566,6 +573,8 @@ impl Controller {
         }
         self.pid.set_mode(Mode::Manual);
         self.phase = Phase::Stopping;
+        self.last_cmd_t_s = self.t_now_s;
+        self.stop_t_s.get_or_insert(self.t_now_s);
         self.event(
             sink,
             kind,
@@ -606,6 +615,7 @@ impl Controller {
         let mut guard = 0;
         while self.phase == Phase::Stopping && guard < 100_000 {
             std::thread::sleep(std::time::Duration::from_secs_f64(step));
+            self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
             self.ramp_down(rig, sink, step);
             guard += 1;
         }
@@ -802,8 +812,11 @@ impl Controller {
         let prev_end = self.batch_end_s;
         self.batch_end_s = end_index as f64 * self.dt;
         self.t_now_s = self.batch_end_s;
-        if self.phase == Phase::Stopping {
-            self.ramp_down(rig, sink, (self.batch_end_s - prev_end).max(0.0));
+        // The soft stop steps once per cycle; a batch without cycles (reference lost) steps
+        // it here.
+        if self.phase == Phase::Stopping && self.last_cmd_t_s <= prev_end {
+            let dt = (self.t_now_s - self.last_cmd_t_s).max(0.0);
+            self.ramp_down(rig, sink, dt);
         }
         self.batch_checks(rig, sink);
         self.collect_truth(rig, sink);
@@ -859,16 +872,7 @@ impl Controller {
     fn collect_truth<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
         self.truth_buf.clear();
         rig.drain_truth(&mut self.truth_buf);
-        for i in 0..self.truth_buf.len() {
-            let t = self.truth_buf[i];
-            if t.has_grains {
-                if let Some(prev) = self.last_truth_absorbing {
-                    if prev != t.absorbing {
-                        self.counters.transitions += 1;
-                    }
-                }
-                self.last_truth_absorbing = Some(t.absorbing);
-            }
+        for &t in &self.truth_buf {
             sink.push(Record::Truth(t));
         }
     }
@@ -1066,9 +1070,11 @@ impl Controller {
                             }
                             pid_update = true;
                             self.counters.pid_updates += 1;
-                            latency = end_index.saturating_sub(m.closing_index) as f64 * self.dt
-                                + received.elapsed().as_secs_f64();
+                            let host = received.elapsed().as_secs_f64();
+                            latency =
+                                end_index.saturating_sub(m.closing_index) as f64 * self.dt + host;
                             self.latency.push(latency);
+                            self.host_latency.push(host);
                         }
                     }
                 }
@@ -1094,7 +1100,11 @@ impl Controller {
                     self.running_stats.push_error(self.setpoint - m.gamma);
                 }
             }
-            Phase::Stopping | Phase::Safe => {}
+            Phase::Stopping => {
+                let dt = (m.end_s - self.last_cmd_t_s).max(0.0);
+                self.ramp_down(rig, sink, dt);
+            }
+            Phase::Safe => {}
         }
 
         let o = self.last_output;

@@ -102,12 +102,25 @@ fn print_summary(s: &Summary) {
     );
     println!("largest |error|      {:.4}", s.max_abs_error);
     println!("transitions seen     {}", s.transitions);
+    if let Some(st) = &s.stages {
+        println!(
+            "  Γ fluid / absorbing {:.4} / {:.4}; V_s {:.4} / {:.4} V ({:+.2} %)",
+            st.gamma_fluid.mean,
+            st.gamma_absorbing.mean,
+            st.drive_fluid_v.mean,
+            st.drive_absorbing_v.mean,
+            st.drive_rise_percent
+        );
+    }
     println!("dropped samples      {}", s.dropped_samples);
     println!("dropped records      {}", s.dropped_records);
     println!("cycles / PID updates {} / {}", s.cycles, s.pid_updates);
     println!("triggers / videos    {} / {}", s.triggers, s.videos);
     if let (Some(a), Some(b)) = (s.latency_p50_s, s.latency_p99_s) {
         println!("latency p50 / p99    {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
+    }
+    if let (Some(a), Some(b)) = (s.host_latency_p50_s, s.host_latency_p99_s) {
+        println!("  host part p50/p99  {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
     }
     println!(
         "device / wall / CPU  {:.2} s / {:.2} s / {:.2} s",

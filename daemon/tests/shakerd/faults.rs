@@ -108,11 +108,16 @@ fn dead_amplifier_loses_the_reference() {
 /// Γ above the abort limit (an open-loop drive of 5 V gives Γ ≈ 3.3): drive safe at once.
 #[test]
 fn gamma_above_the_abort_limit_aborts() {
-    let text = config_text("", &[], "[limits]\ngamma_abort = 3.1\n");
+    let text = config_text(
+        "",
+        &[],
+        "[limits]\ngamma_abort = 3.1\nslew_rate_v_per_s = 2.0\n",
+    );
     let s = util::run("abort_gamma", &text, 30.0, Some(5.0));
     assert_ends_safe(&s, "abort_gamma");
     let msgs = util::read_mcap(&s.recorder.files[0], false);
     let control = util::json(&msgs, "/control");
+    util::assert_drive_limits(&control, 5.0, 2.0);
     // No cycle above the limit is followed by a non-zero drive.
     let i = control
         .iter()
@@ -121,4 +126,65 @@ fn gamma_above_the_abort_limit_aborts() {
     assert!(control[i + 1..]
         .iter()
         .all(|c| c["drive_v"].as_f64() == Some(0.0)));
+}
+
+/// A wrong calibration (sensitivity 1000× too small) makes the very first cycles read
+/// Γ ≈ 33: implausible, drive safe at once.
+#[test]
+fn implausible_gamma_makes_the_drive_safe() {
+    let text = config_text("", &[], "[sensor]\naccel_sensitivity_v_per_g = 0.0001\n");
+    let s = util::run("implausible", &text, 10.0, None);
+    assert_ends_safe(&s, "sensor_implausible");
+    assert!(s.device_s < 1.0, "{}", s.device_s);
+}
+
+/// A paced source that delivers nothing for longer than `supervisor.sensor_timeout_s` (here
+/// a DAQ whose batches are 2 s long, the timeout 0.3 s): sensor loss, drive ramped down on
+/// the wall clock and made safe, the run ends.
+#[test]
+fn no_samples_for_the_timeout_is_sensor_loss() {
+    let text = config_text(
+        "",
+        &[("batch_frames = 512", "batch_frames = 20480")],
+        "[supervisor]\nsensor_timeout_s = 0.3\n",
+    );
+    let cfg = daemon::config::Config::parse(&text, "timeout").unwrap();
+    let opts = daemon::runtime::RunOptions {
+        duration_s: Some(30.0),
+        out_dir: Some(util::out_dir("sensor_timeout")),
+        paced: Some(true),
+        name: Some("sensor_timeout".into()),
+        ..Default::default()
+    };
+    let s = daemon::runtime::run(&cfg, &text, &opts).unwrap();
+    assert!(s.paced);
+    assert_ends_safe(&s, "sensor_timeout");
+}
+
+/// The control thread stalls longer than the watchdog allows (here: one 60 s batch of
+/// virtual time to compute against a 20 ms watchdog): the watchdog makes the drive safe on
+/// its own handle, and the control thread, when it resumes, stops driving and says why.
+#[test]
+fn stalled_control_thread_trips_the_watchdog() {
+    let text = config_text(
+        "",
+        &[("batch_frames = 512", "batch_frames = 614400")],
+        "[supervisor]\nwatchdog_timeout_s = 0.02\n",
+    );
+    let s = util::run("watchdog", &text, 100.0, None);
+    assert!(
+        s.events.iter().any(|e| e == "watchdog_tripped"),
+        "{:?}",
+        s.events
+    );
+    assert!(
+        !s.events.iter().any(|e| e == "duration_reached"),
+        "{:?}",
+        s.events
+    );
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    let ev = util::json(&msgs, "/events");
+    let e = ev.iter().find(|e| e["kind"] == "watchdog_tripped").unwrap();
+    assert_eq!(e["severity"], "fault");
+    assert_eq!(ev.last().unwrap()["drive_v"].as_f64(), Some(0.0));
 }
