@@ -11,10 +11,23 @@
 //! - [`rig`]: the [`Plant`] that ties them and implements the `drivers` traits.
 //! - [`stages`]: fluid and absorbing stages from ground truth, and the Γ drop.
 //!
-//! For the daemon: `Plant::from_config(&PlantConfig::from_toml_str(text)?, seed)?`, then use
-//! the plant directly (it implements [`drivers::DriveOutput`], [`drivers::SampleSource`] and
-//! [`drivers::TriggerOutput`]) or `plant.into_shared()` and its `drive()`, `samples()`,
-//! `trigger()` handles.
+//! # Using the plant (the daemon's side)
+//! ```no_run
+//! use drivers::{DriveOutput, SampleBatch, SampleSource};
+//! use sim_plant::plant::{Plant, PlantConfig};
+//! # fn main() -> Result<(), sim_plant::plant::PlantError> {
+//! // A document with a `[plant]` table (other tables are ignored), or the embedded default.
+//! let cfg = PlantConfig::embedded_default()?;
+//! let shared = Plant::from_config(&cfg, 42)?.into_shared();
+//! let (mut drive, mut samples, _trigger) = (shared.drive(), shared.samples(), shared.trigger());
+//! let mut batch = SampleBatch::default();
+//! samples.read_batch(&mut batch)?; // runs the plant in virtual time
+//! drive.set_amplitude(3.6)?; // volts peak at the amplifier input
+//! let truth = shared.lock().latest_truth(); // Γ, K, powers of the last drive period
+//! # let _ = truth; Ok(()) }
+//! ```
+//! `Plant` itself implements the three traits too, for a single owner. Faults are set in
+//! `[plant.faults]` or at run time through [`Plant::faults_mut`].
 
 pub mod accelerometer;
 pub mod amplifier;
