@@ -636,3 +636,24 @@ fn the_grain_force_diagnostics_see_a_rigid_mass_as_that_mass() {
         t.grain_force_mean_n
     );
 }
+
+#[test]
+fn wall_clock_pacing_never_delivers_a_batch_before_its_time() {
+    let mut cfg = config();
+    cfg.cell.load = LoadConfig::Empty;
+    cfg.pacing = sim_plant::plant::config::Pacing::WallClock;
+    let mut plant = Plant::from_config(&cfg, 1).expect("plant");
+    let mut batch = SampleBatch::default();
+    let started = std::time::Instant::now();
+    for _ in 0..4 {
+        plant.read_batch(&mut batch).expect("batch");
+    }
+    let simulated = 4.0 * cfg.daq.batch_frames as f64 / cfg.daq.sample_rate_hz;
+    // A lower bound only (sleeping never ends early); no upper bound on a shared machine.
+    assert!(
+        started.elapsed().as_secs_f64() >= simulated,
+        "{} s of samples delivered after {:?}",
+        simulated,
+        started.elapsed()
+    );
+}
