@@ -7,15 +7,31 @@
 //!
 //! The event loop ([`Cell::advance_to`], [`Cell::advance_piece`]) runs in phases, each in its
 //! own file:
-//! 1. **predict** ([`predict`]): a grain's earliest event from now — pair contact with the
-//!    grains of the 3 × 3 neighbouring cells ([`cell_list`]), plate contact ([`wall_motion`]:
+//! 1. **predict** (`predict.rs`): a grain's earliest event from now — pair contact with the
+//!    grains of the 3 × 3 neighbouring cells (`cell_list.rs`), plate contact (`wall_motion.rs`:
 //!    closed-form quadratics on parabolic pieces, a safeguarded root solve on the sinusoid),
 //!    side wall, cell crossing, release from sticking, or a re-check at the horizon;
-//! 2. **queue** ([`queue`]): one live event per grain in a binary heap, stale entries
+//! 2. **queue** (`queue.rs`): one live event per grain in a binary heap, stale entries
 //!    recognised by per-grain counters;
-//! 3. **process** ([`events`]): advance the grains involved to the event time, apply the
-//!    rule, stick or release ([`sticking`]), count impulses on the plates, predict again;
+//! 3. **process** (`events.rs`): advance the grains involved to the event time, apply the
+//!    rule, stick or release (`sticking.rs`), count impulses on the plates, predict again;
 //! 4. **observe** ([`observables`]): K(t), snapshots, the absorbing-state test.
+//!
+//! **Driving the cell from the plant.** Build it with [`Cell::new_external`] (parameters,
+//! seed, initial plate height and velocity), then call [`Cell::advance_piece`] once per plant
+//! step with the parabolic piece the shaker model integrates; it returns the
+//! [`PlateImpulse`] the grains gave the base (side walls included) and the lid during the
+//! piece. Read [`Cell::horizontal_kinetic_energy`], [`Cell::positions`] or
+//! [`Cell::snapshot`] between pieces. Imperfect plates (physics.md §6) are the
+//! [`Parameters::plate_tilt`] and [`Parameters::roughness_kick`] fields, both zero in
+//! paper-md.
+//!
+//! **Robustness.** Contacts are found exactly (quadratics) or conservatively (safeguarded
+//! roots that cannot step over a contact); inelastic collapse ends by sticking to the
+//! plates and, in clusters, by the TC rule ([`Parameters::tc_time`]); a run that still
+//! produces events too fast for its simulated time stops with [`CellError::Stalled`]
+//! instead of hanging. Debug builds check the invariants (no overlap, inside the cell)
+//! after every event; [`Cell::check_invariants`] does it on demand.
 //!
 //! [`protocols`] holds the paper's protocols (fixed point, homogeneous runs, seeded nucleus)
 //! and the benchmark; [`init`] the initial states.

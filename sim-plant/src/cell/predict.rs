@@ -124,39 +124,47 @@ impl Cell {
         if let WallMotion::Sinusoid { amplitude, omega } = self.wall {
             let m = 1.0 + amplitude * omega * omega;
             let window = self.params.period();
-            let bottom = safeguarded_root(
-                |s| {
-                    let ph = omega * (now + s);
-                    (
-                        z + s * (vz - 0.5 * s) - amplitude * ph.sin() - 0.5,
-                        vz - s - amplitude * omega * ph.cos(),
-                    )
-                },
-                m,
-                window,
-            );
-            let lid = safeguarded_root(
-                |s| {
-                    let ph = omega * (now + s);
-                    (
-                        amplitude * ph.sin() + lz - 0.5 - z - s * (vz - 0.5 * s),
-                        amplitude * omega * ph.cos() - vz + s,
-                    )
-                },
-                m,
-                window,
-            );
+            let bottom_f = |s: f64| {
+                let (sn, cs) = (omega * (now + s)).sin_cos();
+                (
+                    z + s * (vz - 0.5 * s) - amplitude * sn - 0.5,
+                    vz - s - amplitude * omega * cs,
+                )
+            };
+            let lid_f = |s: f64| {
+                let (sn, cs) = (omega * (now + s)).sin_cos();
+                (
+                    amplitude * sn + lz - 0.5 - z - s * (vz - 0.5 * s),
+                    amplitude * omega * cs - vz + s,
+                )
+            };
             let pick = |r: SafeRoot, k: u32| match r {
                 SafeRoot::Found(s) => (s, k),
                 SafeRoot::Unfinished(s) => (s, kind::RECHECK),
                 SafeRoot::None => (window, kind::RECHECK),
             };
-            let (sb, kb) = pick(bottom, kind::BOTTOM);
-            let (sl, kl) = pick(lid, kind::LID);
-            return Some(if sb <= sl {
-                (now + sb, kb)
+            // Solve first for the plate the grain moves towards; the other search then
+            // only needs to look as far as that contact.
+            let bottom_first = vz < 0.0;
+            let (s1, k1) = if bottom_first {
+                pick(safeguarded_root(bottom_f, m, window), kind::BOTTOM)
             } else {
-                (now + sl, kl)
+                pick(safeguarded_root(lid_f, m, window), kind::LID)
+            };
+            let (s2, k2) = if bottom_first {
+                pick(safeguarded_root(lid_f, m, s1), kind::LID)
+            } else {
+                pick(safeguarded_root(bottom_f, m, s1), kind::BOTTOM)
+            };
+            let (s2, k2) = if k2 == kind::RECHECK && s2 >= s1 {
+                (s1, k1)
+            } else {
+                (s2, k2)
+            };
+            return Some(if s1 <= s2 {
+                (now + s1, k1)
+            } else {
+                (now + s2, k2)
             });
         }
         let external = self.wall.is_external();
