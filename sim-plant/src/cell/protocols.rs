@@ -287,3 +287,34 @@ pub fn fit_tanh(points: &[(f64, f64)]) -> Option<(f64, f64)> {
     }
     Some((rc, ld.exp()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tanh_fit_recovers_its_parameters() {
+        let (rc, d) = (42.0, 5.0);
+        let pts: Vec<(f64, f64)> = (0..12)
+            .map(|k| 20.0 + 4.0 * k as f64)
+            .map(|r| (r, 0.5 * (((r - rc) / d).tanh() + 1.0)))
+            .collect();
+        let (frc, fd) = fit_tanh(&pts).expect("fit");
+        assert!(
+            (frc - rc).abs() < 0.05 && (fd - d).abs() < 0.05,
+            "{frc} {fd}"
+        );
+    }
+
+    #[test]
+    fn paper_fit_matches_the_quoted_value() {
+        // At N = N0 the inner exponential is 1: ⟨τ⟩/T = e^{7.13}.
+        assert!(
+            (paper_tau(5127) / 7.13f64.exp() - 1.0).abs() < 1e-12,
+            "{}",
+            paper_tau(5127)
+        );
+        let s = stats(&[1.0, 2.0, 3.0]);
+        assert!((s.mean - 2.0).abs() < 1e-15 && (s.std - 1.0).abs() < 1e-15);
+    }
+}
