@@ -25,8 +25,8 @@ fn lone(p: Parameters, z: f64) -> Cell {
 
 #[test]
 fn dense_cell_near_close_packing_never_overlaps() {
-    // 20σ × 20σ holds N_max = 462 grains in one layer; 420 is 91 % of it.
-    let p = small(420, 20.0);
+    // 20.5σ × 20.5σ holds N_max = 485 grains in one layer; 420 is 87 % of it.
+    let p = small(420, 20.5);
     let mut cell = Cell::new(p.clone(), 7).expect("cell");
     for k in 1..=150 {
         cell.advance_to(k as f64 * p.period()).expect("run");
@@ -261,4 +261,36 @@ fn paper_md_n4800_falls_to_the_absorbing_state() {
             out.t_end
         );
     }
+}
+
+/// Regression (a nucleus run at N = 6000 stalled): the initial lattice had a spacing of
+/// exactly 1σ, so grains of a seeded nucleus touched with zero approach speed and traded
+/// rounding-level velocities at zero time. Seeded nuclei must now run.
+#[test]
+fn seeded_nucleus_runs_without_stalling() {
+    let p = small(120, 12.0);
+    let fp = protocols::fixed_point(&p, 5000, 1e-10).expect("fixed point");
+    for seed in 0..3 {
+        let out =
+            protocols::nucleus_run(&p, &fp, seed, 9.0, 40.0, false, &|| {}).expect("nucleus run");
+        assert!(out.nucleus_grains > 30, "{}", out.nucleus_grains);
+    }
+}
+
+/// A closed ring of grains that touch exactly (distance 1σ, equal velocities) is a true
+/// zero-time cascade for hard spheres: the cell must stop with an error, not hang.
+#[test]
+fn zero_time_cascade_is_an_error_not_a_hang() {
+    let p = small(10, 10.0);
+    let fp = protocols::fixed_point(&p, 5000, 1e-10).expect("fixed point");
+    let states: Vec<GrainState> = (0..10)
+        .map(|k| GrainState {
+            r: [k as f64 + 0.5, 5.0, 0.5 + fp.height],
+            v: [0.0, 0.0, fp.vz],
+            w: [0.0; 3],
+        })
+        .collect();
+    let mut cell = Cell::from_states(p.clone(), &states, 0.0, 1).expect("cell");
+    let r = cell.advance_to(50.0 * p.period());
+    assert!(matches!(r, Err(CellError::Stalled { .. })), "{r:?}");
 }

@@ -9,6 +9,8 @@ use super::{Cell, CellError};
 /// Gap below which an event counts as a contact (σ, or σ² for pairs); larger gaps at an
 /// event mean a conservative re-check from the safeguarded solver.
 const CONTACT_TOL: f64 = 1e-9;
+/// Smallest normal separation speed after a grain–grain collision, √(gσ).
+const MIN_SEPARATION: f64 = 1e-9;
 /// Events between stall checks.
 const STALL_CHECK: u64 = 1 << 18;
 
@@ -148,6 +150,15 @@ impl Cell {
             let (mut vi, mut wi, mut vj, mut wj) =
                 (self.g.v[i], self.g.w[i], self.g.v[j], self.g.w[j]);
             collide_grains(&mut vi, &mut wi, &mut vj, &mut wj, &n, &c);
+            // Floor on the separation speed: grains touching with (numerically) zero
+            // approach, as in a synchronized patch, would otherwise trade 1e-16 velocities
+            // at zero time without end.
+            let sep = (vi - vj).dot(&n);
+            if sep < MIN_SEPARATION {
+                let dv = n * (0.5 * (MIN_SEPARATION - sep));
+                vi += dv;
+                vj -= dv;
+            }
             self.g.v[i] = vi;
             self.g.w[i] = wi;
             self.g.v[j] = vj;

@@ -6,13 +6,18 @@ use rand_distr::{Distribution, Normal};
 use super::state::GrainState;
 use super::{Boundary, CellError, Parameters};
 
-/// Sites of a triangular lattice that fits the box with nearest-neighbour distance ≥ 1σ
+/// Smallest lattice spacing of the initial states, σ.
+const LATTICE_GAP: f64 = 1.001;
+
+/// Sites of a triangular lattice that fits the box with nearest-neighbour distance ≥ 1.001σ
 /// (and, with periodic boundaries, matches across them).
 pub fn lattice_sites(p: &Parameters) -> Vec<[f64; 2]> {
     let mut sites = Vec::new();
     match p.boundary {
         Boundary::Periodic => {
-            let nx = p.lx.floor() as usize;
+            // Spacing a little above 1σ: touching neighbours with equal velocities would
+            // start with contacts of zero approach speed.
+            let nx = (p.lx / LATTICE_GAP).floor() as usize;
             let a = p.lx / nx as f64;
             let mut ny = (p.ly / (a * 0.75f64.sqrt())).floor() as usize;
             ny -= ny % 2;
@@ -29,7 +34,7 @@ pub fn lattice_sites(p: &Parameters) -> Vec<[f64; 2]> {
         }
         Boundary::Walls => {
             let (wx, wy) = (p.lx - 1.0, p.ly - 1.0);
-            let nx = wx.floor() as usize + 1;
+            let nx = (wx / LATTICE_GAP).floor() as usize + 1;
             let a = if nx > 1 { wx / (nx - 1) as f64 } else { 1.0 };
             let ny = (wy / (a * 0.75f64.sqrt())).floor() as usize + 1;
             let b = if ny > 1 { wy / (ny - 1) as f64 } else { 0.0 };
