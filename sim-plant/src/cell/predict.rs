@@ -123,7 +123,8 @@ impl Cell {
         let now = self.now;
         if let WallMotion::Sinusoid { amplitude, omega } = self.wall {
             let m = 1.0 + amplitude * omega * omega;
-            let window = self.params.period();
+            // Four periods: longer than any flight in the gap that does not reach the lid.
+            let window = 4.0 * self.params.period();
             let bottom_f = |s: f64| {
                 let (sn, cs) = (omega * (now + s)).sin_cos();
                 (
