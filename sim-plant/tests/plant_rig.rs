@@ -657,3 +657,21 @@ fn wall_clock_pacing_never_delivers_a_batch_before_its_time() {
         started.elapsed()
     );
 }
+
+#[test]
+fn the_plant_and_its_handles_can_move_to_other_threads() {
+    fn send<T: Send + 'static>(_: &T) {}
+    let plant = Plant::from_config(&config(), 1).expect("plant");
+    send(&plant);
+    let shared = plant.into_shared();
+    send(&shared.drive());
+    send(&shared.samples());
+    send(&shared.trigger());
+    let mut samples = shared.samples();
+    let reader = std::thread::spawn(move || {
+        let mut batch = SampleBatch::default();
+        samples.read_batch(&mut batch).map(|_| batch.frames())
+    });
+    let frames = reader.join().expect("reader thread").expect("batch");
+    assert_eq!(frames, config().daq.batch_frames);
+}
