@@ -1,8 +1,8 @@
 //! The two-way coupling between the shaker and the cell.
 //!
 //! # The coupling step
-//! The plant advances in fixed steps of `h` (an integer number of DAQ sample periods, 0.5 ms
-//! by default: 28.6 steps per 70 Hz period). In step `n`:
+//! The plant advances in fixed steps of `h` (an integer number of DAQ sample periods, 0.49 ms
+//! by default: 29.3 steps per 70 Hz period). In step `n`:
 //!
 //! 1. the shaker integrator ([`super::shaker`]) finds the constant acceleration `a_n` that
 //!    balances momentum over the step on the parabola from `(x_n, v_n)`, with the load force
@@ -13,9 +13,9 @@
 //!
 //! So the plates in the MD and the shaker's table move on *the same* trajectory (continuous in
 //! position and velocity) and every unit of momentum the grains exchange with the plates
-//! reaches the shaker, exactly, one step late. The lag (h = 0.5 ms, 12.6° of the 70 Hz drive)
+//! reaches the shaker, exactly, one step late. The lag (h = 0.49 ms, 12.3° of the 70 Hz drive)
 //! is the price of an explicit coupling with an MD that cannot be rewound; it turns a little
-//! of the grains' coherent reaction from inertia into damping, by `1 − cos(ωh) ≈ 2.4 %` of
+//! of the grains' coherent reaction from inertia into damping, by `1 − cos(ωh) ≈ 2.3 %` of
 //! itself at the default step.
 //!
 //! The parabolic step is second order: at `n` steps per drive period the shaker's steady
