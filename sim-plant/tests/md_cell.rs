@@ -294,3 +294,16 @@ fn zero_time_cascade_is_an_error_not_a_hang() {
     let r = cell.advance_to(50.0 * p.period());
     assert!(matches!(r, Err(CellError::Stalled { .. })), "{r:?}");
 }
+
+/// Regression (paper-md, N = 5100, seed 207 stalled at t ≈ 13.15): a free grain resting on a
+/// grain stuck to the accelerating plate collapsed onto it, the stuck grain absorbing the
+/// energy through its plate bounces even with TC-elastic pair collisions.
+#[test]
+fn grain_wedged_on_a_stuck_neighbour_does_not_stall() {
+    let p = Parameters {
+        n: 5100,
+        ..Parameters::paper_md()
+    };
+    let mut cell = Cell::new(p.clone(), 207).expect("cell");
+    cell.advance_to(19.0 * p.period()).expect("no stall");
+}

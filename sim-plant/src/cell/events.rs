@@ -141,8 +141,13 @@ impl Cell {
             self.unstick(j);
             let mut c = self.params.grain;
             let tc = self.params.tc_time;
+            let mut floor = MIN_SEPARATION;
             if self.now - self.last_pair[i] < tc || self.now - self.last_pair[j] < tc {
                 c.alpha_n = 1.0;
+                // A grain wedged on a stuck neighbour loses its energy through the
+                // neighbour's plate bounces even with elastic pair collisions: leave the
+                // pair at the sticking speed, enough to fall out of the TC regime.
+                floor = self.params.stick_speed.max(MIN_SEPARATION);
                 self.counters.tc_collisions += 1;
             }
             self.last_pair[i] = self.now;
@@ -154,8 +159,8 @@ impl Cell {
             // approach, as in a synchronized patch, would otherwise trade 1e-16 velocities
             // at zero time without end.
             let sep = (vi - vj).dot(&n);
-            if sep < MIN_SEPARATION {
-                let dv = n * (0.5 * (MIN_SEPARATION - sep));
+            if sep < floor {
+                let dv = n * (0.5 * (floor - sep));
                 vi += dv;
                 vj -= dv;
             }

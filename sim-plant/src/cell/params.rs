@@ -93,7 +93,8 @@ pub struct Parameters {
     /// TC-model time, √(σ/g) (Luding & McNamara 1998): a grain–grain collision within this
     /// time of either grain's previous collision is elastic in the normal direction. This
     /// removes inelastic collapse in clusters (a grain wedged between a plate and a
-    /// neighbour), which sticking alone cannot. Default 1e-6, four orders below the mean
+    /// neighbour), which sticking alone cannot; such a collision also leaves the pair
+    /// separating at least at `stick_speed`. Default 1e-6, four orders below the mean
     /// time between collisions (~0.1), so ordinary collisions are untouched.
     pub tc_time: f64,
     /// Slope of imperfect plates towards the cell centre, rad (physics.md §6). Each plate
