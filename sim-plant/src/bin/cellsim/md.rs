@@ -147,7 +147,9 @@ pub fn homogeneous(a: HomogeneousArgs) -> anyhow::Result<()> {
         write_trace(path, &rows)?;
     }
     let summary = summarise(&outs);
-    let paper = protocols::paper_tau(p.n);
+    // The paper's fit belongs to its bi-parabolic MD set only.
+    let paper =
+        (p.drive == sim_plant::cell::DriveKind::Biparabolic).then(|| protocols::paper_tau(p.n));
     if a.common.json {
         let runs: Vec<_> = outs
             .iter()
@@ -167,10 +169,10 @@ pub fn homogeneous(a: HomogeneousArgs) -> anyhow::Result<()> {
             }
         }
         println!(
-            "N = {}: absorbed {}/{}; ⟨τ⟩ = {:.1} T, σ_τ = {:.1} T, s.e. {:.1} T (absorbed runs); paper fit {:.1} T; {:.1} s",
+            "N = {}: absorbed {}/{}; ⟨τ⟩ = {:.1} T, σ_τ = {:.1} T, s.e. {:.1} T (absorbed runs); paper fit {} T; {:.1} s",
             p.n, summary["absorbed"], summary["runs"], summary["tau_mean"].as_f64().unwrap_or(f64::NAN),
             summary["tau_std"].as_f64().unwrap_or(f64::NAN), summary["tau_stderr"].as_f64().unwrap_or(f64::NAN),
-            paper, wall
+            paper.map_or("n/a".to_string(), |t| format!("{t:.1}")), wall
         );
     }
     Ok(())
