@@ -11,7 +11,7 @@
 //!   states K₀, K₁, K₂.
 //! - [`field`]: the N × N field and its initial conditions (uniform, circular nucleus).
 //! - [`spectral`]: 2-D real FFTs and the Fourier multipliers of the diffusion sub-steps.
-//! - [`reference`]: the paper's scheme (Crank–Nicolson diffusion in Fourier space,
+//! - [`reference`](mod@reference): the paper's scheme (Crank–Nicolson diffusion in Fourier space,
 //!   Euler–Maruyama local and noise terms, clamping at K = 0 counted).
 //! - [`dcm`]: the positivity-preserving split step of Dornic, Chaté and Muñoz (2005), with the
 //!   exact Poisson–Gamma sampler of the linear-plus-√K part.
