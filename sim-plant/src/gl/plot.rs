@@ -163,7 +163,7 @@ fn draw_critical_radius<DB: DrawingBackend>(
 }
 
 /// The ε–D plane: fluid (filled circles), absorbing (filled squares), realization-dependent
-/// (triangles). D is on a log axis when it spans more than a decade.
+/// (triangles). D is on a log axis when it spans a decade or more.
 pub fn plot_diagram(path: &Path, points: &[DiagramPoint], title: &str) -> Result<(), GlError> {
     render!(path, (900, 650), draw_diagram, points, title)
 }
@@ -261,7 +261,7 @@ fn draw_diagram<DB: DrawingBackend>(
             .y_label_area_size(70);
         b
     };
-    if d0 > 0.0 && d1 / d0 > 10.0 {
+    if d0 > 0.0 && d1 / d0 >= 10.0 - 1e-9 {
         let mut chart = builder(root)
             .build_cartesian_2d(e0..e1, (d0 / 1.5..d1 * 1.5).log_scale())
             .map_err(s)?;
