@@ -75,17 +75,19 @@ fn disconnected_sensor_stops_the_run() {
 /// The amplifier dies (commands accepted, cell still): the PID winds the drive to its
 /// limit while Γ stays far below the setpoint: open loop, ramp down. The generator's sync
 /// is the reference here, so the reference survives the amplifier; the flat-signal check
-/// is switched off so that the open-loop check is the one that fires.
+/// is switched off so that the open-loop check is the one that fires. The cell is empty:
+/// the MD cell fails when its plates stop dead (a plant issue of its own, which the daemon
+/// handles as a lost sensor).
 #[test]
 fn dead_amplifier_is_an_open_loop() {
-    let text = config_text(
+    let text = util::empty_cell(&config_text(
         "drive_ignored_at_s = 6.0",
         &[(
             "reference = \"amplifier-monitor\"",
             "reference = \"generator-sync\"",
         )],
         "[supervisor]\nflat_accel_v = 0.0\n",
-    );
+    ));
     let s = util::run("dead_amplifier", &text, 30.0, None);
     assert_ends_safe(&s, "open_loop");
 }

@@ -21,6 +21,19 @@ pub fn config_text(faults: &str, plant_edits: &[(&str, &str)], extra: &str) -> S
     text
 }
 
+/// `text` with the MD cell replaced by an empty cell (the shaker alone).
+pub fn empty_cell(text: &str) -> String {
+    let start = text
+        .find("[plant.cell.load]")
+        .expect("a [plant.cell.load] table");
+    let end = text.find("[plant.truth]").expect("a [plant.truth] table");
+    format!(
+        "{}[plant.cell.load]\nkind = \"empty\"\n\n{}",
+        &text[..start],
+        &text[end..]
+    )
+}
+
 /// A fresh, empty output directory for one test.
 pub fn out_dir(test: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
