@@ -96,7 +96,8 @@ impl Default for SensorConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
     /// Γ setpoint (dimensionless) held after the soft start when the protocol is empty.
-    /// Default 2.3.
+    /// Default 2.75: where the embedded MD plant's fluid is metastable (its calibration in
+    /// `configs/sim.toml`; the paper's experiment runs at ≈ 2.3).
     pub setpoint: f64,
     /// Lowest setpoint the protocol or the API may ask for. Default 0.5.
     pub setpoint_min: f64,
@@ -123,7 +124,7 @@ pub struct ControlConfig {
 impl Default for ControlConfig {
     fn default() -> Self {
         ControlConfig {
-            setpoint: 2.3,
+            setpoint: 2.75,
             setpoint_min: 0.5,
             setpoint_max: 3.0,
             cycles_per_update: 1,

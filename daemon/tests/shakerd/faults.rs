@@ -93,10 +93,11 @@ fn dead_amplifier_is_an_open_loop() {
 }
 
 /// With the amplifier monitor as the reference, a dead amplifier takes the reference with
-/// it: the supervisor stops on the lost reference or the flat accelerometer.
+/// it: the supervisor stops on the lost reference or the flat accelerometer (empty cell, as
+/// above).
 #[test]
 fn dead_amplifier_loses_the_reference() {
-    let text = config_text("drive_ignored_at_s = 6.0", &[], "");
+    let text = util::empty_cell(&config_text("drive_ignored_at_s = 6.0", &[], ""));
     let s = util::run("dead_amplifier_ref", &text, 30.0, None);
     let fault = s
         .events

@@ -96,7 +96,12 @@ fn finished_file_decodes_in_rust_and_python() {
     }
 }
 
-fn spawn_paced(dir: &Path, name: &str, config: Option<&Path>, extra: &[&str]) -> Child {
+/// A paced run of the daemon in the background. The cell is empty so that the plant keeps
+/// up with the wall clock on a loaded machine (these tests are about the process and its
+/// file, not the grains).
+fn spawn_paced(dir: &Path, name: &str, config_extra: &str, extra: &[&str]) -> Child {
+    let cfg = dir.join(format!("{name}.toml"));
+    std::fs::write(&cfg, util::empty_cell(&config_text("", &[], config_extra))).unwrap();
     let mut cmd = Command::new(BIN);
     cmd.args([
         "run",
@@ -108,10 +113,9 @@ fn spawn_paced(dir: &Path, name: &str, config: Option<&Path>, extra: &[&str]) ->
         name,
         "--out",
     ])
-    .arg(dir);
-    if let Some(c) = config {
-        cmd.arg("--config").arg(c);
-    }
+    .arg(dir)
+    .arg("--config")
+    .arg(cfg);
     cmd.args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
@@ -144,7 +148,7 @@ fn signal(child: &Child, sig: &str) {
 fn sigterm_soft_stops_and_closes_a_valid_file() {
     let dir = util::out_dir("sigterm");
     let file = dir.join("sigterm_000.mcap");
-    let child = spawn_paced(&dir, "sigterm", None, &[]);
+    let child = spawn_paced(&dir, "sigterm", "", &[]);
     wait_for_file(&file, 20_000);
     std::thread::sleep(Duration::from_millis(500));
     signal(&child, "-TERM");
@@ -177,14 +181,8 @@ fn sigterm_soft_stops_and_closes_a_valid_file() {
 #[test]
 fn sigkill_then_recover_gives_a_valid_file() {
     let dir = util::out_dir("sigkill");
-    let cfg = dir.join("fast-flush.toml");
-    std::fs::write(
-        &cfg,
-        config_text("", &[], "[recorder]\nflush_interval_s = 0.2\n"),
-    )
-    .unwrap();
     let file = dir.join("sigkill_000.mcap");
-    let mut child = spawn_paced(&dir, "sigkill", Some(&cfg), &[]);
+    let mut child = spawn_paced(&dir, "sigkill", "[recorder]\nflush_interval_s = 0.2\n", &[]);
     wait_for_file(&file, 20_000);
     std::thread::sleep(Duration::from_millis(1500));
     child.kill().unwrap();
@@ -240,7 +238,7 @@ fn control_api_over_the_socket() {
     let dir = util::out_dir("api");
     let sock = dir.join("shakerd.sock");
     let file = dir.join("api_000.mcap");
-    let child = spawn_paced(&dir, "api", None, &["--socket", sock.to_str().unwrap()]);
+    let child = spawn_paced(&dir, "api", "", &["--socket", sock.to_str().unwrap()]);
     wait_for_file(&file, 10_000);
     let t0 = Instant::now();
     while !sock.exists() {

@@ -7,6 +7,7 @@ use crate::util::{self, config_text};
 #[test]
 fn holds_the_setpoint_and_logs_everything() {
     let text = config_text("", &[], "");
+    let sp = daemon::config::Config::embedded().unwrap().control.setpoint;
     let s = util::run("holds_the_setpoint", &text, 10.0, None);
     assert_eq!(s.events.first().map(String::as_str), Some("start"));
     for kind in ["soft_start", "running", "duration_reached", "safe"] {
@@ -18,7 +19,7 @@ fn holds_the_setpoint_and_logs_everything() {
     }
     assert!(s.running_cycles > 200, "{s:?}");
     assert!(
-        (s.gamma_mean - 2.3).abs() < 0.005 * 2.3,
+        (s.gamma_mean - sp).abs() < 0.005 * sp,
         "Γ mean {}",
         s.gamma_mean
     );
@@ -56,7 +57,7 @@ fn holds_the_setpoint_and_logs_everything() {
         .map(|t| t["gamma"].as_f64().unwrap())
         .collect();
     let mean = true_g.iter().sum::<f64>() / true_g.len() as f64;
-    assert!((mean - 2.3).abs() < 0.01 * 2.3, "true Γ {mean}");
+    assert!((mean - sp).abs() < 0.01 * sp, "true Γ {mean}");
 }
 
 /// The paper's quench as data: settle at Γ_f = 2, jump to 2.4, ramp to 2.5; a video window
