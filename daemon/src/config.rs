@@ -106,10 +106,12 @@ pub struct ControlConfig {
     pub setpoint_max: f64,
     /// The PID runs every this many drive cycles, on their mean Γ. Default 1.
     pub cycles_per_update: u32,
-    /// Proportional gain, in V per unit Γ error. Default 0.5 V (tuned on the embedded plant,
-    /// ≈ 0.66 Γ/V with a 0.5 s power loop: Γ std 0.14 % of the setpoint, empty cell).
+    /// Proportional gain, in V per unit Γ error. Default 1.0 V: tuned on the embedded MD
+    /// plant (≈ 0.8 Γ/V behind a constant-power amplifier with a 0.5 s power loop) over
+    /// 300 s with transitions: Γ std 0.45 % of the setpoint (kp 0.5, ti 0.15 s gave 0.65 %;
+    /// kp 1.5 oscillated).
     pub kp: f64,
-    /// Integral time, in s; `0` = no integral action. Default 0.15 s.
+    /// Integral time, in s; `0` = no integral action. Default 0.1 s.
     pub ti_s: f64,
     /// Derivative time, in s; `0` = none. Default 0.
     pub td_s: f64,
@@ -117,7 +119,7 @@ pub struct ControlConfig {
     pub tf_s: f64,
     /// Setpoint weight of the P term (0..=1). Default 1.
     pub b: f64,
-    /// Anti-windup tracking time, in s. Default 0.15 s (= `ti_s`, as for a PI).
+    /// Anti-windup tracking time, in s. Default 0.1 s (= `ti_s`, as for a PI).
     pub tt_s: f64,
 }
 
@@ -128,12 +130,12 @@ impl Default for ControlConfig {
             setpoint_min: 0.5,
             setpoint_max: 3.0,
             cycles_per_update: 1,
-            kp: 0.5,
-            ti_s: 0.15,
+            kp: 1.0,
+            ti_s: 0.1,
             td_s: 0.0,
             tf_s: 0.01,
             b: 1.0,
-            tt_s: 0.15,
+            tt_s: 0.1,
         }
     }
 }
