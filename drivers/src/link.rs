@@ -79,6 +79,23 @@ impl Error for LinkError {
     }
 }
 
+/// Open the serial device `path` at `baud` (8N1) with reads that time out after
+/// `read_timeout`, the way every byte-stream driver here wants its port.
+pub fn open_serial(
+    path: &str,
+    baud: u32,
+    read_timeout: Duration,
+) -> Result<Box<dyn serialport::SerialPort>, LinkError> {
+    serialport::new(path, baud)
+        .timeout(read_timeout)
+        .open()
+        .map_err(|e| LinkError::Io {
+            device: path.to_owned(),
+            context: "opening the serial port".into(),
+            source: e.into(),
+        })
+}
+
 /// Longest line a line-oriented device may send, in bytes; longer is a protocol error.
 pub const MAX_LINE: usize = 4096;
 

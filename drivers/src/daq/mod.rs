@@ -68,14 +68,7 @@ pub struct DaqStream<P> {
 impl DaqStream<Box<dyn serialport::SerialPort>> {
     /// Open the DAQ on the serial device `path` at `baud`, configure it and start streaming.
     pub fn open_serial(path: &str, baud: u32, config: DaqConfig) -> Result<Self, LinkError> {
-        let port = serialport::new(path, baud)
-            .timeout(Duration::from_millis(20))
-            .open()
-            .map_err(|e| LinkError::Io {
-                device: path.to_owned(),
-                context: "opening the serial port".into(),
-                source: e.into(),
-            })?;
+        let port = crate::link::open_serial(path, baud, Duration::from_millis(20))?;
         let mut daq = DaqStream::new(port, path, config)?;
         daq.start()?;
         Ok(daq)

@@ -101,14 +101,7 @@ pub struct FunctionGenerator<P> {
 impl FunctionGenerator<Box<dyn serialport::SerialPort>> {
     /// Open an RS-232 instrument at `path` (8N1, `baud`) and set it up.
     pub fn open_serial(path: &str, baud: u32, config: GeneratorConfig) -> Result<Self, LinkError> {
-        let port = serialport::new(path, baud)
-            .timeout(Duration::from_millis(50))
-            .open()
-            .map_err(|e| LinkError::Io {
-                device: path.to_owned(),
-                context: "opening the serial port".into(),
-                source: e.into(),
-            })?;
+        let port = crate::link::open_serial(path, baud, Duration::from_millis(50))?;
         FunctionGenerator::new(port, path, config)
     }
 }

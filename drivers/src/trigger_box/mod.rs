@@ -93,14 +93,7 @@ impl TriggerBox<Box<dyn serialport::SerialPort>> {
         tick_rate_hz: f64,
         reply_timeout: Duration,
     ) -> Result<Self, LinkError> {
-        let port = serialport::new(path, baud)
-            .timeout(Duration::from_millis(5))
-            .open()
-            .map_err(|e| LinkError::Io {
-                device: path.to_owned(),
-                context: "opening the serial port".into(),
-                source: e.into(),
-            })?;
+        let port = crate::link::open_serial(path, baud, Duration::from_millis(5))?;
         TriggerBox::new(port, path, tick_rate_hz, reply_timeout)
     }
 }
