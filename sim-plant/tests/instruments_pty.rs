@@ -3,10 +3,9 @@
 //! correction, the DAQ streams every sample in order, the trigger box fires the armed
 //! pattern on the DAQ clock, and a vanished instrument is detected.
 //!
-//! The backend here is a tone whose amplitude follows the drive, so the protocols are tested
+//! The backend here is the calibration tone, whose amplitude follows the drive, so the protocols are tested
 //! on their own; the HIL test against the plant lives in the workspace `tests/`.
 
-use std::convert::Infallible;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread;
@@ -16,24 +15,15 @@ use drivers::daq::{DaqConfig, DaqStream};
 use drivers::scpi::{FunctionGenerator, GeneratorConfig, Load};
 use drivers::trigger_box::TriggerBox;
 use drivers::{
-    ChannelInfo, ChannelRole, DriveOutput, Error, ErrorKind, FiredTrigger, SampleBatch,
-    SampleSource, StreamInfo, TriggerOutput, TriggerPattern,
+    ChannelInfo, ChannelRole, DriveOutput, Error, ErrorKind, SampleBatch, SampleSource,
+    TriggerOutput, TriggerPattern,
 };
 use sim_plant::instruments::pty::Pty;
 use sim_plant::instruments::server::InstrumentServer;
+use sim_plant::instruments::tone::Tone;
 
 const RATE: f64 = 20_000.0;
 const DRIVE_HZ: f64 = 70.0;
-
-/// A 70 Hz tone on channel 0 with the drive's amplitude, the unit phase reference on
-/// channel 1, and a trigger output that fires each armed pulse when the clock passes it.
-struct Tone {
-    info: StreamInfo,
-    index: u64,
-    amplitude: f64,
-    pattern: Option<(TriggerPattern, u32)>,
-    fired: Vec<FiredTrigger>,
-}
 
 fn channels() -> Vec<ChannelInfo> {
     let channel = |name: &str, role| ChannelInfo {
@@ -45,75 +35,6 @@ fn channels() -> Vec<ChannelInfo> {
         channel("accel", ChannelRole::Acceleration),
         channel("ref", ChannelRole::PhaseReference),
     ]
-}
-
-impl Tone {
-    fn new() -> Tone {
-        Tone {
-            info: StreamInfo {
-                sample_rate_hz: RATE,
-                channels: channels(),
-            },
-            index: 0,
-            amplitude: 0.0,
-            pattern: None,
-            fired: Vec::new(),
-        }
-    }
-}
-
-impl SampleSource for Tone {
-    type Error = Infallible;
-    fn stream_info(&self) -> &StreamInfo {
-        &self.info
-    }
-    fn read_batch(&mut self, batch: &mut SampleBatch) -> Result<bool, Infallible> {
-        batch.first_index = self.index;
-        batch.channels = 2;
-        batch.lost_before = 0;
-        batch.data.clear();
-        for k in 0..200 {
-            let t = (self.index + k) as f64 / RATE;
-            let s = (2.0 * std::f64::consts::PI * DRIVE_HZ * t).sin();
-            batch.data.extend([(self.amplitude * s) as f32, s as f32]);
-        }
-        self.index += 200;
-        let now = self.index as f64 / RATE;
-        if let Some((p, next)) = &mut self.pattern {
-            while *next < p.pulses() && p.pulse_time(*next) <= now {
-                self.fired.push(FiredTrigger {
-                    pulse: *next,
-                    device_time_s: p.pulse_time(*next),
-                });
-                *next += 1;
-            }
-        }
-        Ok(true)
-    }
-}
-
-impl DriveOutput for Tone {
-    type Error = Infallible;
-    fn set_amplitude(&mut self, volts_peak: f64) -> Result<(), Infallible> {
-        self.amplitude = volts_peak;
-        Ok(())
-    }
-}
-
-impl TriggerOutput for Tone {
-    type Error = Infallible;
-    fn arm(&mut self, pattern: &TriggerPattern) -> Result<(), Infallible> {
-        self.pattern = Some((*pattern, 0));
-        Ok(())
-    }
-    fn disarm(&mut self) -> Result<(), Infallible> {
-        self.pattern = None;
-        Ok(())
-    }
-    fn poll_fired(&mut self, out: &mut Vec<FiredTrigger>) -> Result<(), Infallible> {
-        out.append(&mut self.fired);
-        Ok(())
-    }
 }
 
 fn daq_config() -> DaqConfig {
@@ -139,7 +60,7 @@ fn serial_drivers_run_the_virtual_instruments_over_ptys() {
     let stop = Arc::clone(&shutdown);
     let server = thread::spawn(move || {
         let (gen_pty, daq_pty, trig_pty) = (gen_pty, daq_pty, trig_pty);
-        let mut server = InstrumentServer::new(Tone::new(), DRIVE_HZ)
+        let mut server = InstrumentServer::new(Tone::new(RATE, 2, DRIVE_HZ, 200), DRIVE_HZ)
             .with_generator(Box::new(gen_pty.master.try_clone_native().unwrap()))
             .with_daq(Box::new(daq_pty.master.try_clone_native().unwrap()))
             .with_trigger_box(Box::new(trig_pty.master.try_clone_native().unwrap()));

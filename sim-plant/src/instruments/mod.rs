@@ -13,6 +13,7 @@
 //! - [`trigger_box`]: camera trigger box (`drivers/PROTOCOLS.md` §2).
 //! - [`server`]: the loop that ties them to one backend and to their ports.
 //! - [`pty`]: pseudo-terminal pairs (and symlinks at configured paths) for the ports.
+//! - [`tone`]: a calibration-tone backend, for protocol and throughput tests.
 //! - [`tcp`]: a loopback TCP port for the SCPI generator (the LAN instruments' raw socket).
 
 pub mod daq;
@@ -20,4 +21,5 @@ pub mod generator;
 pub mod pty;
 pub mod server;
 pub mod tcp;
+pub mod tone;
 pub mod trigger_box;
