@@ -12,8 +12,11 @@
 //! - [`watchdog`]: makes the drive safe if the control thread stalls.
 //! - [`api`]: the control socket (JSON lines) and its client.
 //! - [`runtime`]: `shakerd run`: threads, plant, signals, summary.
+//! - [`replay`]: `shakerd replay`: a log's messages in order, and re-control.
+//! - [`analyze`](mod@analyze): `shakerd analyze`: fluidization-time statistics of a log or CSV.
 #![warn(missing_docs)]
 
+pub mod analyze;
 pub mod api;
 pub mod camera;
 pub mod config;
@@ -22,5 +25,6 @@ pub mod gamma;
 pub mod protocol;
 pub mod recorder;
 pub mod records;
+pub mod replay;
 pub mod runtime;
 pub mod watchdog;

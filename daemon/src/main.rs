@@ -62,6 +62,10 @@ enum Cmd {
         #[arg(long, short)]
         output: Option<PathBuf>,
     },
+    /// Print a log's messages in log-time order as JSON lines, or re-control its samples.
+    Replay(daemon::replay::ReplayArgs),
+    /// Fluidization-time statistics of a log (or a CSV time series).
+    Analyze(daemon::analyze::AnalyzeArgs),
     /// Talk to a running daemon through its control socket.
     Ctl {
         /// The socket.
@@ -181,6 +185,8 @@ fn real_main() -> Result<ExitCode> {
             println!("wrote {}", output.display());
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Replay(args) => daemon::replay::main(&args),
+        Cmd::Analyze(args) => daemon::analyze::main(&args),
         Cmd::Ctl { socket, request } => {
             let req = match request {
                 CtlCmd::Status => Request::Status {},
