@@ -478,12 +478,12 @@ fn read_file(
         let avail = (total - body_start) as u64;
         if len > avail {
             let declared = if len == u64::MAX {
-                "an unfinished length (the writer was inside it)".to_string()
+                "whose length was never written: the writer was still filling it".to_string()
             } else {
-                format!("{len} bytes, {avail} present")
+                format!("that declares {len} bytes, {avail} present")
             };
             break Some(format!(
-                "cut at byte {off} of {total} inside a {} ({declared}): the last {} bytes \
+                "cut at byte {off} of {total} inside a {} {declared}; the last {} bytes \
                  (the incomplete record and anything after it) were dropped",
                 op_name(op),
                 total - off
@@ -525,10 +525,15 @@ fn read_file(
     if let Some(what) = cut {
         let last = st.messages.iter().map(|m| m.log_time).max();
         summary.warning = Some(format!(
-            "{}: {what}; read {} complete chunks and {} messages{}",
+            "{}: {what}; read {} complete chunks and {} messages{}{}",
             path.display(),
             summary.chunks,
             st.messages.len(),
+            if topics.is_some() {
+                " of the selected topics"
+            } else {
+                ""
+            },
             last.map_or(String::new(), |t| format!(
                 ", up to log time {:.3} s",
                 t as f64 * 1e-9
