@@ -431,32 +431,40 @@ fn read_file(
     all: &mut Channels,
     topics: Option<&[String]>,
 ) -> Result<FileRead, LogError> {
-    let buf = std::fs::read(path).map_err(io_err(path))?;
+    use std::io::Read;
+    let file = std::fs::File::open(path).map_err(io_err(path))?;
+    // The size when opened is the end: a file still being written is read up to there.
+    let total = file.metadata().map_err(io_err(path))?.len();
+    let mut input = std::io::BufReader::with_capacity(1 << 20, file);
     let pstr = || path.display().to_string();
-    if buf.len() < mcap::MAGIC.len() || &buf[..mcap::MAGIC.len()] != mcap::MAGIC {
-        let n = buf.len().min(8);
+    let mut magic = [0u8; 8];
+    let n_magic = (total as usize).min(8);
+    input
+        .read_exact(&mut magic[..n_magic])
+        .map_err(io_err(path))?;
+    if n_magic < 8 || magic != mcap::MAGIC {
         return Err(LogError::NotMcap {
             path: pstr(),
-            reason: if buf.is_empty() {
+            reason: if total == 0 {
                 "the file is empty".into()
             } else {
                 format!(
                     "bad magic at byte 0: {:02x?} instead of {:02x?}",
-                    &buf[..n],
+                    &magic[..n_magic],
                     mcap::MAGIC
                 )
             },
         });
     }
-    let total = buf.len();
     let mut st = FileState::default();
     let mut summary = FileSummary {
         path: path.to_path_buf(),
-        bytes: total as u64,
+        bytes: total,
         ..FileSummary::default()
     };
-    let mut off = mcap::MAGIC.len();
+    let mut off = mcap::MAGIC.len() as u64;
     let mut data_end = false;
+    let mut body_buf: Vec<u8> = Vec::new();
     let cut: Option<String> = loop {
         if off == total {
             break Some(format!(
@@ -470,12 +478,13 @@ fn read_file(
                 total - off
             ));
         }
-        let op = buf[off];
+        let mut head = [0u8; 9];
+        input.read_exact(&mut head).map_err(io_err(path))?;
+        let op = head[0];
         let mut len_bytes = [0u8; 8];
-        len_bytes.copy_from_slice(&buf[off + 1..off + 9]);
+        len_bytes.copy_from_slice(&head[1..9]);
         let len = u64::from_le_bytes(len_bytes);
-        let body_start = off + 9;
-        let avail = (total - body_start) as u64;
+        let avail = total - off - 9;
         if len > avail {
             let declared = if len == u64::MAX {
                 "whose length was never written: the writer was still filling it".to_string()
@@ -489,10 +498,13 @@ fn read_file(
                 total - off
             ));
         }
-        let body = &buf[body_start..body_start + len as usize];
+        // `len` ≤ the bytes left in the file, so it fits in memory's address space.
+        body_buf.resize(len as usize, 0);
+        input.read_exact(&mut body_buf).map_err(io_err(path))?;
+        let body = &body_buf[..];
         let malformed = |record: String, reason: String| LogError::Malformed {
             path: pstr(),
-            offset: off as u64,
+            offset: off,
             record,
             reason,
         };
@@ -520,7 +532,7 @@ fn read_file(
                 .map_err(|reason| malformed(op_name(op).to_string(), reason))?,
             _ => {}
         }
-        off = body_start + len as usize;
+        off += 9 + len;
     };
     if let Some(what) = cut {
         let last = st.messages.iter().map(|m| m.log_time).max();
@@ -813,42 +825,69 @@ pub struct RecontrolSummary {
     pub rms_command_diff_v: f64,
 }
 
-/// Run the recorded samples (`samples`: decoded `/samples` batches in log order) and cycles
-/// (`recorded`: `/control`, in order) through the estimator and PID of `cfg`; `row` gets one
-/// [`RecontrolRow`] per measured cycle.
+/// The recorded samples, batch by batch, through a fresh Γ estimator: the cycles it measures.
+#[derive(Debug)]
+pub struct SampleFeed {
+    sensor: crate::config::SensorConfig,
+    est: Option<GammaEstimator>,
+    next: Option<u64>,
+    /// The cycles measured so far, in order.
+    pub cycles: Vec<CycleMeasurement>,
+}
+
+impl SampleFeed {
+    /// A feed with `cfg`'s `[sensor]` settings.
+    pub fn new(cfg: &Config) -> SampleFeed {
+        SampleFeed {
+            sensor: cfg.sensor.clone(),
+            est: None,
+            next: None,
+            cycles: Vec::new(),
+        }
+    }
+
+    /// Feed one `/samples` batch (in log order). A gap in the sample index or frames lost
+    /// before the batch restart the estimator's cycle, as the control thread does.
+    ///
+    /// # Errors
+    /// A batch with a non-positive or non-finite sample period.
+    pub fn push(&mut self, s: &SamplesRecord) -> anyhow::Result<()> {
+        if !(s.dt_s.is_finite() && s.dt_s > 0.0) {
+            anyhow::bail!(
+                "a /samples batch (first index {}) has a sample period of {} s",
+                s.first_index,
+                s.dt_s
+            );
+        }
+        let est = self
+            .est
+            .get_or_insert_with(|| GammaEstimator::new(&self.sensor, 1.0 / s.dt_s));
+        if self.next.is_some_and(|n| n != s.first_index) || s.lost_before > 0 {
+            est.reset();
+        }
+        self.next = Some(s.first_index + s.accel.len() as u64);
+        for (k, (&a, &r)) in s.accel.iter().zip(&s.reference).enumerate() {
+            if let Some(m) = est.push(s.first_index + k as u64, a, r) {
+                self.cycles.push(m);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Run the cycles measured from the recorded samples (`cycles`, from a [`SampleFeed`]) and
+/// the recorded controller states (`recorded`: `/control`, in order) through the PID and
+/// drive limits of `cfg`; `row` gets one [`RecontrolRow`] per measured cycle.
 ///
 /// # Errors
-/// A PID that refuses `cfg`'s gains.
+/// A PID that refuses `cfg`'s gains or its input; `row`'s error.
 pub fn recontrol(
     cfg: &Config,
-    samples: &[SamplesRecord],
+    cycles: &[CycleMeasurement],
     recorded: &[RecordedCycle],
     mut row: impl FnMut(&RecontrolRow) -> anyhow::Result<()>,
 ) -> anyhow::Result<RecontrolSummary> {
     let mut out = RecontrolSummary::default();
-    let Some(first) = samples.first() else {
-        return Ok(out);
-    };
-    if !(first.dt_s.is_finite() && first.dt_s > 0.0) {
-        anyhow::bail!(
-            "the first /samples batch has a sample period of {} s",
-            first.dt_s
-        );
-    }
-    let mut est = GammaEstimator::new(&cfg.sensor, 1.0 / first.dt_s);
-    let mut cycles: Vec<CycleMeasurement> = Vec::new();
-    let mut next: Option<u64> = None;
-    for s in samples {
-        if next.is_some_and(|n| n != s.first_index) || s.lost_before > 0 {
-            est.reset();
-        }
-        next = Some(s.first_index + s.accel.len() as u64);
-        for (k, (&a, &r)) in s.accel.iter().zip(&s.reference).enumerate() {
-            if let Some(m) = est.push(s.first_index + k as u64, a, r) {
-                cycles.push(m);
-            }
-        }
-    }
     let gains = cfg.gains();
     let mut pid = Pid::new(gains).context("the PID refuses the configuration's gains")?;
     pid.set_mode(Mode::Manual);
@@ -873,7 +912,7 @@ pub fn recontrol(
     };
     let mut sq = 0.0;
     let mut rec_iter = recorded.iter().peekable();
-    for m in &cycles {
+    for m in cycles {
         out.cycles += 1;
         // Pair with the recorded cycle ending within a quarter period.
         let tol = 0.25 / m.frequency_hz.max(1e-9);
@@ -1127,7 +1166,9 @@ fn recontrol_main(
     let cfg = Config::load(cfg_path)?;
     let mut filter = filter_from(args)?;
     filter.topics = Some(vec!["/samples".into(), "/control".into()]);
-    let mut samples = Vec::new();
+    let mut feed = SampleFeed::new(&cfg);
+    let mut batches = 0u64;
+    let mut feed_error: Option<anyhow::Error> = None;
     let mut recorded = Vec::new();
     let mut bad = 0u64;
     read_log(files, &filter, |ev| {
@@ -1136,7 +1177,12 @@ fn recontrol_main(
             LogEvent::Message(ch, m) => {
                 if ch.topic == "/samples" {
                     match SamplesRecord::decode(&m.data) {
-                        Some(s) => samples.push(s),
+                        Some(s) => {
+                            batches += 1;
+                            if let Err(e) = feed.push(&s) {
+                                feed_error.get_or_insert(e);
+                            }
+                        }
                         None => bad += 1,
                     }
                 } else if ch.topic == "/control" {
@@ -1154,19 +1200,22 @@ fn recontrol_main(
             "{bad} /samples or /control messages did not decode and were skipped"
         ));
     }
-    if samples.is_empty() {
+    if let Some(e) = feed_error {
+        return Err(e);
+    }
+    if batches == 0 {
         anyhow::bail!("the log has no /samples messages in the window: nothing to re-control");
     }
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     let summary = if args.csv {
         writeln!(out, "{}", CSV_HEADER)?;
-        recontrol(&cfg, &samples, &recorded, |r| {
+        recontrol(&cfg, &feed.cycles, &recorded, |r| {
             write_csv_row(&mut out, r)?;
             Ok(())
         })?
     } else {
-        recontrol(&cfg, &samples, &recorded, |r| {
+        recontrol(&cfg, &feed.cycles, &recorded, |r| {
             serde_json::to_writer(&mut out, r)?;
             out.write_all(b"\n")?;
             Ok(())
