@@ -1235,3 +1235,73 @@ fn recontrol_main(
     );
     Ok(ExitCode::SUCCESS)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn touch(dir: &Path, names: &[&str]) {
+        for n in names {
+            std::fs::write(dir.join(n), b"").unwrap();
+        }
+    }
+
+    #[test]
+    fn rotated_files_are_found_and_ordered() {
+        let dir = std::env::temp_dir().join(format!("shakerd-resolve-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        touch(
+            &dir,
+            &[
+                "run_a_002.mcap",
+                "run_a_000.mcap",
+                "run_a_001.mcap",
+                "notes.txt",
+            ],
+        );
+        let want: Vec<PathBuf> = ["run_a_000.mcap", "run_a_001.mcap", "run_a_002.mcap"]
+            .iter()
+            .map(|n| dir.join(n))
+            .collect();
+        assert_eq!(resolve_files(std::slice::from_ref(&dir)).unwrap(), want);
+        assert_eq!(resolve_files(&[dir.join("run_a_000.mcap")]).unwrap(), want);
+        assert_eq!(
+            resolve_files(&[want[2].clone(), want[0].clone(), want[1].clone()]).unwrap(),
+            want
+        );
+        // A recovered file is taken alone; two runs in a directory are ambiguous.
+        touch(&dir, &["run_b_000.mcap", "run_a_000.recovered.mcap"]);
+        let r = dir.join("run_a_000.recovered.mcap");
+        assert_eq!(resolve_files(std::slice::from_ref(&r)).unwrap(), vec![r]);
+        let e = resolve_files(std::slice::from_ref(&dir))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("several runs") && e.contains("run_b"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn msg(t: u64, seq: u32) -> LogMessage {
+        LogMessage {
+            channel: 0,
+            sequence: seq,
+            log_time: t,
+            publish_time: t,
+            data: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn merge_is_stable_and_sorted() {
+        let a = vec![msg(1, 0), msg(3, 1), msg(3, 2), msg(7, 3)];
+        let b = vec![msg(0, 10), msg(3, 11), msg(8, 12)];
+        let m: Vec<(u64, u32)> = merge(a, b)
+            .iter()
+            .map(|m| (m.log_time, m.sequence))
+            .collect();
+        assert_eq!(
+            m,
+            vec![(0, 10), (1, 0), (3, 1), (3, 2), (3, 11), (7, 3), (8, 12)]
+        );
+    }
+}

@@ -436,3 +436,49 @@ fn analyze_a_log_says_which_k_it_used() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("positions"));
 }
+
+/// Offsets of the top-level records of an MCAP file, as (offset, opcode).
+fn records(buf: &[u8]) -> Vec<(usize, u8)> {
+    let mut out = Vec::new();
+    let mut off = 8;
+    while off + 9 <= buf.len() {
+        let len = u64::from_le_bytes(buf[off + 1..off + 9].try_into().unwrap()) as usize;
+        out.push((off, buf[off]));
+        off += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn a_killed_writer_s_unfinished_chunk_is_dropped_with_a_warning() {
+    // What the recorder leaves when killed inside a chunk: the chunk's placeholder length
+    // (all ones) and part of its data.
+    let full = std::fs::read(&single().files[0]).unwrap();
+    let chunks: Vec<usize> = records(&full)
+        .into_iter()
+        .filter(|r| r.1 == 0x06)
+        .map(|r| r.0)
+        .collect();
+    assert!(chunks.len() >= 4, "{} chunks", chunks.len());
+    let at = chunks[3];
+    let mut buf = full[..at + 200].to_vec();
+    buf[at + 1..at + 9].copy_from_slice(&u64::MAX.to_le_bytes());
+    let dir = tmp("killed");
+    let killed = dir.join("killed.mcap");
+    std::fs::write(&killed, &buf).unwrap();
+    let out = shakerd(&["replay", s(&killed)]);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        err.contains(&format!("cut at byte {at}")) && err.contains("never written"),
+        "{err}"
+    );
+    assert!(err.contains("read 3 complete chunks"), "{err}");
+    let got = lines(&out);
+    // Exactly the messages of the first three chunks.
+    let expected = reference(&[single().files[0].clone()], false);
+    let prefix = dir.join("prefix.mcap");
+    std::fs::write(&prefix, &full[..at]).unwrap();
+    let want = reference(&[prefix], true);
+    assert!(!want.is_empty() && want.len() < expected.len());
+    assert_same(&got, &want);
+}
