@@ -32,7 +32,165 @@ pub struct Config {
     pub api: ApiConfig,
     /// `[plant]`: the in-process simulated plant (`sim_plant::plant::PlantConfig`, whose
     /// keys are documented in `configs/sim.toml`). Absent means no in-process plant.
+    /// Ignored by the daemon when `[devices]` is present (see [`Config::rig_kind`]).
     pub plant: Option<sim_plant::plant::PlantConfig>,
+    /// `[devices]`: the rig's instruments on serial ports or TCP (a real rig, or `cellsim
+    /// serve`'s virtual instruments). Present ⇒ the daemon drives these and ignores
+    /// `[plant]`, which is then only read by `cellsim serve`. Default absent.
+    pub devices: Option<DevicesConfig>,
+}
+
+/// What drives a run, from the tables present ([`Config::rig_kind`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RigKind {
+    /// `[plant]` without `[devices]`: the in-process simulated plant.
+    Plant,
+    /// `[devices]` (with or without `[plant]`): instruments through the serial/TCP drivers.
+    Devices,
+}
+
+/// `[devices]`: the three instruments of the rig. All three are required when the table is
+/// present.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DevicesConfig {
+    /// `[devices.generator]`: the SCPI function generator that drives the amplifier.
+    pub generator: GeneratorDevice,
+    /// `[devices.daq]`: the ADC streamer (acceleration and phase reference).
+    pub daq: DaqDevice,
+    /// `[devices.trigger]`: the camera trigger box.
+    pub trigger: TriggerDevice,
+}
+
+/// A generator's output-load setting (`OUTP:LOAD`), or what its output really drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoadSetting {
+    /// High impedance (`OUTP:LOAD INF`; an amplifier input).
+    HighZ,
+    /// 50 Ω (`OUTP:LOAD 50`; the instruments' power-on default).
+    FiftyOhm,
+}
+
+impl LoadSetting {
+    /// The driver's value.
+    pub fn to_driver(self) -> drivers::scpi::Load {
+        match self {
+            LoadSetting::HighZ => drivers::scpi::Load::HighZ,
+            LoadSetting::FiftyOhm => drivers::scpi::Load::Ohms50,
+        }
+    }
+}
+
+/// `[devices.generator]`: exactly one of `path` (RS-232) and `tcp` (LAN, raw SCPI socket).
+/// The drive frequency is `sensor.drive_frequency_hz`; the largest amplitude is
+/// `limits.amplitude_max_v` (real volts peak at the amplifier input).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GeneratorDevice {
+    /// Serial device of an RS-232 instrument (33120A/33250A class), e.g. `/dev/ttyUSB0`.
+    /// Default absent.
+    pub path: Option<PathBuf>,
+    /// Baud rate of the serial port (8N1). Default 9600 (the instruments' usual setting;
+    /// ignored by a pseudo-terminal).
+    pub baud: u32,
+    /// `host:port` of a LAN instrument's raw SCPI socket (33220A/33500B class: port 5025).
+    /// Default absent.
+    pub tcp: Option<String>,
+    /// The output-load setting programmed (`OUTP:LOAD`). Default `"high-z"`.
+    pub load_setting: LoadSetting,
+    /// What the output really drives; the driver corrects the programmed amplitude so the
+    /// daemon's volts are the real ones at this load. Default `"high-z"` (an amplifier
+    /// input).
+    pub actual_load: LoadSetting,
+    /// Smallest amplitude the instrument produces, in V peak; a smaller command switches
+    /// the output off. Default 0.005 V.
+    pub min_amplitude_v: f64,
+    /// Shortest interval between two amplitude commands, in s (later ones are held and
+    /// merged). Default 0.02 s.
+    pub min_update_interval_s: f64,
+    /// Send `*RST` before the set-up. Default true.
+    pub reset: bool,
+    /// Deadline of each reply, in s. Default 0.5 s (below the watchdog's 1 s, so a dead
+    /// instrument is reported before the watchdog trips).
+    pub reply_timeout_s: f64,
+}
+
+impl Default for GeneratorDevice {
+    fn default() -> Self {
+        GeneratorDevice {
+            path: None,
+            baud: 9600,
+            tcp: None,
+            load_setting: LoadSetting::HighZ,
+            actual_load: LoadSetting::HighZ,
+            min_amplitude_v: 0.005,
+            min_update_interval_s: 0.02,
+            reset: true,
+            reply_timeout_s: 0.5,
+        }
+    }
+}
+
+/// `[devices.daq]`: the ADC streamer (`drivers/PROTOCOLS.md`). It streams two channels, in
+/// this order: `accel` (acceleration, V) and `ref` (phase reference, V), as the simulated
+/// plant's DAQ.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DaqDevice {
+    /// Serial device, e.g. `/dev/ttyACM0`. Required.
+    pub path: PathBuf,
+    /// Baud rate (ignored by USB CDC devices and pseudo-terminals). Default 921600.
+    pub baud: u32,
+    /// Sample rate, in Hz; against `cellsim serve` it must equal `plant.daq.sample_rate_hz`.
+    /// Default 10240 Hz.
+    pub sample_rate_hz: f64,
+    /// Input range, ± V full scale. Default 5 V.
+    pub range_v: f64,
+    /// Frames per binary frame. Default 256 (25 ms at 10.24 kHz).
+    pub block_frames: u16,
+    /// Deadline of each command reply, in s. Default 1 s.
+    pub reply_timeout_s: f64,
+    /// Longest silence of the stream before the source reports the DAQ lost, in s.
+    /// Default 0.3 s (below `supervisor.sensor_timeout_s`).
+    pub data_timeout_s: f64,
+}
+
+impl Default for DaqDevice {
+    fn default() -> Self {
+        DaqDevice {
+            path: PathBuf::new(),
+            baud: 921_600,
+            sample_rate_hz: 10240.0,
+            range_v: 5.0,
+            block_frames: 256,
+            reply_timeout_s: 1.0,
+            data_timeout_s: 0.3,
+        }
+    }
+}
+
+/// `[devices.trigger]`: the camera trigger box (`drivers/PROTOCOLS.md`); it counts ticks
+/// at the DAQ's sample rate, on the DAQ's clock.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TriggerDevice {
+    /// Serial device, e.g. `/dev/ttyACM1`. Required.
+    pub path: PathBuf,
+    /// Baud rate. Default 115200.
+    pub baud: u32,
+    /// Deadline of each command reply, in s. Default 0.5 s.
+    pub reply_timeout_s: f64,
+}
+
+impl Default for TriggerDevice {
+    fn default() -> Self {
+        TriggerDevice {
+            path: PathBuf::new(),
+            baud: 115_200,
+            reply_timeout_s: 0.5,
+        }
+    }
 }
 
 /// `[run]`.
@@ -422,6 +580,21 @@ impl Config {
         Ok(config)
     }
 
+    /// What drives a run: `[devices]` if present (then `[plant]` is ignored), else
+    /// `[plant]`; neither is a [`ConfigError::Invalid`] naming both tables.
+    pub fn rig_kind(&self) -> Result<RigKind, (String, String)> {
+        match (&self.devices, &self.plant) {
+            (Some(_), _) => Ok(RigKind::Devices),
+            (None, Some(_)) => Ok(RigKind::Plant),
+            (None, None) => Err((
+                "plant".into(),
+                "the config has neither a [plant] table (in-process simulated plant) nor a \
+                 [devices] table (instruments on serial ports or TCP): nothing to drive"
+                    .into(),
+            )),
+        }
+    }
+
     /// Check ranges and the relations between keys; `Err((key, reason))`.
     pub fn validate(&self) -> Result<(), (String, String)> {
         fn pos(key: &str, v: f64) -> Result<(), (String, String)> {
@@ -607,6 +780,66 @@ impl Config {
                     other => ("plant".into(), other.to_string()),
                 });
             }
+        }
+
+        if let Some(d) = &c.devices {
+            let g = &d.generator;
+            match (&g.path, &g.tcp) {
+                (Some(_), Some(_)) | (None, None) => {
+                    return Err((
+                        "devices.generator".into(),
+                        "give exactly one of `path` (serial port) and `tcp` (host:port)".into(),
+                    ))
+                }
+                (None, Some(addr)) => {
+                    check(
+                        addr.parse::<std::net::SocketAddr>().is_ok(),
+                        "devices.generator.tcp",
+                        format!("must be an address like \"192.168.1.20:5025\" (got {addr:?})"),
+                    )?;
+                }
+                (Some(_), None) => {}
+            }
+            check(g.baud > 0, "devices.generator.baud", "must be > 0".into())?;
+            nonneg("devices.generator.min_amplitude_v", g.min_amplitude_v)?;
+            nonneg(
+                "devices.generator.min_update_interval_s",
+                g.min_update_interval_s,
+            )?;
+            pos("devices.generator.reply_timeout_s", g.reply_timeout_s)?;
+            let q = &d.daq;
+            check(
+                !q.path.as_os_str().is_empty(),
+                "devices.daq.path",
+                "is required".into(),
+            )?;
+            check(q.baud > 0, "devices.daq.baud", "must be > 0".into())?;
+            pos("devices.daq.sample_rate_hz", q.sample_rate_hz)?;
+            check(
+                q.sample_rate_hz > 4.0 * c.sensor.drive_frequency_hz,
+                "devices.daq.sample_rate_hz",
+                format!(
+                    "must exceed 4 × sensor.drive_frequency_hz ({} <= {})",
+                    q.sample_rate_hz,
+                    4.0 * c.sensor.drive_frequency_hz
+                ),
+            )?;
+            pos("devices.daq.range_v", q.range_v)?;
+            check(
+                q.block_frames >= 1,
+                "devices.daq.block_frames",
+                "must be at least 1".into(),
+            )?;
+            pos("devices.daq.reply_timeout_s", q.reply_timeout_s)?;
+            pos("devices.daq.data_timeout_s", q.data_timeout_s)?;
+            let t = &d.trigger;
+            check(
+                !t.path.as_os_str().is_empty(),
+                "devices.trigger.path",
+                "is required".into(),
+            )?;
+            check(t.baud > 0, "devices.trigger.baud", "must be > 0".into())?;
+            pos("devices.trigger.reply_timeout_s", t.reply_timeout_s)?;
         }
 
         let k = &c.camera;

@@ -12,14 +12,19 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use drivers::{DriveOutput, SampleBatch, SampleSource};
+use drivers::daq::{DaqConfig, DaqStream};
+use drivers::scpi::{FunctionGenerator, GeneratorConfig};
+use drivers::trigger_box::TriggerBox;
+use drivers::{
+    ChannelInfo, ChannelRole, DriveOutput, SampleBatch, SampleSource, StreamInfo, TriggerOutput,
+};
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use serde::Serialize;
 use sim_plant::plant::stages::MeanSd;
-use sim_plant::plant::{CellState, Plant, PlantDrive, PlantSamples, PlantTrigger, SharedPlant};
+use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
 
-use crate::config::Config;
+use crate::config::{Config, RigKind};
 use crate::control::{Command, Controller, Rig, Shared};
 use crate::recorder::{self, FileHeader, RecorderReport, RecorderSink};
 use crate::records::TruthRecord;
@@ -103,6 +108,8 @@ pub struct Summary {
     pub sample_rate_hz: f64,
     /// What the recorder wrote.
     pub recorder: RecorderReport,
+    /// What the drivers counted (runs on `[devices]` only).
+    pub devices: Option<DevicesReport>,
 }
 
 /// CPU time (user + system) of this process so far, in s (Linux; 0 elsewhere).
@@ -185,13 +192,81 @@ impl CommandQueue {
     }
 }
 
+/// What the drivers counted in a run on `[devices]` (absent for the in-process plant).
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct DevicesReport {
+    /// The generator's `*IDN?` reply.
+    pub generator_identity: String,
+    /// Sample frames the DAQ driver received.
+    pub daq_samples: u64,
+    /// Sample frames lost in the DAQ's sequence gaps (must be 0).
+    pub daq_lost_samples: u64,
+    /// Duplicate binary frames dropped.
+    pub daq_stale_frames: u64,
+    /// Frames the DAQ flagged as following a buffer overflow.
+    pub daq_overflows: u64,
+    /// Corrupt frames skipped.
+    pub daq_corrupt_frames: u64,
+    /// Garbage bytes skipped.
+    pub daq_skipped_bytes: u64,
+    /// Pulses the trigger box reported fired.
+    pub triggers_fired: u64,
+    /// Lines from the trigger box that were not reports.
+    pub trigger_garbage_lines: u64,
+}
+
+/// The rig's drive, shared between the control thread and the watchdog (which only
+/// `try_lock`s it: a control thread stuck inside a device call holds it).
+struct SharedDrive<D>(Arc<Mutex<D>>);
+
+impl<D: DriveOutput> DriveOutput for SharedDrive<D> {
+    type Error = D::Error;
+    fn set_amplitude(&mut self, volts_peak: f64) -> Result<(), D::Error> {
+        self.0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .set_amplitude(volts_peak)
+    }
+    fn make_safe(&mut self) -> Result<(), D::Error> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).make_safe()
+    }
+}
+
+/// The instruments of `[devices]` as the control thread's devices: a function generator
+/// and a trigger box (the DAQ is read by the source thread). No ground truth.
+struct DevicesRig<D, T> {
+    drive: SharedDrive<D>,
+    trigger: T,
+}
+
+impl<D: DriveOutput, T: TriggerOutput> Rig for DevicesRig<D, T> {
+    type Drive = SharedDrive<D>;
+    type Trigger = T;
+    fn drive(&mut self) -> &mut SharedDrive<D> {
+        &mut self.drive
+    }
+    fn trigger(&mut self) -> &mut T {
+        &mut self.trigger
+    }
+}
+
 /// Run the daemon with `cfg` (whose original text is `config_text`) until its duration, its
-/// protocol's end, a fault or a signal; return the summary.
+/// protocol's end, a fault or a signal; return the summary. `[devices]` present ⇒ the
+/// instruments through the serial/TCP drivers, paced by the DAQ (`[plant]` is ignored);
+/// otherwise the in-process plant of `[plant]`.
 pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
-    let wall0 = Instant::now();
-    let cpu0 = process_cpu_s();
+    match cfg
+        .rig_kind()
+        .map_err(|(key, reason)| anyhow::anyhow!("key `{key}`: {reason}"))?
+    {
+        RigKind::Plant => run_plant(cfg, config_text, opts),
+        RigKind::Devices => run_devices(cfg, config_text, opts),
+    }
+}
+
+fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
     let Some(plant_cfg) = cfg.plant.clone() else {
-        bail!("the config has no [plant] table: only the in-process simulated plant is supported so far");
+        bail!("the config has no [plant] table");
     };
     let mut plant_cfg = plant_cfg;
     // The rig is at rest when the daemon starts: the generator at the daemon's first drive.
@@ -208,7 +283,196 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         Plant::from_config(&plant_cfg, cfg.run.seed).context("building the simulated plant")?;
     let stream = plant.stream_info().clone();
     let shared_plant = plant.into_shared();
+    let duration_s = opts.duration_s.unwrap_or(cfg.run.duration_s);
+    let history_capacity = if duration_s > 0.0 {
+        ((duration_s + 30.0) * cfg.sensor.drive_frequency_hz * 1.2) as usize
+    } else {
+        1 << 16
+    };
+    let truth_threshold = plant_cfg.truth.absorbing_below_kn;
+    let rig = PlantRig {
+        drive: shared_plant.drive(),
+        trigger: shared_plant.trigger(),
+        plant: shared_plant.clone(),
+        truth: Vec::with_capacity(1024),
+        history: Vec::with_capacity(history_capacity),
+    };
+    let mut wd_drive = shared_plant.drive();
+    let (mut summary, ctl, rig, _) = run_with(
+        cfg,
+        config_text,
+        opts,
+        rig,
+        shared_plant.samples(),
+        stream,
+        paced,
+        Box::new(move || wd_drive.make_safe().map_err(|e| e.to_string())),
+    )?;
+    let stages = ctl
+        .running_window()
+        .map(|(t0, t1)| stage_report(&rig.history, t0, t1, truth_threshold))
+        .filter(|r| r.periods > 0);
+    summary.transitions = stages.as_ref().map_or(0, |r| {
+        (r.transitions_to_absorbing + r.refluidizations) as u64
+    });
+    summary.stages = stages;
+    Ok(summary)
+}
 
+fn run_devices(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
+    let Some(dev) = &cfg.devices else {
+        bail!("the config has no [devices] table");
+    };
+    if opts.paced == Some(false) {
+        tracing::warn!("--paced false ignored: the instruments run on their own clock");
+    }
+    let g = &dev.generator;
+    let gen_cfg = GeneratorConfig {
+        frequency_hz: cfg.sensor.drive_frequency_hz,
+        load_setting: g.load_setting.to_driver(),
+        actual_load: g.actual_load.to_driver(),
+        max_amplitude_v: cfg.limits.amplitude_max_v,
+        min_amplitude_v: g.min_amplitude_v,
+        min_update_interval: Duration::from_secs_f64(g.min_update_interval_s),
+        reset: g.reset,
+        reply_timeout: Duration::from_secs_f64(g.reply_timeout_s),
+    };
+    match (&g.path, &g.tcp) {
+        (Some(path), _) => {
+            let path = path.display().to_string();
+            let gen = FunctionGenerator::open_serial(&path, g.baud, gen_cfg)
+                .with_context(|| format!("setting up the function generator on {path}"))?;
+            run_devices_with(cfg, config_text, opts, gen)
+        }
+        (None, Some(addr)) => {
+            let sock: std::net::SocketAddr = addr
+                .parse()
+                .with_context(|| format!("devices.generator.tcp: {addr:?}"))?;
+            let gen = FunctionGenerator::open_tcp(sock, gen_cfg)
+                .with_context(|| format!("setting up the function generator at {addr}"))?;
+            run_devices_with(cfg, config_text, opts, gen)
+        }
+        (None, None) => bail!("devices.generator: neither `path` nor `tcp` given"),
+    }
+}
+
+fn run_devices_with<P>(
+    cfg: &Config,
+    config_text: &str,
+    opts: &RunOptions,
+    mut generator: FunctionGenerator<P>,
+) -> Result<Summary>
+where
+    P: std::io::Read + std::io::Write + Send + 'static,
+{
+    let Some(dev) = &cfg.devices else {
+        bail!("the config has no [devices] table");
+    };
+    let identity = generator.identity().to_string();
+    let q = &dev.daq;
+    let daq_cfg = DaqConfig {
+        sample_rate_hz: q.sample_rate_hz,
+        channels: vec![
+            ChannelInfo {
+                name: "accel".into(),
+                role: ChannelRole::Acceleration,
+                unit: "V".into(),
+            },
+            ChannelInfo {
+                name: "ref".into(),
+                role: ChannelRole::PhaseReference,
+                unit: "V".into(),
+            },
+        ],
+        range_v: q.range_v,
+        block_frames: q.block_frames,
+        reply_timeout: Duration::from_secs_f64(q.reply_timeout_s),
+        data_timeout: Duration::from_secs_f64(q.data_timeout_s),
+    };
+    let t = &dev.trigger;
+    let trigger_path = t.path.display().to_string();
+    let trigger = match TriggerBox::open_serial(
+        &trigger_path,
+        t.baud,
+        q.sample_rate_hz,
+        Duration::from_secs_f64(t.reply_timeout_s),
+    ) {
+        Ok(t) => t,
+        Err(e) => {
+            let _ = generator.make_safe();
+            return Err(e).with_context(|| format!("setting up the trigger box on {trigger_path}"));
+        }
+    };
+    let daq_path = q.path.display().to_string();
+    let daq = match DaqStream::open_serial(&daq_path, q.baud, daq_cfg) {
+        Ok(d) => d,
+        Err(e) => {
+            let _ = generator.make_safe();
+            return Err(e).with_context(|| format!("setting up the DAQ on {daq_path}"));
+        }
+    };
+    let stream = daq.stream_info().clone();
+    let generator = Arc::new(Mutex::new(generator));
+    let wd_generator = generator.clone();
+    let rig = DevicesRig {
+        drive: SharedDrive(generator),
+        trigger,
+    };
+    let (mut summary, _ctl, rig, daq) = run_with(
+        cfg,
+        config_text,
+        opts,
+        rig,
+        daq,
+        stream,
+        true,
+        Box::new(move || match wd_generator.try_lock() {
+            Ok(mut g) => g.make_safe().map_err(|e| e.to_string()),
+            Err(_) => Err("the generator is held by a blocked device call".into()),
+        }),
+    )?;
+    let mut report = DevicesReport {
+        generator_identity: identity,
+        ..DevicesReport::default()
+    };
+    if let Some(mut daq) = daq {
+        let _ = daq.stop();
+        let s = daq.stats();
+        report.daq_samples = s.samples;
+        report.daq_lost_samples = s.lost_samples;
+        report.daq_stale_frames = s.stale_frames;
+        report.daq_overflows = s.overflows;
+        report.daq_corrupt_frames = s.corrupt_frames;
+        report.daq_skipped_bytes = s.skipped_bytes;
+        summary.dropped_samples = summary.dropped_samples.max(s.lost_samples);
+    }
+    let ts = rig.trigger.stats();
+    report.triggers_fired = ts.fired;
+    report.trigger_garbage_lines = ts.garbage_lines;
+    summary.devices = Some(report);
+    Ok(summary)
+}
+
+/// The run proper, for any rig and sample source: recorder, watchdog (`make_safe` is its
+/// action), control thread, signals and API; returns the summary (without the plant's
+/// stage analysis), the controller, the rig and, in a paced run, the source.
+#[allow(clippy::too_many_arguments)]
+fn run_with<R, S>(
+    cfg: &Config,
+    config_text: &str,
+    opts: &RunOptions,
+    rig: R,
+    samples: S,
+    stream: StreamInfo,
+    paced: bool,
+    make_safe: Box<dyn FnMut() -> std::result::Result<(), String> + Send>,
+) -> Result<(Summary, Controller, R, Option<S>)>
+where
+    R: Rig + Send + 'static,
+    S: SampleSource + Send + 'static,
+{
+    let wall0 = Instant::now();
+    let cpu0 = process_cpu_s();
     let duration_s = opts.duration_s.unwrap_or(cfg.run.duration_s);
     let out_dir = opts
         .out_dir
@@ -236,6 +500,15 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
     run_meta.insert("name".into(), name.clone());
     run_meta.insert("paced".into(), paced.to_string());
     run_meta.insert(
+        "rig".into(),
+        if cfg.devices.is_some() {
+            "devices"
+        } else {
+            "plant"
+        }
+        .into(),
+    );
+    run_meta.insert(
         "open_loop_v".into(),
         opts.open_loop_v.map(|v| v.to_string()).unwrap_or_default(),
     );
@@ -256,36 +529,21 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         prod: Mutex::new(cmd_prod),
     });
 
-    // Watchdog: makes the plant's drive safe if the control thread stops making progress.
-    let mut wd_drive = shared_plant.drive();
+    // Watchdog: makes the drive safe if the control thread stops making progress.
     let watchdog = Watchdog::spawn(
         shared.clone(),
         Duration::from_secs_f64(cfg.supervisor.watchdog_timeout_s),
-        move || wd_drive.make_safe().map_err(|e| e.to_string()),
+        make_safe,
     )?;
 
     let mut ctl = Controller::new(cfg, &stream, duration_s, opts.open_loop_v, shared.clone())?;
     let sensor_timeout = Duration::from_secs_f64(cfg.supervisor.sensor_timeout_s);
-    let control_plant = shared_plant.clone();
-    let history_capacity = if duration_s > 0.0 {
-        ((duration_s + 30.0) * cfg.sensor.drive_frequency_hz * 1.2) as usize
-    } else {
-        1 << 16
-    };
-    let truth_threshold = plant_cfg.truth.absorbing_below_kn;
     let control = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || {
-            let mut rig = PlantRig {
-                drive: control_plant.drive(),
-                trigger: control_plant.trigger(),
-                plant: control_plant.clone(),
-                truth: Vec::with_capacity(1024),
-                history: Vec::with_capacity(history_capacity),
-            };
-            let samples = control_plant.samples();
+            let mut rig = rig;
             ctl.start(&mut rig, &mut sink);
-            if paced {
+            let source = if paced {
                 threaded_loop(
                     &mut ctl,
                     &mut rig,
@@ -293,16 +551,16 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
                     &mut sink,
                     &mut cmd_cons,
                     sensor_timeout,
-                );
+                )
             } else {
                 inline_loop(&mut ctl, &mut rig, samples, &mut sink, &mut cmd_cons);
-            }
+                None
+            };
             ctl.shared.control_done.store(true, Ordering::Release);
             let dropped = sink.dropped();
             sink.close();
-            (ctl, dropped, rig.history)
+            (ctl, dropped, rig, source)
         })?;
-
     // Signals and the API on tokio, until the control thread is done.
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -350,7 +608,7 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         }
         anyhow::Ok(())
     })?;
-    let (ctl, dropped_records, history) = control
+    let (ctl, dropped_records, rig, source) = control
         .join()
         .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
     let watchdog_tripped = watchdog.stop();
@@ -358,13 +616,9 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         .join()
         .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))??;
 
-    let stages = ctl
-        .running_window()
-        .map(|(t0, t1)| stage_report(&history, t0, t1, truth_threshold))
-        .filter(|r| r.periods > 0);
     let st = ctl.running_stats;
     let setpoint = ctl.setpoint();
-    Ok(Summary {
+    let summary = Summary {
         setpoint,
         gamma_mean: st.mean,
         gamma_std: st.std(),
@@ -378,10 +632,8 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         cycles: ctl.counters.cycles,
         rejected_cycles: ctl.counters.rejected_cycles,
         pid_updates: ctl.counters.pid_updates,
-        transitions: stages.as_ref().map_or(0, |r| {
-            (r.transitions_to_absorbing + r.refluidizations) as u64
-        }),
-        stages,
+        transitions: 0,
+        stages: None,
         dropped_samples: ctl.counters.dropped_samples,
         dropped_records,
         frames: ctl.counters.frames,
@@ -407,7 +659,9 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         open_loop: opts.open_loop_v.is_some(),
         sample_rate_hz: stream.sample_rate_hz,
         recorder: report,
-    })
+        devices: None,
+    };
+    Ok((summary, ctl, rig, source))
 }
 
 fn drain_commands<R: Rig>(
@@ -422,10 +676,10 @@ fn drain_commands<R: Rig>(
 }
 
 /// Virtual time: the control thread runs the plant itself, batch by batch.
-fn inline_loop<R: Rig>(
+fn inline_loop<R: Rig, S: SampleSource>(
     ctl: &mut Controller,
     rig: &mut R,
-    mut samples: PlantSamples,
+    mut samples: S,
     sink: &mut RecorderSink,
     cmds: &mut HeapCons<Command>,
 ) {
@@ -451,14 +705,15 @@ fn inline_loop<R: Rig>(
 }
 
 /// Paced: a source thread reads batches into a ring; the control thread waits on it.
-fn threaded_loop<R: Rig>(
+/// Returns the source when its thread ends normally.
+fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     ctl: &mut Controller,
     rig: &mut R,
-    mut samples: PlantSamples,
+    mut samples: S,
     sink: &mut RecorderSink,
     cmds: &mut HeapCons<Command>,
     sensor_timeout: Duration,
-) {
+) -> Option<S> {
     let (mut full_prod, mut full_cons) = HeapRb::<Incoming>::new(64).split();
     let (mut free_prod, mut free_cons) = HeapRb::<SampleBatch>::new(64).split();
     let stop = Arc::new(AtomicBool::new(false));
@@ -501,6 +756,7 @@ fn threaded_loop<R: Rig>(
                     }
                 }
             }
+            samples
         });
     let mut last_rx = Instant::now();
     while !ctl.finished() {
@@ -528,13 +784,12 @@ fn threaded_loop<R: Rig>(
     }
     ctl.shared.control_done.store(true, Ordering::Release);
     stop.store(true, Ordering::Release);
-    if let Ok(h) = source {
-        let _ = h.join();
-    }
+    let samples = source.ok().and_then(|h| h.join().ok());
     // A batch dropped in the ring shows as an index gap to the controller unless it was the
     // last one; count whichever is larger.
     let overflow = overflow.load(Ordering::Relaxed);
     ctl.counters.dropped_samples = ctl.counters.dropped_samples.max(overflow);
+    samples
 }
 
 /// What the grains did during the `running` phase, and what the drive did about it.
