@@ -436,8 +436,9 @@ where
         ..DevicesReport::default()
     };
     if let Some(mut daq) = daq {
-        let _ = daq.stop();
+        // Before `STOP`, whose reply wait drops (and counts) the frames still streaming.
         let s = daq.stats();
+        let _ = daq.stop();
         report.daq_samples = s.samples;
         report.daq_lost_samples = s.lost_samples;
         report.daq_stale_frames = s.stale_frames;

@@ -1,0 +1,275 @@
+//! Hardware-in-the-loop: `shakerd run` (the real binary) against the virtual instruments on
+//! pseudo-terminals, through the serial drivers, with the instruments in a separate process.
+//!
+//! The instrument process is this test binary re-executed with `SHAKERD_HIL_SERVE=<config>`:
+//! it serves the same `InstrumentServer` on the same `Pty`s as `cellsim serve` (whose binary
+//! a daemon test cannot name reliably: `CARGO_BIN_EXE_*` only covers the daemon's own
+//! binaries), and the test kills it with SIGKILL for the unplugged case, so the kernel closes
+//! the instruments' pseudo-terminals exactly as when `cellsim serve` dies.
+//!
+//! The config is `configs/hil-pty.toml` with the paths in a temporary directory and an empty
+//! cell (`[plant.cell.load] kind = "empty"`): the MD cell costs ≈ 1/14 of a core in real
+//! time, which a loaded 2-core CI machine may not spare for a paced plant.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[allow(dead_code)]
+#[path = "shakerd/util.rs"]
+mod util;
+
+const SERVE_ENV: &str = "SHAKERD_HIL_SERVE";
+const HIL_PTY: &str = include_str!("../../configs/hil-pty.toml");
+
+fn main() {
+    if let Ok(config) = std::env::var(SERVE_ENV) {
+        serve(Path::new(&config));
+        return;
+    }
+    nominal_run_holds_gamma_and_fires_the_triggers();
+    instruments_killed_mid_run_stop_the_daemon_cleanly();
+    println!("hil: 2 tests passed");
+}
+
+/// The instrument process: the plant of `[plant]` behind a generator, a DAQ and a trigger
+/// box on pseudo-terminals linked at the `[devices]` paths; prints `ready` and serves for at
+/// most 60 s.
+fn serve(config: &Path) {
+    use sim_plant::instruments::pty::Pty;
+    use sim_plant::instruments::server::InstrumentServer;
+    let text = std::fs::read_to_string(config).expect("reading the HIL config");
+    let cfg = daemon::config::Config::parse(&text, "hil").expect("HIL config");
+    let dev = cfg.devices.expect("[devices]");
+    let plant_cfg = sim_plant::plant::PlantConfig::from_toml_str(&text).expect("[plant]");
+    let plant = sim_plant::plant::Plant::from_config(&plant_cfg, 1).expect("plant");
+    let open = |p: &Path| Pty::open(Some(p)).expect("pty");
+    let gen_path = dev.generator.path.expect("generator path");
+    let (g, d, t) = (
+        open(&gen_path),
+        open(&dev.daq.path),
+        open(&dev.trigger.path),
+    );
+    let mut server = InstrumentServer::new(plant, plant_cfg.generator.frequency_hz)
+        .with_generator(Box::new(g.master.try_clone_native().expect("clone")))
+        .with_daq(Box::new(d.master.try_clone_native().expect("clone")))
+        .with_trigger_box(Box::new(t.master.try_clone_native().expect("clone")));
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let stop = shutdown.clone();
+    std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_secs(60));
+        stop.store(true, Ordering::Relaxed);
+    });
+    println!("ready");
+    server.run(&shutdown).expect("serving");
+    drop((g, d, t));
+}
+
+struct Hil {
+    dir: PathBuf,
+    config: PathBuf,
+    instruments: Child,
+}
+
+impl Drop for Hil {
+    fn drop(&mut self) {
+        let _ = self.instruments.kill();
+        let _ = self.instruments.wait();
+    }
+}
+
+/// Write the test's config into a fresh directory and start the instrument process.
+fn start(test: &str) -> Hil {
+    let dir = std::env::temp_dir().join(format!("shakerd-hil-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut doc: toml::Table = toml::from_str(HIL_PTY).unwrap();
+    for dev in ["generator", "daq", "trigger"] {
+        doc["devices"][dev]["path"] = toml::Value::String(dir.join(dev).display().to_string());
+    }
+    let mut load = toml::Table::new();
+    load.insert("kind".into(), "empty".into());
+    doc["plant"]["cell"]["load"] = toml::Value::Table(load);
+    doc["run"]["out_dir"] = toml::Value::String(dir.join("runs").display().to_string());
+    let config = dir.join("hil.toml");
+    std::fs::write(&config, toml::to_string(&doc).unwrap()).unwrap();
+
+    let mut instruments = Command::new(std::env::current_exe().unwrap())
+        .env(SERVE_ENV, &config)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(instruments.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert_eq!(line.trim(), "ready", "the instrument process did not start");
+    Hil {
+        dir,
+        config,
+        instruments,
+    }
+}
+
+fn shakerd(hil: &Hil, duration_s: f64) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_shakerd"))
+        .arg("run")
+        .arg("--config")
+        .arg(&hil.config)
+        .args([
+            "--duration",
+            &duration_s.to_string(),
+            "--json",
+            "--name",
+            "hil",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn summary(child: Child) -> (std::process::ExitStatus, serde_json::Value, String) {
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let v = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("no JSON summary ({e}); stderr:\n{stderr}"));
+    (out.status, v, stderr)
+}
+
+fn mcap_file(s: &serde_json::Value) -> PathBuf {
+    PathBuf::from(s["recorder"]["files"][0].as_str().expect("a recorded file"))
+}
+
+fn nominal_run_holds_gamma_and_fires_the_triggers() {
+    let hil = start("nominal");
+    let (status, s, stderr) = summary(shakerd(&hil, 7.0));
+    assert!(
+        status.success(),
+        "shakerd failed: {status}\n{stderr}\n{s:#}"
+    );
+    println!(
+        "hil nominal: Γ {:.4} ± {:.3} % (setpoint {}), {} running cycles, dropped {}, DAQ lost {}, latency p50 {:?} p99 {:?} s, host p50 {:?} s, triggers {}, wall {:.1} s, cpu {:.2} s",
+        s["gamma_mean"].as_f64().unwrap(),
+        s["gamma_std_percent"].as_f64().unwrap(),
+        s["setpoint"],
+        s["running_cycles"],
+        s["dropped_samples"],
+        s["devices"]["daq_lost_samples"],
+        s["latency_p50_s"].as_f64(),
+        s["latency_p99_s"].as_f64(),
+        s["host_latency_p50_s"].as_f64(),
+        s["triggers"],
+        s["wall_s"].as_f64().unwrap(),
+        s["cpu_s"].as_f64().unwrap(),
+    );
+    let setpoint = s["setpoint"].as_f64().unwrap();
+    let mean = s["gamma_mean"].as_f64().unwrap();
+    assert!(
+        (mean - setpoint).abs() < 0.02 * setpoint,
+        "Γ {mean} not held at {setpoint}: {s:#}"
+    );
+    assert!(s["gamma_std_percent"].as_f64().unwrap() < 2.0, "{s:#}");
+    assert!(s["running_cycles"].as_u64().unwrap() > 100, "{s:#}");
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_lost_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_corrupt_frames"], 0, "{s:#}");
+    // The video of configs/hil-pty.toml: pairs every camera.period_s for its duration.
+    let cfg = daemon::config::Config::load(&hil.config).unwrap();
+    let video = &cfg.protocol.video[0];
+    let pulses = 2 * (video.duration_s / cfg.camera.period_s).round() as u64;
+    assert_eq!(s["videos"], 1, "{s:#}");
+    assert_eq!(s["triggers"], pulses, "{s:#}");
+    assert_eq!(s["devices"]["triggers_fired"], pulses, "{s:#}");
+
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let triggers = util::json(&msgs, "/triggers");
+    assert_eq!(triggers.len() as u64, pulses);
+    // Pairs δt apart, Δt between pairs, on the device clock.
+    let t: Vec<f64> = triggers
+        .iter()
+        .map(|r| r["acknowledged_s"].as_f64().unwrap())
+        .collect();
+    for pair in t.chunks(2) {
+        assert!(
+            (pair[1] - pair[0] - cfg.camera.pair_spacing_s).abs() < 2e-4,
+            "{pair:?}"
+        );
+    }
+    for w in t.chunks(2).collect::<Vec<_>>().windows(2) {
+        assert!(
+            (w[1][0] - w[0][0] - cfg.camera.period_s).abs() < 2e-4,
+            "{w:?}"
+        );
+    }
+    let kinds = util::event_kinds(&msgs);
+    assert!(kinds.iter().any(|k| k == "duration_reached"), "{kinds:?}");
+    assert_eq!(kinds.last().map(String::as_str), Some("safe"), "{kinds:?}");
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn instruments_killed_mid_run_stop_the_daemon_cleanly() {
+    let mut hil = start("killed");
+    let daemon = shakerd(&hil, 30.0);
+    // Kill the instruments once the loop is running: wait for Γ in the log, at most 10 s.
+    let runs = hil.dir.join("runs");
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(10) {
+        let grown = std::fs::read_dir(&runs)
+            .ok()
+            .and_then(|mut d| d.next())
+            .and_then(|e| e.ok())
+            .and_then(|e| e.metadata().ok())
+            .is_some_and(|m| m.len() > 100_000);
+        if grown {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    hil.instruments.kill().unwrap();
+    let _ = hil.instruments.wait();
+    let (status, s, stderr) = summary(daemon);
+    println!(
+        "hil killed: events {}, device time {:.2} s, wall {:.1} s, exit {status}",
+        s["events"], s["device_s"], s["wall_s"]
+    );
+    assert!(
+        s["device_s"].as_f64().unwrap() < 25.0,
+        "the run went on after the kill: {s:#}"
+    );
+    let events: Vec<String> = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap().to_string())
+        .collect();
+    let lost = [
+        "sensor_lost",
+        "sensor_timeout",
+        "stream_ended",
+        "drive_error",
+    ];
+    assert!(
+        events.iter().any(|e| lost.contains(&e.as_str())),
+        "no device-loss event: {events:?}\n{stderr}"
+    );
+    // The log is a valid, closed MCAP file with the same story.
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let kinds = util::event_kinds(&msgs);
+    assert!(
+        kinds.iter().any(|e| lost.contains(&e.as_str())),
+        "{kinds:?}"
+    );
+    // The drive ended safe, or the log says it could not be made safe.
+    let logged = util::json(&msgs, "/events");
+    let last = logged.last().unwrap();
+    let msg = last["message"].as_str().unwrap_or_default();
+    assert!(
+        last["kind"] == "safe" || msg.contains("FAILED") || last["kind"] == "drive_error",
+        "{last:#}"
+    );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
