@@ -1012,6 +1012,90 @@ duration_s = 60
         assert!(e.to_string().contains("camera's memory"), "{e}");
     }
 
+    const DEVICES: &str = r#"
+[devices.generator]
+path = "/dev/ttyUSB0"
+[devices.daq]
+path = "/dev/ttyACM0"
+[devices.trigger]
+path = "/dev/ttyACM1"
+"#;
+
+    #[test]
+    fn devices_take_precedence_over_plant_and_neither_is_an_error() {
+        let c = Config::parse(&format!("{EMBEDDED_DEFAULT}\n{DEVICES}"), "d.toml").unwrap();
+        assert_eq!(c.rig_kind().unwrap(), RigKind::Devices);
+        let d = c.devices.unwrap();
+        assert_eq!(d.generator.baud, 9600);
+        assert_eq!(d.daq.sample_rate_hz, 10240.0);
+        assert_eq!(
+            Config::embedded().unwrap().rig_kind().unwrap(),
+            RigKind::Plant
+        );
+        let (key, reason) = Config::parse("", "e.toml").unwrap().rig_kind().unwrap_err();
+        assert_eq!(key, "plant");
+        assert!(reason.contains("[devices]"), "{reason}");
+    }
+
+    #[test]
+    fn generator_needs_exactly_one_transport() {
+        let both = DEVICES.replace(
+            "path = \"/dev/ttyUSB0\"",
+            "path = \"/dev/ttyUSB0\"\ntcp = \"127.0.0.1:5025\"",
+        );
+        let e = Config::parse(&both, "g.toml").unwrap_err();
+        assert!(e.to_string().contains("devices.generator"), "{e}");
+        let tcp = DEVICES.replace("path = \"/dev/ttyUSB0\"", "tcp = \"127.0.0.1:5025\"");
+        assert!(Config::parse(&tcp, "g.toml").is_ok());
+        let bad = DEVICES.replace("path = \"/dev/ttyUSB0\"", "tcp = \"localhost\"");
+        let e = Config::parse(&bad, "g.toml").unwrap_err();
+        assert!(e.to_string().contains("devices.generator.tcp"), "{e}");
+    }
+
+    #[test]
+    fn devices_need_their_paths_and_known_keys() {
+        let e =
+            Config::parse(&DEVICES.replace("path = \"/dev/ttyACM0\"", ""), "p.toml").unwrap_err();
+        assert!(e.to_string().contains("devices.daq.path"), "{e}");
+        let e = Config::parse(
+            &DEVICES.replace("[devices.trigger]", "[devices.trigger]\nbaudrate = 9600"),
+            "p.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("baudrate"), "{e}");
+        let e = Config::parse(
+            &DEVICES.replace(
+                "[devices.generator]",
+                "[devices.generator]\nload_setting = \"75-ohm\"",
+            ),
+            "p.toml",
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("load_setting") || e.to_string().contains("75-ohm"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn shipped_device_configs_are_valid() {
+        for (name, text) in [
+            (
+                "configs/hil-pty.toml",
+                include_str!("../../configs/hil-pty.toml"),
+            ),
+            ("configs/rig.toml", include_str!("../../configs/rig.toml")),
+        ] {
+            let c = Config::parse(text, name).unwrap();
+            assert_eq!(c.rig_kind().unwrap(), RigKind::Devices, "{name}");
+        }
+        // The HIL config's DAQ rate is the virtual DAQ's, i.e. its plant's.
+        let c = Config::parse(include_str!("../../configs/hil-pty.toml"), "hil").unwrap();
+        let (plant, devices) = (c.plant.unwrap(), c.devices.unwrap());
+        assert_eq!(plant.daq.sample_rate_hz, devices.daq.sample_rate_hz);
+        assert_eq!(plant.daq.range_v, devices.daq.range_v);
+    }
+
     #[test]
     fn missing_file_names_it() {
         let e = Config::load(Path::new("/nonexistent/x.toml")).unwrap_err();

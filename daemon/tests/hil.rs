@@ -214,20 +214,26 @@ fn nominal_run_holds_gamma_and_fires_the_triggers() {
 fn instruments_killed_mid_run_stop_the_daemon_cleanly() {
     let mut hil = start("killed");
     let daemon = shakerd(&hil, 30.0);
-    // Kill the instruments once the loop is running: wait for Γ in the log, at most 10 s.
+    // Kill the instruments once the loop is running (the log, flushed every second, says
+    // so), or after 15 s at most.
     let runs = hil.dir.join("runs");
     let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(10) {
-        let grown = std::fs::read_dir(&runs)
+    while t0.elapsed() < Duration::from_secs(15) {
+        std::thread::sleep(Duration::from_millis(200));
+        let file = std::fs::read_dir(&runs)
             .ok()
             .and_then(|mut d| d.next())
             .and_then(|e| e.ok())
-            .and_then(|e| e.metadata().ok())
-            .is_some_and(|m| m.len() > 100_000);
-        if grown {
-            break;
+            .map(|e| e.path())
+            .filter(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 4096));
+        if let Some(file) = file {
+            if util::event_kinds(&util::read_mcap(&file, true))
+                .iter()
+                .any(|k| k == "running")
+            {
+                break;
+            }
         }
-        std::thread::sleep(Duration::from_millis(100));
     }
     hil.instruments.kill().unwrap();
     let _ = hil.instruments.wait();
@@ -267,6 +273,7 @@ fn instruments_killed_mid_run_stop_the_daemon_cleanly() {
     let logged = util::json(&msgs, "/events");
     let last = logged.last().unwrap();
     let msg = last["message"].as_str().unwrap_or_default();
+    println!("hil killed: last event {}: {msg}", last["kind"]);
     assert!(
         last["kind"] == "safe" || msg.contains("FAILED") || last["kind"] == "drive_error",
         "{last:#}"
