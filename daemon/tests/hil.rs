@@ -23,6 +23,10 @@ use std::time::{Duration, Instant};
 mod util;
 
 const SERVE_ENV: &str = "SHAKERD_HIL_SERVE";
+/// Seconds after which the instrument process's DAQ goes silent (its writes are dropped).
+const MUTE_ENV: &str = "SHAKERD_HIL_MUTE_DAQ_AFTER_S";
+/// File the instrument process copies every byte the generator receives to.
+const GEN_LOG_ENV: &str = "SHAKERD_HIL_GENERATOR_LOG";
 const HIL_PTY: &str = include_str!("../../configs/hil-pty.toml");
 
 fn main() {
@@ -32,7 +36,58 @@ fn main() {
     }
     nominal_run_holds_gamma_and_fires_the_triggers();
     instruments_killed_mid_run_stop_the_daemon_cleanly();
-    println!("hil: 2 tests passed");
+    daq_silent_mid_run_turns_the_generator_off();
+    println!("hil: 3 tests passed");
+}
+
+/// A port whose writes vanish after `mute_at` (a DAQ that stops sending, cable still in).
+struct Mute<S> {
+    inner: S,
+    mute_at: Option<Instant>,
+}
+
+impl<S: std::io::Read> std::io::Read for Mute<S> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.inner.read(buf)
+    }
+}
+
+impl<S: std::io::Write> std::io::Write for Mute<S> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.mute_at.is_some_and(|t| Instant::now() >= t) {
+            return Ok(buf.len());
+        }
+        self.inner.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// A port that copies what it reads to a log file.
+struct Tap<S> {
+    inner: S,
+    log: Option<std::fs::File>,
+}
+
+impl<S: std::io::Read> std::io::Read for Tap<S> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        if let Some(log) = &mut self.log {
+            use std::io::Write;
+            let _ = log.write_all(&buf[..n]);
+        }
+        Ok(n)
+    }
+}
+
+impl<S: std::io::Write> std::io::Write for Tap<S> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.inner.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
 }
 
 /// The instrument process: the plant of `[plant]` behind a generator, a DAQ and a trigger
@@ -53,9 +108,22 @@ fn serve(config: &Path) {
         open(&dev.daq.path),
         open(&dev.trigger.path),
     );
+    let mute_at = std::env::var(MUTE_ENV)
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .map(|s| Instant::now() + Duration::from_secs_f64(s));
+    let log = std::env::var(GEN_LOG_ENV)
+        .ok()
+        .map(|p| std::fs::File::create(p).expect("generator log"));
     let mut server = InstrumentServer::new(plant, plant_cfg.generator.frequency_hz)
-        .with_generator(Box::new(g.master.try_clone_native().expect("clone")))
-        .with_daq(Box::new(d.master.try_clone_native().expect("clone")))
+        .with_generator(Box::new(Tap {
+            inner: g.master.try_clone_native().expect("clone"),
+            log,
+        }))
+        .with_daq(Box::new(Mute {
+            inner: d.master.try_clone_native().expect("clone"),
+            mute_at,
+        }))
         .with_trigger_box(Box::new(t.master.try_clone_native().expect("clone")));
     let shutdown = Arc::new(AtomicBool::new(false));
     let stop = shutdown.clone();
@@ -83,6 +151,11 @@ impl Drop for Hil {
 
 /// Write the test's config into a fresh directory and start the instrument process.
 fn start(test: &str) -> Hil {
+    start_with(test, &[])
+}
+
+/// [`start`], with extra environment for the instrument process.
+fn start_with(test: &str, env: &[(&str, String)]) -> Hil {
     let dir = std::env::temp_dir().join(format!("shakerd-hil-{}-{test}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -99,6 +172,8 @@ fn start(test: &str) -> Hil {
 
     let mut instruments = Command::new(std::env::current_exe().unwrap())
         .env(SERVE_ENV, &config)
+        .env(GEN_LOG_ENV, dir.join("generator.log"))
+        .envs(env.iter().map(|(k, v)| (k, v)))
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -277,6 +352,58 @@ fn instruments_killed_mid_run_stop_the_daemon_cleanly() {
     assert!(
         last["kind"] == "safe" || msg.contains("FAILED") || last["kind"] == "drive_error",
         "{last:#}"
+    );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn daq_silent_mid_run_turns_the_generator_off() {
+    // Silent 5 s after the instruments start: the loop is running by then (soft start ≈ 3 s).
+    let hil = start_with("daq-silent", &[(MUTE_ENV, "5".into())]);
+    let (_, s, stderr) = summary(shakerd(&hil, 30.0));
+    let events: Vec<String> = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap().to_string())
+        .collect();
+    println!(
+        "hil daq silent: events {events:?}, device time {:.2} s",
+        s["device_s"]
+    );
+    assert!(
+        events.iter().any(|e| e == "running"),
+        "the DAQ went silent before the loop ran: {events:?}\n{stderr}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|e| e == "sensor_lost" || e == "sensor_timeout"),
+        "DAQ loss not detected: {events:?}\n{stderr}"
+    );
+    assert!(s["device_s"].as_f64().unwrap() < 10.0, "{s:#}");
+    // The drive was ramped down and made safe through the still-reachable generator.
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let logged = util::json(&msgs, "/events");
+    let last = logged.last().unwrap();
+    assert_eq!(last["kind"], "safe", "{last:#}");
+    assert!(
+        !last["message"]
+            .as_str()
+            .unwrap_or_default()
+            .contains("FAILED"),
+        "{last:#}"
+    );
+    // …and the generator's last command (besides the error queries) is `OUTP OFF`.
+    let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
+    let last_cmd = log
+        .lines()
+        .rev()
+        .find(|l| !l.trim().eq_ignore_ascii_case("SYST:ERR?"))
+        .unwrap_or_default();
+    assert_eq!(
+        last_cmd.trim(),
+        "OUTP OFF",
+        "generator log tail: {log:.200}"
     );
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
