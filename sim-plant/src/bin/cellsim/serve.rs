@@ -18,6 +18,7 @@ use clap::Args;
 use sim_plant::instruments::pty::Pty;
 use sim_plant::instruments::server::InstrumentServer;
 use sim_plant::instruments::tcp::TcpEndpoint;
+use sim_plant::plant::config::Pacing;
 use sim_plant::plant::{Plant, PlantConfig};
 
 /// Arguments of `cellsim serve`.
@@ -72,6 +73,10 @@ pub fn serve(args: ServeArgs) -> anyhow::Result<()> {
         );
     }
     let frequency_hz = cfg.generator.frequency_hz;
+    // The server keeps the plant on the wall clock; a plant that paced itself too would
+    // block the server (and every instrument's replies) for a batch at a time.
+    let mut cfg = cfg;
+    cfg.pacing = Pacing::Virtual;
     let plant = Plant::from_config(&cfg, args.seed)?;
 
     let open = |device: &str| -> anyhow::Result<Pty> {
