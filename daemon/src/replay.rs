@@ -434,6 +434,8 @@ fn read_file(
     use std::io::Read;
     let file = std::fs::File::open(path).map_err(io_err(path))?;
     // The size when opened is the end: a file still being written is read up to there.
+    /// Largest uncompressed chunk accepted (the recorder writes 1 MiB chunks by default).
+    const MAX_CHUNK_BYTES: u64 = 1 << 30;
     let total = file.metadata().map_err(io_err(path))?.len();
     let mut input = std::io::BufReader::with_capacity(1 << 20, file);
     let pstr = || path.display().to_string();
@@ -519,7 +521,55 @@ fn read_file(
             R::Chunk { header, data } if !data_end => {
                 summary.chunks += 1;
                 let what = || format!("chunk #{} (chunk record)", summary.chunks);
-                let reader = mcap::read::ChunkReader::new(header, &data)
+                // The mcap reader allocates the declared uncompressed size up front: a
+                // corrupt size must be an error here, not an allocation failure there.
+                if header.uncompressed_size > MAX_CHUNK_BYTES {
+                    return Err(malformed(
+                        what(),
+                        format!(
+                            "declares {} uncompressed bytes (more than {MAX_CHUNK_BYTES}): corrupt header",
+                            header.uncompressed_size
+                        ),
+                    ));
+                }
+                // Decompress and check the CRC before the mcap reader sees the records, so a
+                // corrupt length inside the chunk cannot make it allocate without bound.
+                let plain: std::borrow::Cow<[u8]> = match header.compression.as_str() {
+                    "" => std::borrow::Cow::Borrowed(&data[..]),
+                    "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+                        .map(std::borrow::Cow::Owned)
+                        .map_err(|e| malformed(what(), format!("zstd: {e}")))?,
+                    other => {
+                        return Err(malformed(
+                            what(),
+                            format!("unsupported compression {other:?}"),
+                        ))
+                    }
+                };
+                if plain.len() as u64 != header.uncompressed_size {
+                    return Err(malformed(
+                        what(),
+                        format!(
+                            "decompresses to {} bytes, header says {}",
+                            plain.len(),
+                            header.uncompressed_size
+                        ),
+                    ));
+                }
+                if header.uncompressed_crc != 0
+                    && crc32fast::hash(&plain) != header.uncompressed_crc
+                {
+                    return Err(malformed(
+                        what(),
+                        "Chunk CRC failed (uncompressed data)".into(),
+                    ));
+                }
+                let header = mcap::records::ChunkHeader {
+                    compression: String::new(),
+                    compressed_size: plain.len() as u64,
+                    ..header
+                };
+                let reader = mcap::read::ChunkReader::new(header, &plain)
                     .map_err(|e| malformed(what(), e.to_string()))?;
                 for r in reader {
                     let r = r.map_err(|e| malformed(what(), e.to_string()))?;
