@@ -15,9 +15,7 @@ use anyhow::{bail, Context, Result};
 use drivers::daq::{DaqConfig, DaqStream};
 use drivers::scpi::{FunctionGenerator, GeneratorConfig};
 use drivers::trigger_box::TriggerBox;
-use drivers::{
-    ChannelInfo, ChannelRole, DriveOutput, SampleBatch, SampleSource, StreamInfo, TriggerOutput,
-};
+use drivers::{ChannelInfo, DriveOutput, SampleBatch, SampleSource, StreamInfo, TriggerOutput};
 use ringbuf::traits::{Consumer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 use serde::Serialize;
@@ -372,18 +370,7 @@ where
     let q = &dev.daq;
     let daq_cfg = DaqConfig {
         sample_rate_hz: q.sample_rate_hz,
-        channels: vec![
-            ChannelInfo {
-                name: "accel".into(),
-                role: ChannelRole::Acceleration,
-                unit: "V".into(),
-            },
-            ChannelInfo {
-                name: "ref".into(),
-                role: ChannelRole::PhaseReference,
-                unit: "V".into(),
-            },
-        ],
+        channels: ChannelInfo::accel_and_reference(),
         range_v: q.range_v,
         block_frames: q.block_frames,
         reply_timeout: Duration::from_secs_f64(q.reply_timeout_s),

@@ -34,6 +34,22 @@ pub struct StreamInfo {
     pub channels: Vec<ChannelInfo>,
 }
 
+impl ChannelInfo {
+    /// The two channels every shakerd stream carries, in this order: `accel`
+    /// ([`ChannelRole::Acceleration`]) and `ref` ([`ChannelRole::PhaseReference`]), in volts.
+    pub fn accel_and_reference() -> Vec<ChannelInfo> {
+        let volts = |name: &str, role| ChannelInfo {
+            name: name.into(),
+            role,
+            unit: "V".into(),
+        };
+        vec![
+            volts("accel", ChannelRole::Acceleration),
+            volts("ref", ChannelRole::PhaseReference),
+        ]
+    }
+}
+
 impl StreamInfo {
     /// Index of the first channel with `role`, if any.
     pub fn channel(&self, role: ChannelRole) -> Option<usize> {

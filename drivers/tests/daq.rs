@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use drivers::daq::frame::{self, Decoder, Frame, SamplesFrame};
 use drivers::daq::{DaqConfig, DaqStream};
-use drivers::{ChannelInfo, ChannelRole, Error, ErrorKind, SampleBatch, SampleSource};
+use drivers::{ChannelInfo, Error, ErrorKind, SampleBatch, SampleSource};
 use proptest::prelude::*;
 use support::ScriptedPort;
 
@@ -143,18 +143,7 @@ fn streamer(plan: Vec<Vec<u8>>) -> ScriptedPort {
 fn config() -> DaqConfig {
     DaqConfig {
         sample_rate_hz: 20_000.0,
-        channels: vec![
-            ChannelInfo {
-                name: "accel".into(),
-                role: ChannelRole::Acceleration,
-                unit: "V".into(),
-            },
-            ChannelInfo {
-                name: "ref".into(),
-                role: ChannelRole::PhaseReference,
-                unit: "V".into(),
-            },
-        ],
+        channels: ChannelInfo::accel_and_reference(),
         range_v: 10.0,
         block_frames: 100,
         reply_timeout: Duration::from_millis(200),

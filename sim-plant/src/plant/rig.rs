@@ -26,8 +26,8 @@ use super::generator::Generator;
 use super::shaker::{Shaker, ShakerState, StepOutcome};
 use super::PlantError;
 use drivers::{
-    ChannelInfo, ChannelRole, DriveOutput, FiredTrigger, SampleBatch, SampleSource, StreamInfo,
-    TriggerOutput, TriggerPattern,
+    ChannelInfo, DriveOutput, FiredTrigger, SampleBatch, SampleSource, StreamInfo, TriggerOutput,
+    TriggerPattern,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -192,18 +192,7 @@ impl Plant {
         let dt = 1.0 / cfg.daq.sample_rate_hz;
         let stream = StreamInfo {
             sample_rate_hz: cfg.daq.sample_rate_hz,
-            channels: vec![
-                ChannelInfo {
-                    name: "accel".into(),
-                    role: ChannelRole::Acceleration,
-                    unit: "V".into(),
-                },
-                ChannelInfo {
-                    name: "ref".into(),
-                    role: ChannelRole::PhaseReference,
-                    unit: "V".into(),
-                },
-            ],
+            channels: ChannelInfo::accel_and_reference(),
         };
         Ok(Plant {
             units,
