@@ -663,16 +663,10 @@ impl Controller {
                 );
             }
             Command::VideoStart { duration_s } => self.start_video(rig, sink, duration_s),
-            Command::VideoStop => match self.camera.stop(rig.trigger()) {
-                Ok(Some(o)) => self.video_event(sink, o),
-                Ok(None) => {}
-                Err(e) => self.event(
-                    sink,
-                    "trigger_error",
-                    Severity::Warning,
-                    format!("disarm failed: {e}"),
-                ),
-            },
+            Command::VideoStop => {
+                let res = self.camera.stop(rig.trigger());
+                self.camera_outcome(sink, res, "disarm failed");
+            }
             Command::ManualDrive { volts } => {
                 if !matches!(self.phase, Phase::SoftStart | Phase::Running) {
                     self.event(
@@ -740,6 +734,26 @@ impl Controller {
                 "trigger_error",
                 Severity::Warning,
                 format!("arming failed: {e}"),
+            ),
+        }
+    }
+
+    /// Record what a camera call returned: a finished video, nothing, or a trigger-box error
+    /// (`failed` says what was being done).
+    fn camera_outcome<E: std::fmt::Display>(
+        &mut self,
+        sink: &mut RecorderSink,
+        res: Result<Option<VideoOutcome>, E>,
+        failed: &str,
+    ) {
+        match res {
+            Ok(Some(o)) => self.video_event(sink, o),
+            Ok(None) => {}
+            Err(e) => self.event(
+                sink,
+                "trigger_error",
+                Severity::Warning,
+                format!("{failed}: {e}"),
             ),
         }
     }
@@ -893,16 +907,7 @@ impl Controller {
                 logged += 1;
             });
         self.counters.triggers += logged;
-        match res {
-            Ok(Some(o)) => self.video_event(sink, o),
-            Ok(None) => {}
-            Err(e) => self.event(
-                sink,
-                "trigger_error",
-                Severity::Warning,
-                format!("polling the trigger box failed: {e}"),
-            ),
-        }
+        self.camera_outcome(sink, res, "polling the trigger box failed");
     }
 
     fn publish_status(&mut self, sink: &RecorderSink) {
