@@ -307,3 +307,40 @@ fn grain_wedged_on_a_stuck_neighbour_does_not_stall() {
     let mut cell = Cell::new(p.clone(), 207).expect("cell");
     cell.advance_to(19.0 * p.period()).expect("no stall");
 }
+
+/// Regression (coupled plant at zero drive, t ≈ 230): a grain resting on the plate, freed by
+/// a horizontal collision with zero velocity relative to the plate, got no plate contact
+/// predicted (touching gap, zero slope) and fell through the plate under gravity.
+#[test]
+fn grains_resting_on_a_still_plate_stay_on_it_through_horizontal_collisions() {
+    let p = Parameters {
+        drive: DriveKind::External,
+        ..small(2, 20.0)
+    };
+    let on_plate = |x: f64, vx: f64| GrainState {
+        r: [x, 10.0, 0.5],
+        v: [vx, 0.0, 0.0],
+        w: [0.0; 3],
+    };
+    let states = [on_plate(5.0, 0.3), on_plate(8.0, 0.0)];
+    let mut cell = Cell::from_states(p, &states, 0.0, 1).expect("cell");
+    // The plate at rest, as at zero drive: grain and plate touch with exactly zero gap and
+    // zero relative speed while gravity pulls the grain in.
+    let rest = WallPiece {
+        duration: 0.05,
+        z0: 0.0,
+        v0: 0.0,
+        a: 0.0,
+    };
+    for k in 0..400 {
+        cell.advance_piece(&rest).expect("no grain leaves the cell");
+        if let Err(e) = cell.check_invariants() {
+            panic!("after piece {k}: {e}");
+        }
+    }
+    assert!(cell.counters().pair_collisions >= 1, "the grains never met");
+    for s in cell.snapshot() {
+        let h = s.r[2] - cell.plate_position() - 0.5;
+        assert!(h.abs() < 1e-9, "grain off the plate by {h}");
+    }
+}

@@ -219,6 +219,10 @@ impl Cell {
             self.plate_kicks(i, j.z.abs());
             self.maybe_stick(i, lid, u);
             self.counters.plate_collisions += 1;
+        } else {
+            // Touching without approaching (a grain freed on the plate by a horizontal
+            // collision): it rests on the plate if the plate presses it, else it leaves.
+            self.maybe_stick(i, lid, u);
         }
         self.g.traj_ver[i] = self.g.traj_ver[i].wrapping_add(1);
         self.finite(i)?;

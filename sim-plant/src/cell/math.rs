@@ -6,11 +6,13 @@ pub type Vec3 = nalgebra::Vector3<f64>;
 /// Earliest `s ∈ [0, s_max]` at which `h(s) = c + b s + q s²` reaches zero while decreasing
 /// (an approaching contact), or `None`.
 ///
-/// `h` is a gap (positive apart). A touching or slightly overlapping pair that approaches
-/// (`c ≤ 0`, `b < 0`) collides at once; a root where `h` increases (leaving a contact) is
+/// `h` is a gap (positive apart). A touching or slightly overlapping pair collides at once
+/// if it approaches (`c ≤ 0`, `b < 0`) or if the gap curves inwards and never opens
+/// (`c ≤ 0`, `q < 0`, no real root: a grain set free on a plate that presses it, at zero
+/// or rounding-small relative speed); a root where `h` increases (leaving a contact) is
 /// ignored, which is what makes a bounce not re-collide at `s ≈ 0` through rounding.
 pub fn earliest_gap_root(c: f64, b: f64, q: f64, s_max: f64) -> Option<f64> {
-    if c <= 0.0 && b < 0.0 {
+    if c <= 0.0 && (b < 0.0 || (q < 0.0 && b * b - 4.0 * q * c <= 0.0)) {
         return Some(0.0);
     }
     let mut best: Option<f64> = None;
@@ -94,6 +96,13 @@ mod tests {
         assert_eq!(earliest_gap_root(1.0, -0.5, 0.0, 10.0), Some(2.0));
         assert_eq!(earliest_gap_root(1.0, -0.5, 0.0, 1.0), None);
         assert_eq!(earliest_gap_root(1.0, 0.5, 0.1, 10.0), None);
+        // Touching at zero relative speed, gap curving inwards (a grain freed on a plate
+        // that presses it): contact now, not a fall through the plate.
+        assert_eq!(earliest_gap_root(0.0, 0.0, -0.5, 10.0), Some(0.0));
+        // Overlapping by rounding, leaving too slowly to ever open the gap: contact now.
+        assert_eq!(earliest_gap_root(-1e-16, 1e-9, -0.5, 10.0), Some(0.0));
+        // The same with the plate pulling away faster than g: no contact.
+        assert_eq!(earliest_gap_root(0.0, 0.0, 0.5, 10.0), None);
     }
 
     #[test]
