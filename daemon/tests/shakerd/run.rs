@@ -23,7 +23,10 @@ fn holds_the_setpoint_and_logs_everything() {
         "Γ mean {}",
         s.gamma_mean
     );
-    assert!(s.gamma_std_percent < 0.5, "Γ std {} %", s.gamma_std_percent);
+    // The paper's rig held Γ = 2.29 ± 0.02 (0.9 %) under PID; the cycle-to-cycle scatter
+    // of the fluidized grains' load alone is 0.4–0.6 % per cycle here, so the bound is the
+    // paper's, not a figure from one trajectory.
+    assert!(s.gamma_std_percent < 0.9, "Γ std {} %", s.gamma_std_percent);
     assert_eq!(s.dropped_samples, 0);
     assert_eq!(s.dropped_records, 0);
 
