@@ -60,6 +60,62 @@ pub struct DevicesConfig {
     pub daq: DaqDevice,
     /// `[devices.trigger]`: the camera trigger box.
     pub trigger: TriggerDevice,
+    /// `[devices.reconnect]`: what the daemon does when the DAQ is lost mid-run. Default:
+    /// disabled (the run ends cleanly, drive safe).
+    #[serde(default)]
+    pub reconnect: ReconnectConfig,
+}
+
+/// `[devices.reconnect]`: reopening a lost DAQ with exponential backoff.
+///
+/// When the DAQ is lost (`sensor_lost`, `sensor_timeout`, `stream_ended`) the drive is ramped
+/// down and made safe as always. Disabled, the run then ends. Enabled, the daemon waits in
+/// the `reconnecting` phase (drive safe, generator output off) and reopens the DAQ after
+/// `initial_backoff_s`, then after waits multiplied by `backoff_factor` up to
+/// `max_backoff_s`, until it answers (`reconnected`: the supervisor starts again from
+/// `starting`, with a soft start to the setpoint the schedule had at the loss; the
+/// protocol's clock is paused for the outage) or until `max_attempts` or
+/// `give_up_after_s` (`reconnect_gave_up`: the run ends). Every attempt is an event.
+/// A signal, an operator stop or the run's duration end the run during the outage too.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReconnectConfig {
+    /// Reconnect at all. Default false.
+    pub enabled: bool,
+    /// Wait from the drive being safe to the first attempt, in s. Default 0.5 s.
+    pub initial_backoff_s: f64,
+    /// Factor between successive waits (≥ 1). Default 2.
+    pub backoff_factor: f64,
+    /// Longest wait between attempts, in s (≥ `initial_backoff_s`). Default 8 s.
+    pub max_backoff_s: f64,
+    /// Attempts per outage before giving up; 0 = no limit but `give_up_after_s`.
+    /// Default 0.
+    pub max_attempts: u32,
+    /// Give up when the outage has lasted this long (from the loss, wall clock), in s.
+    /// Default 60 s.
+    pub give_up_after_s: f64,
+}
+
+impl Default for ReconnectConfig {
+    fn default() -> Self {
+        ReconnectConfig {
+            enabled: false,
+            initial_backoff_s: 0.5,
+            backoff_factor: 2.0,
+            max_backoff_s: 8.0,
+            max_attempts: 0,
+            give_up_after_s: 60.0,
+        }
+    }
+}
+
+impl ReconnectConfig {
+    /// The wait before attempt `n` (1-based), in s: `initial_backoff_s ×
+    /// backoff_factor^(n−1)`, capped at `max_backoff_s`.
+    pub fn backoff_s(&self, n: u32) -> f64 {
+        let exp = i32::try_from(n.saturating_sub(1)).unwrap_or(i32::MAX);
+        (self.initial_backoff_s * self.backoff_factor.powi(exp)).min(self.max_backoff_s)
+    }
 }
 
 /// A generator's output-load setting (`OUTP:LOAD`), or what its output really drives.
@@ -840,6 +896,23 @@ impl Config {
             )?;
             check(t.baud > 0, "devices.trigger.baud", "must be > 0".into())?;
             pos("devices.trigger.reply_timeout_s", t.reply_timeout_s)?;
+            let r = &d.reconnect;
+            pos("devices.reconnect.initial_backoff_s", r.initial_backoff_s)?;
+            check(
+                r.backoff_factor.is_finite() && r.backoff_factor >= 1.0,
+                "devices.reconnect.backoff_factor",
+                format!("must be a finite number >= 1 (got {})", r.backoff_factor),
+            )?;
+            pos("devices.reconnect.max_backoff_s", r.max_backoff_s)?;
+            check(
+                r.max_backoff_s >= r.initial_backoff_s,
+                "devices.reconnect.max_backoff_s",
+                format!(
+                    "must be at least devices.reconnect.initial_backoff_s ({} < {})",
+                    r.max_backoff_s, r.initial_backoff_s
+                ),
+            )?;
+            pos("devices.reconnect.give_up_after_s", r.give_up_after_s)?;
         }
 
         let k = &c.camera;
@@ -1075,6 +1148,43 @@ path = "/dev/ttyACM1"
             e.to_string().contains("load_setting") || e.to_string().contains("75-ohm"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn reconnect_is_off_by_default_and_validated() {
+        let c = Config::parse(DEVICES, "r.toml").unwrap();
+        let r = c.devices.unwrap().reconnect;
+        assert!(!r.enabled);
+        let on = format!(
+            "{DEVICES}\n[devices.reconnect]\nenabled = true\ninitial_backoff_s = 0.25\nmax_backoff_s = 1\n"
+        );
+        let r = Config::parse(&on, "r.toml")
+            .unwrap()
+            .devices
+            .unwrap()
+            .reconnect;
+        assert!(r.enabled);
+        let waits: Vec<f64> = (1..=5).map(|n| r.backoff_s(n)).collect();
+        assert_eq!(waits, [0.25, 0.5, 1.0, 1.0, 1.0]);
+        for (bad, key) in [
+            (
+                "initial_backoff_s = 0",
+                "devices.reconnect.initial_backoff_s",
+            ),
+            ("backoff_factor = 0.5", "devices.reconnect.backoff_factor"),
+            ("max_backoff_s = 0.1", "devices.reconnect.max_backoff_s"),
+            ("give_up_after_s = -1", "devices.reconnect.give_up_after_s"),
+        ] {
+            let text = format!("{DEVICES}\n[devices.reconnect]\nenabled = true\n{bad}\n");
+            let e = Config::parse(&text, "r.toml").unwrap_err();
+            assert!(e.to_string().contains(key), "{bad}: {e}");
+        }
+        let e = Config::parse(
+            &format!("{DEVICES}\n[devices.reconnect]\nretries = 3\n"),
+            "r.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("retries"), "{e}");
     }
 
     #[test]

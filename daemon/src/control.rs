@@ -14,6 +14,10 @@
 //! 3. `running`: the schedule (protocol or operator) sets the setpoint; videos run.
 //! 4. `stopping`: PID in manual; the drive ramps down at `supervisor.soft_stop_rate_v_per_s`.
 //! 5. `safe`: the drive in its safe state; the run ends.
+//! 6. `reconnecting` (only with `[devices.reconnect] enabled`): the sample source was lost
+//!    and the drive made safe; the run waits for the source to be reopened
+//!    ([`Controller::begin_outage`]), then starts again from `starting`
+//!    ([`Controller::reconnected`]) or ends ([`Controller::reconnect_gave_up`]).
 //!
 //! Faults: Γ above `limits.gamma_abort` or an implausible Γ go to `safe` at once (abort);
 //! a flat acceleration, a lost reference, lost samples, an open loop or an operator stop go to
@@ -54,6 +58,10 @@ pub trait Rig {
     fn trigger(&mut self) -> &mut Self::Trigger;
     /// Append the ground truth produced since the last call (simulated plants only).
     fn drain_truth(&mut self, _out: &mut Vec<TruthRecord>) {}
+    /// The sample stream was reopened and its device clock restarted: its time 0 is
+    /// `offset_s` on the run's clock. Devices on the DAQ's clock (the trigger box) shift
+    /// their times by it.
+    fn restart_clock(&mut self, _offset_s: f64) {}
 }
 
 /// An operator command from the control API.
@@ -105,6 +113,8 @@ pub enum Phase {
     Stopping,
     /// Drive safe; the run is over.
     Safe,
+    /// Drive safe after the loss of the sample source; waiting for it to be reopened.
+    Reconnecting,
 }
 
 impl Phase {
@@ -116,6 +126,7 @@ impl Phase {
             Phase::Running => "running",
             Phase::Stopping => "stopping",
             Phase::Safe => "safe",
+            Phase::Reconnecting => "reconnecting",
         }
     }
 }
@@ -270,6 +281,23 @@ pub struct Counters {
     pub videos: u32,
     /// Event kinds, in order.
     pub events: Vec<String>,
+    /// Losses of the sample source that the run waited out (`reconnecting` phases).
+    pub outages: u64,
+    /// Successful reopenings of the sample source.
+    pub reconnects: u64,
+    /// Time spent in `reconnecting`, in s (wall clock).
+    pub outage_s: f64,
+}
+
+/// A `reconnecting` phase in progress: its clock and what to resume.
+#[derive(Debug, Clone, Copy)]
+struct Outage {
+    /// Run time of the last sample received before the loss, in s.
+    anchor_t_s: f64,
+    /// When that sample's batch arrived.
+    anchor_wall: Instant,
+    /// When the phase began.
+    began: Instant,
 }
 
 /// Where a protocol or operator schedule started.
@@ -314,6 +342,11 @@ pub struct Controller {
     manual_hold: Option<f64>,
     open_loop_drive: Option<f64>,
     duration_s: f64,
+    soft_start_target: f64,
+    resume_from_s: Option<f64>,
+    outage: Option<Outage>,
+    drive_failed: bool,
+    last_safe_ok: bool,
     /// Γ statistics in the `running` phase.
     pub running_stats: Stats,
     /// Latency from the last sample of a cycle to its drive command.
@@ -376,6 +409,7 @@ impl Controller {
         pid.set_mode(Mode::Manual);
         pid.reset(cfg.supervisor.initial_amplitude_v)?;
         let protocol = Schedule::from_config(&cfg.protocol, cfg.control.setpoint);
+        let initial_setpoint = protocol.initial();
         Ok(Controller {
             dt: 1.0 / stream.sample_rate_hz,
             accel_ch,
@@ -418,6 +452,11 @@ impl Controller {
             manual_hold: None,
             open_loop_drive,
             duration_s,
+            soft_start_target: initial_setpoint,
+            resume_from_s: None,
+            outage: None,
+            drive_failed: false,
+            last_safe_ok: true,
             running_stats: Stats::default(),
             latency: LatencyHistogram::default(),
             host_latency: LatencyHistogram::default(),
@@ -533,6 +572,7 @@ impl Controller {
                     "drive output failed ({}): {e}; making it safe",
                     drivers::Error::kind(&e)
                 );
+                self.drive_failed = true;
                 self.make_safe(rig, sink, "drive_error", msg);
                 Err(())
             }
@@ -548,6 +588,7 @@ impl Controller {
         message: String,
     ) {
         let res = rig.drive().make_safe();
+        self.last_safe_ok = res.is_ok();
         self.pid.set_mode(Mode::Manual);
         self.drive_v = 0.0;
         self.phase = Phase::Safe;
@@ -571,6 +612,18 @@ impl Controller {
         if matches!(self.phase, Phase::Stopping | Phase::Safe) {
             return;
         }
+        if self.phase == Phase::Reconnecting {
+            // The drive is already safe: the run ends here.
+            self.end_outage();
+            self.phase = Phase::Safe;
+            self.event(
+                sink,
+                kind,
+                severity,
+                format!("{message}; the drive is already safe (reconnecting): the run ends"),
+            );
+            return;
+        }
         self.pid.set_mode(Mode::Manual);
         self.phase = Phase::Stopping;
         self.last_cmd_t_s = self.t_now_s;
@@ -588,6 +641,7 @@ impl Controller {
         let v = (self.drive_v - self.cfg.supervisor.soft_stop_rate_v_per_s * dt_s).max(0.0);
         if v <= 0.0 {
             let res = rig.drive().make_safe();
+            self.last_safe_ok = res.is_ok();
             self.drive_v = 0.0;
             self.phase = Phase::Safe;
             let _ = self.camera.stop(rig.trigger());
@@ -619,6 +673,168 @@ impl Controller {
             self.ramp_down(rig, sink, step);
             guard += 1;
         }
+    }
+
+    /// After [`Controller::lost_samples_shutdown`]: whether the drive ended safe through a
+    /// working drive output (no drive error, no watchdog), so that the run may wait for the
+    /// sample source to come back.
+    pub fn can_wait_for_source(&self) -> bool {
+        self.phase == Phase::Safe
+            && !self.drive_failed
+            && self.last_safe_ok
+            && !self.shared.watchdog_tripped.load(Ordering::Acquire)
+    }
+
+    /// Enter `reconnecting` (the drive is safe, see [`Controller::can_wait_for_source`]).
+    /// The last samples received ended at the current device time and arrived at
+    /// `last_batch`; device time now follows the wall clock from there
+    /// ([`Controller::outage_tick`]). `plan` says how the source is reopened.
+    pub fn begin_outage(&mut self, sink: &mut RecorderSink, last_batch: Instant, plan: &str) {
+        let lost_s = self.stop_t_s.unwrap_or(self.t_now_s);
+        // Resume the schedule where the loss interrupted it; before `running`, start anew.
+        self.resume_from_s = self.protocol_t0.map(|_| lost_s);
+        self.outage = Some(Outage {
+            anchor_t_s: self.batch_end_s,
+            anchor_wall: last_batch,
+            began: Instant::now(),
+        });
+        self.phase = Phase::Reconnecting;
+        self.counters.outages += 1;
+        let msg = format!("drive safe (generator output off); {plan}");
+        self.event(sink, "reconnecting", Severity::Warning, msg);
+        self.publish_status(sink);
+    }
+
+    /// Run time on the outage's clock at wall time `at`, in s.
+    fn outage_time_s(&self, at: Instant) -> f64 {
+        self.outage.map_or(self.t_now_s, |o| {
+            o.anchor_t_s + at.saturating_duration_since(o.anchor_wall).as_secs_f64()
+        })
+    }
+
+    fn end_outage(&mut self) {
+        if let Some(o) = self.outage.take() {
+            self.counters.outage_s += o.began.elapsed().as_secs_f64();
+        }
+    }
+
+    /// One turn of the control thread in `reconnecting`: device time follows the wall
+    /// clock; a stop request and the run's duration end the run.
+    pub fn outage_tick(&mut self, sink: &mut RecorderSink) {
+        if self.phase != Phase::Reconnecting {
+            return;
+        }
+        self.t_now_s = self.t_now_s.max(self.outage_time_s(Instant::now()));
+        if self.shared.stop_requested.load(Ordering::Acquire) {
+            self.soft_stop(
+                sink,
+                "stop_requested",
+                Severity::Info,
+                "stop requested (signal)".into(),
+            );
+        } else if self.duration_s > 0.0 && self.t_now_s >= self.duration_s {
+            let msg = format!("run duration {} s reached", self.duration_s);
+            self.soft_stop(sink, "duration_reached", Severity::Info, msg);
+        }
+        self.publish_status(sink);
+    }
+
+    /// Attempt `attempt` to reopen the source failed with `error`; the next one follows in
+    /// `next_wait_s` (`None`: the last one).
+    pub fn reconnect_failed(
+        &mut self,
+        sink: &mut RecorderSink,
+        attempt: u32,
+        error: &str,
+        next_wait_s: Option<f64>,
+    ) {
+        if self.phase != Phase::Reconnecting {
+            return;
+        }
+        self.t_now_s = self.t_now_s.max(self.outage_time_s(Instant::now()));
+        let next = match next_wait_s {
+            Some(w) => format!("next attempt in {w:.3} s"),
+            None => "no further attempt".into(),
+        };
+        let msg = format!("reconnect attempt {attempt} failed: {error}; {next}");
+        self.event(sink, "reconnect_failed", Severity::Warning, msg);
+    }
+
+    /// The source could not be reopened: the run ends (the drive is already safe).
+    pub fn reconnect_gave_up(&mut self, sink: &mut RecorderSink, message: String) {
+        if self.phase != Phase::Reconnecting {
+            return;
+        }
+        self.t_now_s = self.t_now_s.max(self.outage_time_s(Instant::now()));
+        self.end_outage();
+        self.phase = Phase::Safe;
+        self.event(
+            sink,
+            "reconnect_gave_up",
+            Severity::Fault,
+            format!("{message}; the drive stays safe and the run ends"),
+        );
+    }
+
+    /// The source was reopened and its device clock restarted at index 0 when `started`.
+    /// Returns the run index its index 0 maps to: the index the outage's clock gives
+    /// `started`, never before the end of the last batch; the frames in between are the
+    /// outage, logged once here, not counted as lost. The supervisor starts again from
+    /// `starting`; the drive goes to `supervisor.initial_amplitude_v`.
+    pub fn reconnected<R: Rig>(
+        &mut self,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+        started: Instant,
+        detail: &str,
+    ) -> u64 {
+        let next = self.next_index.unwrap_or(0);
+        let at = (self.outage_time_s(started) / self.dt).round();
+        let first = if at.is_finite() && at > next as f64 {
+            (at as u64).max(next)
+        } else {
+            next
+        };
+        let outage_s = self.outage.map_or(0.0, |o| o.began.elapsed().as_secs_f64());
+        self.end_outage();
+        self.counters.reconnects += 1;
+        self.next_index = Some(first);
+        self.est.reset();
+        self.batch_end_s = first as f64 * self.dt;
+        self.t_now_s = self.t_now_s.max(self.batch_end_s);
+        self.last_cycle_end_s = self.batch_end_s;
+        self.phase = Phase::Starting;
+        self.lock_cycles = 0;
+        self.acc_n = 0;
+        self.acc_gamma = 0.0;
+        self.acc_dt = 0.0;
+        self.flat_cycles = 0;
+        self.open_loop_since = None;
+        self.manual_hold = None;
+        self.stop_t_s = None;
+        self.soft_start_target = if self.resume_from_s.is_some() {
+            self.setpoint
+        } else {
+            self.protocol.initial()
+        };
+        rig.restart_clock(self.batch_end_s);
+        let gap = first - next;
+        let v = self.cfg.supervisor.initial_amplitude_v;
+        let msg = format!(
+            "{detail}; outage {outage_s:.3} s; the device clock restarted: its index 0 is run \
+             index {first} (t = {:.4} s), {gap} frames ({:.3} s) of outage not counted as lost; \
+             drive to {v} V, waiting for the reference, soft start to {}",
+            self.batch_end_s,
+            gap as f64 * self.dt,
+            self.soft_start_target
+        );
+        self.event(sink, "reconnected", Severity::Info, msg);
+        let _ = self.pid.reset(v);
+        self.pid.set_mode(Mode::Manual);
+        self.last_cmd_t_s = self.t_now_s;
+        let _ = self.apply(rig, sink, v, true);
+        self.publish_status(sink);
+        first
     }
 
     /// Apply an operator command.
@@ -709,7 +925,10 @@ impl Controller {
     }
 
     fn start_video<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink, duration_s: f64) {
-        if matches!(self.phase, Phase::Stopping | Phase::Safe) {
+        if matches!(
+            self.phase,
+            Phase::Stopping | Phase::Safe | Phase::Reconnecting
+        ) {
             self.event(
                 sink,
                 "command_refused",
@@ -847,7 +1066,9 @@ impl Controller {
         if driving {
             // The reference gets a grace period of three timeouts after the start.
             let since = self.t_now_s - self.last_cycle_end_s.max(0.0);
-            let limit = if self.counters.cycles == 0 {
+            let limit = if self.counters.cycles == 0
+                || (self.phase == Phase::Starting && self.lock_cycles == 0)
+            {
                 3.0 * s.reference_timeout_s + 0.1
             } else {
                 s.reference_timeout_s
@@ -929,7 +1150,7 @@ impl Controller {
         match self.phase {
             Phase::SoftStart => {
                 let (from, t0) = self.soft_start_from;
-                let target = self.protocol.initial();
+                let target = self.soft_start_target;
                 let rate = self.cfg.supervisor.soft_start_rate_per_s;
                 let dir = (target - from).signum();
                 let v = from + dir * rate * (t - t0);
@@ -1011,25 +1232,41 @@ impl Controller {
                     self.pid.set_mode(Mode::Automatic);
                     let msg = format!(
                         "reference locked at Γ = {:.3}; ramping to {}",
-                        m.gamma,
-                        self.protocol.initial()
+                        m.gamma, self.soft_start_target
                     );
                     self.event(sink, "soft_start", Severity::Info, msg);
                 }
             }
             Phase::SoftStart | Phase::Running => {
                 self.setpoint = self.current_setpoint(m.end_s);
-                let target = self.protocol.initial();
+                let target = self.soft_start_target;
                 if self.phase == Phase::SoftStart
                     && (self.setpoint - target).abs() < 1e-12
                     && (m.gamma - target).abs() <= SETTLED_FRACTION * target
                 {
                     self.phase = Phase::Running;
-                    self.protocol_t0 = Some(m.end_s);
-                    let msg = format!(
-                        "setpoint {} reached by the ramp; protocol starts",
-                        self.setpoint
-                    );
+                    let msg = match (self.resume_from_s.take(), self.protocol_t0) {
+                        (Some(lost_s), Some(t0)) => {
+                            // The schedule's clock stood still from the loss to now.
+                            let pause = (m.end_s - lost_s).max(0.0);
+                            self.protocol_t0 = Some(t0 + pause);
+                            if let Some(s) = &mut self.schedule {
+                                s.t0_s += pause;
+                            }
+                            format!(
+                                "setpoint {} reached by the ramp; the schedule resumes \
+                                 (paused {pause:.3} s by the outage)",
+                                self.setpoint
+                            )
+                        }
+                        _ => {
+                            self.protocol_t0 = Some(m.end_s);
+                            format!(
+                                "setpoint {} reached by the ramp; protocol starts",
+                                self.setpoint
+                            )
+                        }
+                    };
                     self.event(sink, "running", Severity::Info, msg);
                 }
                 self.acc_n += 1;
@@ -1109,7 +1346,7 @@ impl Controller {
                 let dt = (m.end_s - self.last_cmd_t_s).max(0.0);
                 self.ramp_down(rig, sink, dt);
             }
-            Phase::Safe => {}
+            Phase::Safe | Phase::Reconnecting => {}
         }
 
         let o = self.last_output;

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use drivers::daq::{DaqConfig, DaqStream};
+use drivers::daq::{DaqConfig, DaqStream, StreamStats};
 use drivers::scpi::{FunctionGenerator, GeneratorConfig};
 use drivers::trigger_box::TriggerBox;
 use drivers::{ChannelInfo, DriveOutput, SampleBatch, SampleSource, StreamInfo, TriggerOutput};
@@ -23,7 +23,7 @@ use sim_plant::plant::stages::MeanSd;
 use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
 
 use crate::config::{Config, RigKind};
-use crate::control::{Command, Controller, Rig, Shared};
+use crate::control::{Command, Controller, Phase, Rig, Shared};
 use crate::recorder::{self, FileHeader, RecorderReport, RecorderSink};
 use crate::records::TruthRecord;
 use crate::watchdog::Watchdog;
@@ -108,6 +108,12 @@ pub struct Summary {
     pub recorder: RecorderReport,
     /// What the drivers counted (runs on `[devices]` only).
     pub devices: Option<DevicesReport>,
+    /// Losses of the DAQ that the run waited out in `reconnecting` (`[devices.reconnect]`).
+    pub outages: u64,
+    /// Successful reconnections of the DAQ.
+    pub reconnects: u64,
+    /// Time spent in `reconnecting`, in s (wall clock).
+    pub outage_s: f64,
 }
 
 /// CPU time (user + system) of this process so far, in s (Linux; 0 elsewhere).
@@ -169,10 +175,38 @@ impl Rig for PlantRig {
     }
 }
 
-/// A batch handed from the source thread to the control thread.
-struct Incoming {
-    batch: SampleBatch,
-    received: Instant,
+/// What the source thread hands the control thread, in order: batches of the stream and,
+/// around a loss, what became of the source.
+enum Incoming {
+    /// A batch (device indices of the current stream) and when it reached the host.
+    Batch {
+        batch: SampleBatch,
+        received: Instant,
+    },
+    /// The source failed or ended (`kind`: `sensor_lost` or `stream_ended`).
+    Lost { kind: &'static str, message: String },
+    /// A reopening attempt failed; the next follows after `next_wait_s` (`None`: gave up).
+    AttemptFailed {
+        attempt: u32,
+        error: String,
+        next_wait_s: Option<f64>,
+    },
+    /// The source is open again and streaming from its index 0, started at `started`.
+    Reconnected { attempt: u32, started: Instant },
+    /// No more attempts.
+    GaveUp { message: String },
+}
+
+/// How the source thread reopens a lost sample source (`[devices.reconnect]`).
+pub(crate) struct Reopener<S> {
+    /// Backoff and limits.
+    cfg: crate::config::ReconnectConfig,
+    /// The device, for the log.
+    device: String,
+    /// Open the source afresh, set up and streaming from its index 0.
+    open: Box<dyn FnMut() -> std::result::Result<S, String> + Send>,
+    /// Take a lost source's counters before it is dropped (which closes its port).
+    retire: Box<dyn FnMut(S) + Send>,
 }
 
 /// The control thread's command inbox, and the API's end of it.
@@ -230,21 +264,64 @@ impl<D: DriveOutput> DriveOutput for SharedDrive<D> {
     }
 }
 
+/// A trigger box on the DAQ's clock, seen on the run's clock: after a reconnection the
+/// DAQ's (and so the box's) time 0 is `offset_s` into the run.
+struct ShiftedTrigger<T> {
+    inner: T,
+    offset_s: f64,
+}
+
+impl<T: TriggerOutput> TriggerOutput for ShiftedTrigger<T> {
+    type Error = T::Error;
+    fn arm(&mut self, pattern: &drivers::TriggerPattern) -> Result<(), T::Error> {
+        let mut p = *pattern;
+        p.start_s -= self.offset_s;
+        self.inner.arm(&p)
+    }
+    fn disarm(&mut self) -> Result<(), T::Error> {
+        self.inner.disarm()
+    }
+    fn poll_fired(&mut self, out: &mut Vec<drivers::FiredTrigger>) -> Result<(), T::Error> {
+        let from = out.len();
+        self.inner.poll_fired(out)?;
+        for f in &mut out[from..] {
+            f.device_time_s += self.offset_s;
+        }
+        Ok(())
+    }
+}
+
 /// The instruments of `[devices]` as the control thread's devices: a function generator
 /// and a trigger box (the DAQ is read by the source thread). No ground truth.
 struct DevicesRig<D, T> {
     drive: SharedDrive<D>,
-    trigger: T,
+    trigger: ShiftedTrigger<T>,
 }
 
 impl<D: DriveOutput, T: TriggerOutput> Rig for DevicesRig<D, T> {
     type Drive = SharedDrive<D>;
-    type Trigger = T;
+    type Trigger = ShiftedTrigger<T>;
     fn drive(&mut self) -> &mut SharedDrive<D> {
         &mut self.drive
     }
-    fn trigger(&mut self) -> &mut T {
+    fn trigger(&mut self) -> &mut ShiftedTrigger<T> {
         &mut self.trigger
+    }
+    fn restart_clock(&mut self, offset_s: f64) {
+        self.trigger.offset_s = offset_s;
+    }
+}
+
+/// `a + b`, counter by counter.
+fn add_stats(a: StreamStats, b: StreamStats) -> StreamStats {
+    StreamStats {
+        samples: a.samples + b.samples,
+        lost_samples: a.lost_samples + b.lost_samples,
+        stale_frames: a.stale_frames + b.stale_frames,
+        overflows: a.overflows + b.overflows,
+        corrupt_frames: a.corrupt_frames + b.corrupt_frames,
+        skipped_bytes: a.skipped_bytes + b.skipped_bytes,
+        unsolicited_replies: a.unsolicited_replies + b.unsolicited_replies,
     }
 }
 
@@ -305,6 +382,7 @@ fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summa
         stream,
         paced,
         Box::new(move || wd_drive.make_safe().map_err(|e| e.to_string())),
+        None,
     )?;
     let stages = ctl
         .running_window()
@@ -391,7 +469,7 @@ where
         }
     };
     let daq_path = q.path.display().to_string();
-    let daq = match DaqStream::open_serial(&daq_path, q.baud, daq_cfg) {
+    let daq = match DaqStream::open_serial(&daq_path, q.baud, daq_cfg.clone()) {
         Ok(d) => d,
         Err(e) => {
             let _ = generator.make_safe();
@@ -403,8 +481,27 @@ where
     let wd_generator = generator.clone();
     let rig = DevicesRig {
         drive: SharedDrive(generator),
-        trigger,
+        trigger: ShiftedTrigger {
+            inner: trigger,
+            offset_s: 0.0,
+        },
     };
+    // The counters of the DAQ streams lost during the run (with `[devices.reconnect]`).
+    let retired = Arc::new(Mutex::new(StreamStats::default()));
+    let reopener = dev.reconnect.enabled.then(|| {
+        let (path, baud, retired) = (daq_path.clone(), q.baud, retired.clone());
+        Reopener {
+            cfg: dev.reconnect.clone(),
+            device: daq_path.clone(),
+            open: Box::new(move || {
+                DaqStream::open_serial(&path, baud, daq_cfg.clone()).map_err(|e| e.to_string())
+            }) as Box<dyn FnMut() -> std::result::Result<_, String> + Send>,
+            retire: Box::new(move |old: DaqStream<_>| {
+                let mut r = retired.lock().unwrap_or_else(|e| e.into_inner());
+                *r = add_stats(*r, old.stats());
+            }),
+        }
+    });
     let (mut summary, _ctl, rig, daq) = run_with(
         cfg,
         config_text,
@@ -417,15 +514,19 @@ where
             Ok(mut g) => g.make_safe().map_err(|e| e.to_string()),
             Err(_) => Err("the generator is held by a blocked device call".into()),
         }),
+        reopener,
     )?;
     let mut report = DevicesReport {
         generator_identity: identity,
         ..DevicesReport::default()
     };
+    let mut s = *retired.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(mut daq) = daq {
         // Before `STOP`, whose reply wait drops (and counts) the frames still streaming.
-        let s = daq.stats();
+        s = add_stats(s, daq.stats());
         let _ = daq.stop();
+    }
+    {
         report.daq_samples = s.samples;
         report.daq_lost_samples = s.lost_samples;
         report.daq_stale_frames = s.stale_frames;
@@ -434,7 +535,7 @@ where
         report.daq_skipped_bytes = s.skipped_bytes;
         summary.dropped_samples = summary.dropped_samples.max(s.lost_samples);
     }
-    let ts = rig.trigger.stats();
+    let ts = rig.trigger.inner.stats();
     report.triggers_fired = ts.fired;
     report.trigger_garbage_lines = ts.garbage_lines;
     summary.devices = Some(report);
@@ -454,6 +555,7 @@ fn run_with<R, S>(
     stream: StreamInfo,
     paced: bool,
     make_safe: Box<dyn FnMut() -> std::result::Result<(), String> + Send>,
+    reopener: Option<Reopener<S>>,
 ) -> Result<(Summary, Controller, R, Option<S>)>
 where
     R: Rig + Send + 'static,
@@ -539,6 +641,7 @@ where
                     &mut sink,
                     &mut cmd_cons,
                     sensor_timeout,
+                    reopener,
                 )
             } else {
                 inline_loop(&mut ctl, &mut rig, samples, &mut sink, &mut cmd_cons);
@@ -648,6 +751,9 @@ where
         sample_rate_hz: stream.sample_rate_hz,
         recorder: report,
         devices: None,
+        outages: ctl.counters.outages,
+        reconnects: ctl.counters.reconnects,
+        outage_s: ctl.counters.outage_s,
     };
     Ok((summary, ctl, rig, source))
 }
@@ -692,92 +798,318 @@ fn inline_loop<R: Rig, S: SampleSource>(
     }
 }
 
-/// Paced: a source thread reads batches into a ring; the control thread waits on it.
-/// Returns the source when its thread ends normally.
+/// Push a message (not a batch) to the control thread: waits for room rather than drop it,
+/// unless the run is stopping.
+fn push_message(prod: &mut HeapProd<Incoming>, mut msg: Incoming, stop: &AtomicBool) {
+    loop {
+        match prod.try_push(msg) {
+            Ok(()) => return,
+            Err(m) if !stop.load(Ordering::Acquire) => {
+                msg = m;
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            Err(_) => return,
+        }
+    }
+}
+
+/// Sleep until `until`, in slices, returning `false` at once if `stop` is set.
+fn sleep_until(until: Instant, stop: &AtomicBool) -> bool {
+    loop {
+        if stop.load(Ordering::Acquire) {
+            return false;
+        }
+        let now = Instant::now();
+        if now >= until {
+            return true;
+        }
+        std::thread::sleep((until - now).min(Duration::from_millis(10)));
+    }
+}
+
+/// The source thread's side of an outage: wait until the control thread has made the drive
+/// safe (`safe`), then reopen the source with backoff, reporting every attempt. `lost_at` is
+/// when the loss was seen. Returns the reopened source, or `None` (gave up, or stopping).
+fn reopen<S>(
+    r: &mut Reopener<S>,
+    lost_at: Instant,
+    stop: &AtomicBool,
+    safe: &AtomicBool,
+    abandon: &AtomicBool,
+    out: &mut HeapProd<Incoming>,
+    control: &std::thread::Thread,
+) -> Option<S> {
+    while !safe.swap(false, Ordering::AcqRel) {
+        if !sleep_until(Instant::now() + Duration::from_millis(5), stop) {
+            return None;
+        }
+    }
+    // The control thread sets `abandon` only before it makes the drive safe: a request
+    // still pending concerns the old source, not the one about to be opened.
+    abandon.store(false, Ordering::Release);
+    let give_up = Duration::from_secs_f64(r.cfg.give_up_after_s);
+    let mut attempt = 0u32;
+    loop {
+        attempt += 1;
+        let wait = Duration::from_secs_f64(r.cfg.backoff_s(attempt));
+        if !sleep_until(Instant::now() + wait, stop) {
+            return None;
+        }
+        match (r.open)() {
+            Ok(s) => {
+                let started = Instant::now();
+                push_message(out, Incoming::Reconnected { attempt, started }, stop);
+                control.unpark();
+                return Some(s);
+            }
+            Err(error) => {
+                let next = r.cfg.backoff_s(attempt + 1);
+                let elapsed = lost_at.elapsed();
+                let no_attempts = r.cfg.max_attempts > 0 && attempt >= r.cfg.max_attempts;
+                let no_time = elapsed + Duration::from_secs_f64(next) > give_up;
+                let last = no_attempts || no_time;
+                push_message(
+                    out,
+                    Incoming::AttemptFailed {
+                        attempt,
+                        error,
+                        next_wait_s: (!last).then_some(next),
+                    },
+                    stop,
+                );
+                if last {
+                    let why = if no_attempts {
+                        format!("{attempt} attempts made (devices.reconnect.max_attempts)")
+                    } else {
+                        format!(
+                            "the next attempt would come {:.3} s after the loss, past \
+                             devices.reconnect.give_up_after_s = {} s",
+                            (elapsed.as_secs_f64() + next),
+                            r.cfg.give_up_after_s
+                        )
+                    };
+                    let message = format!(
+                        "{} not reopened after {:.3} s: {why}",
+                        r.device,
+                        elapsed.as_secs_f64()
+                    );
+                    push_message(out, Incoming::GaveUp { message }, stop);
+                    control.unpark();
+                    return None;
+                }
+                control.unpark();
+            }
+        }
+    }
+}
+
+/// Paced: a source thread reads batches into a ring; the control thread waits on it. With
+/// a `reopener`, a lost source is reopened ([`Controller::begin_outage`] and on). Returns the
+/// source when its thread ends normally.
 fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     ctl: &mut Controller,
     rig: &mut R,
-    mut samples: S,
+    samples: S,
     sink: &mut RecorderSink,
     cmds: &mut HeapCons<Command>,
     sensor_timeout: Duration,
+    reopener: Option<Reopener<S>>,
 ) -> Option<S> {
     let (mut full_prod, mut full_cons) = HeapRb::<Incoming>::new(64).split();
     let (mut free_prod, mut free_cons) = HeapRb::<SampleBatch>::new(64).split();
     let stop = Arc::new(AtomicBool::new(false));
     let overflow = Arc::new(AtomicU64::new(0));
-    let ended: Arc<Mutex<Option<(&'static str, String)>>> = Arc::new(Mutex::new(None));
+    // Control → source: give up the current source (the control thread declared it lost).
+    let abandon = Arc::new(AtomicBool::new(false));
+    // Control → source: the drive is safe, reopen the source.
+    let safe = Arc::new(AtomicBool::new(false));
+    let plan = reopener.as_ref().map(|r| {
+        let c = &r.cfg;
+        format!(
+            "reopening {} after {} s, waits ×{} up to {} s, giving up after {} s{}",
+            r.device,
+            c.initial_backoff_s,
+            c.backoff_factor,
+            c.max_backoff_s,
+            c.give_up_after_s,
+            if c.max_attempts > 0 {
+                format!(" or {} attempts", c.max_attempts)
+            } else {
+                String::new()
+            }
+        )
+    });
     let control_thread = std::thread::current();
-    let (src_stop, src_overflow, src_ended) = (stop.clone(), overflow.clone(), ended.clone());
+    let (src_stop, src_overflow) = (stop.clone(), overflow.clone());
+    let (src_abandon, src_safe) = (abandon.clone(), safe.clone());
     let source = std::thread::Builder::new()
         .name("source".into())
         .spawn(move || {
+            let mut reopener = reopener;
+            let mut current = Some(samples);
+            let mut lost_at = Instant::now();
             while !src_stop.load(Ordering::Acquire) {
+                let Some(src) = current.as_mut() else {
+                    let Some(r) = reopener.as_mut() else { break };
+                    current = reopen(
+                        r,
+                        lost_at,
+                        &src_stop,
+                        &src_safe,
+                        &src_abandon,
+                        &mut full_prod,
+                        &control_thread,
+                    );
+                    if current.is_none() {
+                        break;
+                    }
+                    continue;
+                };
                 let mut batch = free_cons.try_pop().unwrap_or_default();
-                match samples.read_batch(&mut batch) {
+                let res = src.read_batch(&mut batch);
+                if src_abandon.swap(false, Ordering::AcqRel) {
+                    // Declared lost by the control thread meanwhile: whatever came back
+                    // belongs to the outage.
+                    lost_at = Instant::now();
+                    if let (Some(old), Some(r)) = (current.take(), reopener.as_mut()) {
+                        (r.retire)(old);
+                    }
+                    continue;
+                }
+                let lost = match res {
                     Ok(true) => {
                         let frames = batch.frames() as u64;
-                        if full_prod
-                            .try_push(Incoming {
-                                batch,
-                                received: Instant::now(),
-                            })
-                            .is_err()
-                        {
+                        let inc = Incoming::Batch {
+                            batch,
+                            received: Instant::now(),
+                        };
+                        if full_prod.try_push(inc).is_err() {
                             src_overflow.fetch_add(frames, Ordering::Relaxed);
                         }
                         control_thread.unpark();
+                        continue;
                     }
-                    Ok(false) => {
-                        *src_ended.lock().unwrap_or_else(|e| e.into_inner()) =
-                            Some(("stream_ended", "the sample stream ended".into()));
-                        control_thread.unpark();
-                        break;
+                    Ok(false) => Incoming::Lost {
+                        kind: "stream_ended",
+                        message: "the sample stream ended".into(),
+                    },
+                    Err(e) => Incoming::Lost {
+                        kind: "sensor_lost",
+                        message: format!(
+                            "sample source failed ({}): {e}",
+                            drivers::Error::kind(&e)
+                        ),
+                    },
+                };
+                lost_at = Instant::now();
+                push_message(&mut full_prod, lost, &src_stop);
+                control_thread.unpark();
+                match reopener.as_mut() {
+                    Some(r) => {
+                        if let Some(old) = current.take() {
+                            (r.retire)(old);
+                        }
                     }
-                    Err(e) => {
-                        *src_ended.lock().unwrap_or_else(|e| e.into_inner()) = Some((
-                            "sensor_lost",
-                            format!("sample source failed ({}): {e}", drivers::Error::kind(&e)),
-                        ));
-                        control_thread.unpark();
-                        break;
-                    }
+                    None => break,
                 }
             }
-            samples
+            current
         });
     let mut last_rx = Instant::now();
+    // Added to the device indices of the current stream: its index 0 on the run's clock.
+    let mut index_offset = 0u64;
+    let mut outage_frames = 0u64;
     while !ctl.finished() {
         ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
         drain_commands(ctl, rig, sink, cmds);
         if let Some(inc) = full_cons.try_pop() {
-            ctl.on_batch(&inc.batch, inc.received, rig, sink);
-            let _ = free_prod.try_push(inc.batch);
-            last_rx = Instant::now();
+            match inc {
+                Incoming::Batch {
+                    mut batch,
+                    received,
+                } => {
+                    if ctl.phase() == Phase::Reconnecting {
+                        // Read before the loss was declared, after the stream was given up.
+                        outage_frames += batch.frames() as u64;
+                    } else {
+                        batch.first_index += index_offset;
+                        ctl.on_batch(&batch, received, rig, sink);
+                        last_rx = Instant::now();
+                    }
+                    let _ = free_prod.try_push(batch);
+                }
+                Incoming::Lost { kind, message } => {
+                    if ctl.phase() != Phase::Reconnecting {
+                        ctl.lost_samples_shutdown(rig, sink, kind, message);
+                        wait_out(ctl, sink, plan.as_deref(), last_rx, &safe);
+                    }
+                }
+                Incoming::AttemptFailed {
+                    attempt,
+                    error,
+                    next_wait_s,
+                } => ctl.reconnect_failed(sink, attempt, &error, next_wait_s),
+                Incoming::Reconnected { attempt, started } => {
+                    if ctl.phase() == Phase::Reconnecting {
+                        let mut detail = format!("DAQ reopened at attempt {attempt}");
+                        if outage_frames > 0 {
+                            detail += &format!(
+                                "; {outage_frames} frames read after the loss was declared \
+                                 were discarded with the old stream"
+                            );
+                        }
+                        outage_frames = 0;
+                        index_offset = ctl.reconnected(rig, sink, started, &detail);
+                        last_rx = Instant::now();
+                    }
+                }
+                Incoming::GaveUp { message } => ctl.reconnect_gave_up(sink, message),
+            }
             continue;
         }
-        let end = ended.try_lock().ok().and_then(|mut e| e.take());
-        if let Some((kind, msg)) = end {
-            ctl.lost_samples_shutdown(rig, sink, kind, msg);
+        if ctl.phase() == Phase::Reconnecting {
+            ctl.outage_tick(sink);
+            std::thread::park_timeout(Duration::from_millis(5));
         } else if last_rx.elapsed() > sensor_timeout {
             let msg = format!(
                 "no samples for {:.3} s (limit {:.3} s)",
                 last_rx.elapsed().as_secs_f64(),
                 sensor_timeout.as_secs_f64()
             );
+            if plan.is_some() {
+                abandon.store(true, Ordering::Release);
+            }
             ctl.lost_samples_shutdown(rig, sink, "sensor_timeout", msg);
+            wait_out(ctl, sink, plan.as_deref(), last_rx, &safe);
         } else {
             std::thread::park_timeout(Duration::from_millis(5));
         }
     }
     ctl.shared.control_done.store(true, Ordering::Release);
     stop.store(true, Ordering::Release);
-    let samples = source.ok().and_then(|h| h.join().ok());
+    let samples = source.ok().and_then(|h| h.join().ok()).flatten();
     // A batch dropped in the ring shows as an index gap to the controller unless it was the
     // last one; count whichever is larger.
     let overflow = overflow.load(Ordering::Relaxed);
     ctl.counters.dropped_samples = ctl.counters.dropped_samples.max(overflow);
     samples
+}
+
+/// After a loss and its shutdown: with reconnection configured and the drive safe, enter
+/// `reconnecting` and let the source thread reopen the source.
+fn wait_out(
+    ctl: &mut Controller,
+    sink: &mut RecorderSink,
+    plan: Option<&str>,
+    last_rx: Instant,
+    safe: &AtomicBool,
+) {
+    if let Some(plan) = plan {
+        if ctl.can_wait_for_source() {
+            ctl.begin_outage(sink, last_rx, plan);
+            safe.store(true, Ordering::Release);
+        }
+    }
 }
 
 /// What the grains did during the `running` phase, and what the drive did about it.

@@ -7,6 +7,11 @@
 //! binaries), and the test kills it with SIGKILL for the unplugged case, so the kernel closes
 //! the instruments' pseudo-terminals exactly as when `cellsim serve` dies.
 //!
+//! For the reconnection runs the instrument process unplugs its DAQ on cue
+//! (`SHAKERD_HIL_UNPLUG_DAQ=<at>,<for>`, as `cellsim serve --unplug-daq-at/--unplug-daq-for`):
+//! the DAQ's pty closes and its path disappears, and a fresh DAQ is plugged in at the same
+//! path later.
+//!
 //! The config is `configs/hil-pty.toml` with the paths in a temporary directory and an empty
 //! cell (`[plant.cell.load] kind = "empty"`): the MD cell costs ≈ 1/14 of a core in real
 //! time, which a loaded 2-core CI machine may not spare for a paced plant.
@@ -27,6 +32,11 @@ const SERVE_ENV: &str = "SHAKERD_HIL_SERVE";
 const MUTE_ENV: &str = "SHAKERD_HIL_MUTE_DAQ_AFTER_S";
 /// File the instrument process copies every byte the generator receives to.
 const GEN_LOG_ENV: &str = "SHAKERD_HIL_GENERATOR_LOG";
+/// `<at>,<for>`: unplug the DAQ `at` s after the start, plug a fresh one in `for` s later
+/// (`for` = `inf`: never).
+const UNPLUG_ENV: &str = "SHAKERD_HIL_UNPLUG_DAQ";
+/// File the instrument process writes the generator's state during the outage to (JSON).
+const OUTAGE_LOG_ENV: &str = "SHAKERD_HIL_OUTAGE_LOG";
 const HIL_PTY: &str = include_str!("../../configs/hil-pty.toml");
 
 fn main() {
@@ -34,10 +44,42 @@ fn main() {
         serve(Path::new(&config));
         return;
     }
-    nominal_run_holds_gamma_and_fires_the_triggers();
-    instruments_killed_mid_run_stop_the_daemon_cleanly();
-    daq_silent_mid_run_turns_the_generator_off();
-    println!("hil: 3 tests passed");
+    // `cargo test --test hil -- WORD` runs the tests whose name contains WORD.
+    let filter: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let tests: [(&str, fn()); 5] = [
+        (
+            "nominal_run_holds_gamma_and_fires_the_triggers",
+            nominal_run_holds_gamma_and_fires_the_triggers,
+        ),
+        (
+            "instruments_killed_mid_run_stop_the_daemon_cleanly",
+            instruments_killed_mid_run_stop_the_daemon_cleanly,
+        ),
+        (
+            "daq_silent_mid_run_turns_the_generator_off",
+            daq_silent_mid_run_turns_the_generator_off,
+        ),
+        (
+            "daq_unplugged_and_back_is_reconnected_and_the_run_recovers",
+            daq_unplugged_and_back_is_reconnected_and_the_run_recovers,
+        ),
+        (
+            "sigint_while_reconnecting_ends_the_run",
+            sigint_while_reconnecting_ends_the_run,
+        ),
+    ];
+    let mut ran = 0;
+    for (name, test) in tests {
+        if filter.is_empty() || filter.iter().any(|f| name.contains(f.as_str())) {
+            println!("hil: {name}");
+            test();
+            ran += 1;
+        }
+    }
+    println!("hil: {ran} tests passed");
 }
 
 /// A port whose writes vanish after `mute_at` (a DAQ that stops sending, cable still in).
@@ -108,6 +150,14 @@ fn serve(config: &Path) {
         open(&dev.daq.path),
         open(&dev.trigger.path),
     );
+    let unplug = std::env::var(UNPLUG_ENV).ok().map(|v| {
+        let (at, dur) = v.split_once(',').expect("<at>,<for>");
+        (
+            at.parse::<f64>().expect("unplug time"),
+            dur.parse::<f64>().expect("outage length"),
+        )
+    });
+    let outage_log = std::env::var(OUTAGE_LOG_ENV).ok();
     let mute_at = std::env::var(MUTE_ENV)
         .ok()
         .and_then(|v| v.parse::<f64>().ok())
@@ -132,8 +182,51 @@ fn serve(config: &Path) {
         stop.store(true, Ordering::Relaxed);
     });
     println!("ready");
-    server.run(&shutdown).expect("serving");
-    drop((g, d, t));
+    // The DAQ's pty: dropped to unplug it (with the server's handle), reopened to plug a
+    // fresh one in.
+    let mut daq_pty = Some(d);
+    let mut state = serde_json::Map::new();
+    let mut logged = 0;
+    let mut fault = |server: &mut InstrumentServer<sim_plant::plant::Plant>, elapsed: Duration| {
+        let Some((at, dur)) = unplug else { return };
+        let e = elapsed.as_secs_f64();
+        if e < at {
+            return;
+        }
+        if daq_pty.is_some() && !state.contains_key("unplugged_s") {
+            server.unplug_daq();
+            daq_pty = None;
+            state.insert("unplugged_s".into(), e.into());
+        }
+        if daq_pty.is_none() {
+            if server.generator_output_on() == Some(false)
+                && !state.contains_key("output_off_after_unplug_s")
+            {
+                state.insert("output_off_after_unplug_s".into(), (e - at).into());
+            }
+            if e >= at + dur {
+                state.insert(
+                    "output_on_at_replug".into(),
+                    server.generator_output_on().unwrap_or(true).into(),
+                );
+                let pty = open(&dev.daq.path);
+                server.plug_daq(Box::new(Mute {
+                    inner: pty.master.try_clone_native().expect("clone"),
+                    mute_at: None,
+                }));
+                daq_pty = Some(pty);
+                state.insert("replugged_s".into(), e.into());
+            }
+        }
+        if state.len() != logged {
+            logged = state.len();
+            if let Some(path) = &outage_log {
+                let _ = std::fs::write(path, serde_json::Value::Object(state.clone()).to_string());
+            }
+        }
+    };
+    server.run_with(&shutdown, &mut fault).expect("serving");
+    drop((g, daq_pty, t));
 }
 
 struct Hil {
@@ -156,6 +249,11 @@ fn start(test: &str) -> Hil {
 
 /// [`start`], with extra environment for the instrument process.
 fn start_with(test: &str, env: &[(&str, String)]) -> Hil {
+    start_cfg(test, env, |_| {})
+}
+
+/// [`start_with`], with `edit` applied to the config.
+fn start_cfg(test: &str, env: &[(&str, String)], edit: impl FnOnce(&mut toml::Table)) -> Hil {
     let dir = std::env::temp_dir().join(format!("shakerd-hil-{}-{test}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -167,6 +265,7 @@ fn start_with(test: &str, env: &[(&str, String)]) -> Hil {
     load.insert("kind".into(), "empty".into());
     doc["plant"]["cell"]["load"] = toml::Value::Table(load);
     doc["run"]["out_dir"] = toml::Value::String(dir.join("runs").display().to_string());
+    edit(&mut doc);
     let config = dir.join("hil.toml");
     std::fs::write(&config, toml::to_string(&doc).unwrap()).unwrap();
 
@@ -404,6 +503,239 @@ fn daq_silent_mid_run_turns_the_generator_off() {
         last_cmd.trim(),
         "OUTP OFF",
         "generator log tail: {log:.200}"
+    );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+/// `[devices.reconnect]` enabled, with short waits (0.25 s, ×2, at most 1 s).
+fn reconnect_enabled(give_up_after_s: f64) -> impl FnOnce(&mut toml::Table) {
+    move |doc: &mut toml::Table| {
+        let mut r = toml::Table::new();
+        r.insert("enabled".into(), true.into());
+        r.insert("initial_backoff_s".into(), 0.25.into());
+        r.insert("backoff_factor".into(), 2.0.into());
+        r.insert("max_backoff_s".into(), 1.0.into());
+        r.insert("give_up_after_s".into(), give_up_after_s.into());
+        doc["devices"]
+            .as_table_mut()
+            .unwrap()
+            .insert("reconnect".into(), toml::Value::Table(r));
+    }
+}
+
+/// Wait until the run's log (flushed every second) records an event of `kind`, for at most
+/// `limit`; returns whether it did.
+fn wait_for_event(hil: &Hil, kind: &str, limit: Duration) -> bool {
+    let runs = hil.dir.join("runs");
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        std::thread::sleep(Duration::from_millis(200));
+        let file = std::fs::read_dir(&runs)
+            .ok()
+            .and_then(|mut d| d.next())
+            .and_then(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 4096));
+        if let Some(file) = file {
+            if util::event_kinds(&util::read_mcap(&file, true))
+                .iter()
+                .any(|k| k == kind)
+            {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+fn daq_unplugged_and_back_is_reconnected_and_the_run_recovers() {
+    // Unplugged 6 s after the instruments start (the loop runs by then: soft start ≈ 3 s),
+    // for 4 s: the ramp down (≤ 2 s) and two or more failed attempts fit in the outage.
+    let (at, outage) = (6.0, 4.0);
+    // In the test's directory, which `start_cfg` makes afresh.
+    let dir_probe =
+        std::env::temp_dir().join(format!("shakerd-hil-{}-reconnect", std::process::id()));
+    let outage_log = dir_probe.join("outage.json");
+    let hil = start_cfg(
+        "reconnect",
+        &[
+            (UNPLUG_ENV, format!("{at},{outage}")),
+            (OUTAGE_LOG_ENV, outage_log.display().to_string()),
+        ],
+        reconnect_enabled(20.0),
+    );
+    let (status, s, stderr) = summary(shakerd(&hil, 22.0));
+    assert!(
+        status.success(),
+        "shakerd failed: {status}\n{stderr}\n{s:#}"
+    );
+    let events: Vec<String> = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap().to_string())
+        .collect();
+    println!(
+        "hil reconnect: events {events:?}, outages {}, reconnects {}, outage {:.2} s, \
+         running cycles {}, Γ {:.4} ± {:.3} %, dropped {}, DAQ lost {}, device {:.2} s, wall {:.1} s",
+        s["outages"],
+        s["reconnects"],
+        s["outage_s"].as_f64().unwrap(),
+        s["running_cycles"],
+        s["gamma_mean"].as_f64().unwrap(),
+        s["gamma_std_percent"].as_f64().unwrap(),
+        s["dropped_samples"],
+        s["devices"]["daq_lost_samples"],
+        s["device_s"].as_f64().unwrap(),
+        s["wall_s"].as_f64().unwrap(),
+    );
+    assert_eq!(s["outages"], 1, "{s:#}");
+    assert_eq!(s["reconnects"], 1, "{s:#}");
+    // The outage is one logged gap: no sample counted lost, by the controller or the driver.
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_lost_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_corrupt_frames"], 0, "{s:#}");
+
+    // The generator was off during the outage and when the DAQ came back.
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&outage_log).unwrap()).unwrap();
+    println!("hil reconnect: instruments saw {state}");
+    assert_eq!(state["output_on_at_replug"], false, "{state}");
+    assert!(
+        state["output_off_after_unplug_s"].as_f64().unwrap() < outage,
+        "{state}"
+    );
+
+    // The story in the file, in order.
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let logged = util::json(&msgs, "/events");
+    let kinds: Vec<&str> = logged.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    let pos = |k: &str, from: usize| {
+        kinds[from..]
+            .iter()
+            .position(|x| *x == k)
+            .map(|p| p + from)
+            .unwrap_or_else(|| panic!("no {k} after #{from}: {kinds:?}"))
+    };
+    let first_running = pos("running", 0);
+    let lost = pos("sensor_lost", first_running);
+    let safe = pos("safe", lost);
+    let waiting = pos("reconnecting", safe);
+    let failed = pos("reconnect_failed", waiting);
+    let back = pos("reconnected", failed);
+    let soft = pos("soft_start", back);
+    let running = pos("running", soft);
+    assert!(
+        !kinds[waiting..back]
+            .iter()
+            .any(|k| *k != "reconnect_failed" && *k != "reconnecting"),
+        "{kinds:?}"
+    );
+    assert!(
+        !logged[safe]["message"].as_str().unwrap().contains("FAILED"),
+        "{:#}",
+        logged[safe]
+    );
+    let attempts = kinds[waiting..back]
+        .iter()
+        .filter(|k| **k == "reconnect_failed")
+        .count();
+    println!(
+        "hil reconnect: {attempts} failed attempts; {}",
+        logged[back]["message"]
+    );
+    assert!(attempts >= 1, "{kinds:?}");
+    assert_eq!(kinds.last().copied(), Some("safe"), "{kinds:?}");
+    let t_back = logged[back]["t_s"].as_f64().unwrap();
+    let t_lost = logged[lost]["t_s"].as_f64().unwrap();
+    assert!(t_back - t_lost > 0.5 * outage, "{t_lost} → {t_back}");
+
+    // The samples: contiguous before and after, with one gap at the reconnection, as long
+    // as the outage (within the ramp, the backoff and a block), and ordered in time.
+    let batches = util::samples(&msgs);
+    let mut gaps = Vec::new();
+    for w in batches.windows(2) {
+        let end = w[0].first_index + w[0].accel.len() as u64;
+        assert!(w[1].first_index >= end, "samples out of order at {end}");
+        assert_eq!(w[1].lost_before, 0);
+        if w[1].first_index != end {
+            gaps.push((end, w[1].first_index));
+        }
+    }
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    let rate = s["sample_rate_hz"].as_f64().unwrap();
+    let (g0, g1) = gaps[0];
+    let gap_s = (g1 - g0) as f64 / rate;
+    println!(
+        "hil reconnect: one sample gap of {gap_s:.3} s at t = {:.3} s",
+        g0 as f64 / rate
+    );
+    assert!(
+        gap_s > 0.5 * outage && gap_s < outage + 3.0,
+        "gap {gap_s} s for a {outage} s outage"
+    );
+
+    // Γ held again after the recovery.
+    let t_running = logged[running]["t_s"].as_f64().unwrap();
+    let control = util::json(&msgs, "/control");
+    let after: Vec<f64> = control
+        .iter()
+        .filter(|c| c["t_s"].as_f64().unwrap() > t_running && c["phase"] == "running")
+        .map(|c| c["gamma"].as_f64().unwrap() / c["setpoint"].as_f64().unwrap())
+        .collect();
+    assert!(
+        after.len() > 100,
+        "{} running cycles after the recovery",
+        after.len()
+    );
+    let mean = after.iter().sum::<f64>() / after.len() as f64;
+    println!(
+        "hil reconnect: Γ/setpoint {mean:.4} over {} cycles after the recovery",
+        after.len()
+    );
+    assert!(
+        (mean - 1.0).abs() < 0.02,
+        "Γ/setpoint {mean} after the recovery"
+    );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn sigint_while_reconnecting_ends_the_run() {
+    // The DAQ never comes back; SIGINT while the daemon waits between attempts.
+    let hil = start_cfg(
+        "reconnect-sigint",
+        &[(UNPLUG_ENV, "6,1000".into())],
+        reconnect_enabled(50.0),
+    );
+    let daemon = shakerd(&hil, 60.0);
+    let waiting = wait_for_event(&hil, "reconnect_failed", Duration::from_secs(20));
+    let sent = Command::new("kill")
+        .args(["-INT", &daemon.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let (status, s, stderr) = summary(daemon);
+    assert!(waiting, "no reconnect attempt logged: {s:#}\n{stderr}");
+    let events: Vec<&str> = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    println!(
+        "hil reconnect sigint: events {events:?}, device {:.2} s, wall {:.1} s, exit {status}",
+        s["device_s"], s["wall_s"]
+    );
+    assert!(status.success(), "{status}\n{stderr}");
+    assert_eq!(events.last().copied(), Some("stop_requested"), "{events:?}");
+    assert!(events.contains(&"reconnecting"), "{events:?}");
+    assert_eq!(s["reconnects"], 0, "{s:#}");
+    // Ended by the signal, long before giving up.
+    assert!(!events.contains(&"reconnect_gave_up"), "{events:?}");
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    assert_eq!(
+        util::event_kinds(&msgs).last().map(String::as_str),
+        Some("stop_requested")
     );
     let _ = std::fs::remove_dir_all(&hil.dir);
 }

@@ -39,6 +39,11 @@ impl VirtualGenerator {
         }
     }
 
+    /// Whether the output is on (`OUTP ON`).
+    pub fn output_on(&self) -> bool {
+        self.output_on
+    }
+
     /// The real amplitude at the amplifier's high-impedance input, V peak.
     pub fn real_amplitude(&self) -> f64 {
         if !self.output_on {

@@ -2,6 +2,10 @@
 //! wall clock: each turn it answers the commands that arrived, lets the plant catch up with
 //! real time, streams the DAQ blocks and trigger reports that are due, and writes what the
 //! ports accept (keeping the rest).
+//!
+//! Faults: [`InstrumentServer::unplug_daq`] and [`InstrumentServer::plug_daq`] take the DAQ
+//! off its port and put a fresh one back (a USB adapter pulled and plugged in again), for
+//! the daemon's reconnection tests; the plant runs on meanwhile.
 
 use std::io::{self, Read, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -156,6 +160,8 @@ pub struct InstrumentServer<B> {
     trigger: Option<(VirtualTriggerBox, Port)>,
     batch: SampleBatch,
     next_index: u64,
+    /// The DAQ's origin (its index 0 on the source's clock), kept while it is unplugged.
+    daq_origin: u64,
     stats: ServeStats,
 }
 
@@ -175,6 +181,7 @@ where
             trigger: None,
             batch: SampleBatch::default(),
             next_index: 0,
+            daq_origin: 0,
             stats: ServeStats::default(),
         }
     }
@@ -196,6 +203,29 @@ where
             Port::new("daq", io),
         ));
         self
+    }
+
+    /// Unplug the DAQ: its port is dropped, which closes it (the caller closes any other
+    /// handle on the same device, e.g. the pty pair, for the client to see the hang-up).
+    /// The plant and the other instruments run on. Returns whether a DAQ was plugged in.
+    pub fn unplug_daq(&mut self) -> bool {
+        self.daq.take().is_some()
+    }
+
+    /// Plug a DAQ in on `io`: a device fresh from power-up (stopped, default range and
+    /// block size) on the same plant; the client sets it up and starts it again, from its
+    /// index 0.
+    pub fn plug_daq(&mut self, io: Box<dyn Stream>) {
+        let channels = self.backend.stream_info().channels.len();
+        self.daq = Some((
+            VirtualDaq::new(self.rate_hz, channels),
+            Port::new("daq", io),
+        ));
+    }
+
+    /// Whether the generator's output is on (`OUTP ON`); `None` without a generator.
+    pub fn generator_output_on(&self) -> Option<bool> {
+        self.generator.as_ref().map(|(g, _)| g.output_on())
     }
 
     /// Serve the trigger box on `io`.
@@ -236,7 +266,11 @@ where
             busy |= port.write_out()?;
         }
 
-        let origin = self.daq.as_ref().map_or(0, |(d, _)| d.origin());
+        let origin = self
+            .daq
+            .as_ref()
+            .map_or(self.daq_origin, |(d, _)| d.origin());
+        self.daq_origin = origin;
         if let Some((device, port)) = &mut self.daq {
             busy |= port.read_lines(&mut lines)?;
             for line in lines.drain(..) {
@@ -287,9 +321,23 @@ where
     /// Serve until `shutdown` is set or the plant's stream ends, keeping the plant on the
     /// wall clock (each turn brings it to the frames due since the start).
     pub fn run(&mut self, shutdown: &AtomicBool) -> Result<ServeStats, ServeError> {
+        self.run_with(shutdown, |_, _| {})
+    }
+
+    /// [`InstrumentServer::run`], calling `between(self, elapsed)` before every turn
+    /// (`elapsed`: wall time since the start), e.g. to unplug and plug the DAQ on cue.
+    pub fn run_with<F>(
+        &mut self,
+        shutdown: &AtomicBool,
+        mut between: F,
+    ) -> Result<ServeStats, ServeError>
+    where
+        F: FnMut(&mut Self, Duration),
+    {
         let start = Instant::now();
         let first = self.next_index;
         while !shutdown.load(Ordering::Relaxed) {
+            between(self, start.elapsed());
             let due = first + (start.elapsed().as_secs_f64() * self.rate_hz) as u64;
             let (busy, alive) = self.turn(due)?;
             if !alive {

@@ -41,6 +41,14 @@ pub struct ServeArgs {
     /// Print the device names (and the final counters) as JSON lines.
     #[arg(long)]
     json: bool,
+    /// Fault injection: unplug the DAQ this many seconds after the start (its pty closes
+    /// and its path disappears, as a USB adapter pulled out).
+    #[arg(long)]
+    unplug_daq_at: Option<f64>,
+    /// With `--unplug-daq-at`: plug a fresh DAQ back in at the same path after this many
+    /// seconds (default: never).
+    #[arg(long, requires = "unplug_daq_at")]
+    unplug_daq_for: Option<f64>,
 }
 
 /// The `[devices]` paths, read leniently: the rest of that table is the daemon's business.
@@ -66,10 +74,21 @@ pub fn serve(args: ServeArgs) -> anyhow::Result<()> {
         }
         None => (PlantConfig::embedded_default()?, toml::Table::new()),
     };
-    if let Some(d) = args.duration {
+    for (flag, v) in [
+        ("--duration", args.duration),
+        ("--unplug-daq-for", args.unplug_daq_for),
+    ] {
+        if let Some(d) = v {
+            anyhow::ensure!(
+                d.is_finite() && d > 0.0,
+                "{flag} must be a positive number of seconds"
+            );
+        }
+    }
+    if let Some(d) = args.unplug_daq_at {
         anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds"
+            d.is_finite() && d >= 0.0,
+            "--unplug-daq-at must be a number of seconds >= 0"
         );
     }
     let frequency_hz = cfg.generator.frequency_hz;
@@ -84,10 +103,15 @@ pub fn serve(args: ServeArgs) -> anyhow::Result<()> {
         Pty::open(link.as_deref().map(Path::new))
             .with_context(|| format!("opening the {device} pseudo-terminal"))
     };
-    let daq = open("daq")?;
+    let mut daq = Some(open("daq")?);
     let trigger = open("trigger")?;
     let mut server = InstrumentServer::new(plant, frequency_hz)
-        .with_daq(Box::new(daq.master.try_clone_native()?))
+        .with_daq(Box::new(
+            daq.as_ref()
+                .map(|d| d.master.try_clone_native())
+                .transpose()?
+                .context("the DAQ pseudo-terminal")?,
+        ))
         .with_trigger_box(Box::new(trigger.master.try_clone_native()?));
     let mut generator_pty = None;
     let generator_name = match args.scpi_tcp_port {
@@ -106,15 +130,15 @@ pub fn serve(args: ServeArgs) -> anyhow::Result<()> {
             name
         }
     };
+    let daq_name = daq.as_ref().map(Pty::path).unwrap_or_default();
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"generator": generator_name, "daq": daq.path(), "trigger": trigger.path(), "sample_rate_hz": cfg.daq.sample_rate_hz})
+            serde_json::json!({"generator": generator_name, "daq": daq_name, "trigger": trigger.path(), "sample_rate_hz": cfg.daq.sample_rate_hz})
         );
     } else {
         println!(
-            "generator {generator_name}\ndaq {}\ntrigger {}",
-            daq.path(),
+            "generator {generator_name}\ndaq {daq_name}\ntrigger {}",
             trigger.path()
         );
     }
@@ -134,8 +158,35 @@ pub fn serve(args: ServeArgs) -> anyhow::Result<()> {
             stop.store(true, Ordering::Relaxed);
         });
     }
-    let stats = server.run(&shutdown)?;
-    drop((daq, trigger, generator_pty));
+    let unplug_at = args.unplug_daq_at.map(Duration::from_secs_f64);
+    let mut replug_at = unplug_at.zip(args.unplug_daq_for.map(Duration::from_secs_f64));
+    let mut fault = |server: &mut InstrumentServer<Plant>, elapsed: Duration| {
+        if unplug_at.is_some_and(|t| elapsed >= t) && daq.is_some() {
+            server.unplug_daq();
+            daq = None;
+            eprintln!("DAQ unplugged at {:.3} s", elapsed.as_secs_f64());
+        }
+        if let Some((t, d)) = replug_at {
+            if daq.is_none() && elapsed >= t + d {
+                match open("daq").and_then(|p| Ok((p.master.try_clone_native()?, p))) {
+                    Ok((io, pty)) => {
+                        server.plug_daq(Box::new(io));
+                        eprintln!(
+                            "DAQ plugged in again at {:.3} s: {}",
+                            elapsed.as_secs_f64(),
+                            pty.path()
+                        );
+                        daq = Some(pty);
+                    }
+                    Err(e) => eprintln!("plugging the DAQ in again failed: {e:#}"),
+                }
+                // Once: a failed re-plug is not retried.
+                replug_at = None;
+            }
+        }
+    };
+    let stats = server.run_with(&shutdown, &mut fault)?;
+    drop((trigger, generator_pty));
     if args.json {
         println!(
             "{}",
