@@ -821,7 +821,7 @@ impl Controller {
         let gap = first - next;
         let v = self.cfg.supervisor.initial_amplitude_v;
         let msg = format!(
-            "{detail}; outage {outage_s:.3} s; the device clock restarted: its index 0 is run \
+            "{detail} after {outage_s:.3} s in reconnecting; the device clock restarted: its index 0 is run \
              index {first} (t = {:.4} s), {gap} frames ({:.3} s) of outage not counted as lost; \
              drive to {v} V, waiting for the reference, soft start to {}",
             self.batch_end_s,

@@ -37,6 +37,9 @@ const GEN_LOG_ENV: &str = "SHAKERD_HIL_GENERATOR_LOG";
 const UNPLUG_ENV: &str = "SHAKERD_HIL_UNPLUG_DAQ";
 /// File the instrument process writes the generator's state during the outage to (JSON).
 const OUTAGE_LOG_ENV: &str = "SHAKERD_HIL_OUTAGE_LOG";
+/// Set: the instrument process serves the generator on a loopback TCP port (the raw SCPI
+/// socket of LAN instruments) instead of a pty, and prints `ready <address>`.
+const SCPI_TCP_ENV: &str = "SHAKERD_HIL_SCPI_TCP";
 const HIL_PTY: &str = include_str!("../../configs/hil-pty.toml");
 
 fn main() {
@@ -49,7 +52,7 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    let tests: [(&str, fn()); 5] = [
+    let tests: [(&str, fn()); 6] = [
         (
             "nominal_run_holds_gamma_and_fires_the_triggers",
             nominal_run_holds_gamma_and_fires_the_triggers,
@@ -62,6 +65,7 @@ fn main() {
             "daq_silent_mid_run_turns_the_generator_off",
             daq_silent_mid_run_turns_the_generator_off,
         ),
+        ("tcp_generator_holds_gamma", tcp_generator_holds_gamma),
         (
             "daq_unplugged_and_back_is_reconnected_and_the_run_recovers",
             daq_unplugged_and_back_is_reconnected_and_the_run_recovers,
@@ -144,12 +148,18 @@ fn serve(config: &Path) {
     let plant_cfg = sim_plant::plant::PlantConfig::from_toml_str(&text).expect("[plant]");
     let plant = sim_plant::plant::Plant::from_config(&plant_cfg, 1).expect("plant");
     let open = |p: &Path| Pty::open(Some(p)).expect("pty");
-    let gen_path = dev.generator.path.expect("generator path");
-    let (g, d, t) = (
-        open(&gen_path),
-        open(&dev.daq.path),
-        open(&dev.trigger.path),
-    );
+    let tcp = std::env::var_os(SCPI_TCP_ENV).is_some();
+    let (g, gen_io, ready): (_, Box<dyn sim_plant::instruments::server::Stream>, _) = if tcp {
+        let endpoint = sim_plant::instruments::tcp::TcpEndpoint::bind(([127, 0, 0, 1], 0).into())
+            .expect("binding the SCPI port");
+        let addr = endpoint.local_addr().expect("address");
+        (None, Box::new(endpoint), format!("ready {addr}"))
+    } else {
+        let g = open(dev.generator.path.as_deref().expect("generator path"));
+        let io = Box::new(g.master.try_clone_native().expect("clone"));
+        (Some(g), io, "ready".to_string())
+    };
+    let (d, t) = (open(&dev.daq.path), open(&dev.trigger.path));
     let unplug = std::env::var(UNPLUG_ENV).ok().map(|v| {
         let (at, dur) = v.split_once(',').expect("<at>,<for>");
         (
@@ -166,10 +176,7 @@ fn serve(config: &Path) {
         .ok()
         .map(|p| std::fs::File::create(p).expect("generator log"));
     let mut server = InstrumentServer::new(plant, plant_cfg.generator.frequency_hz)
-        .with_generator(Box::new(Tap {
-            inner: g.master.try_clone_native().expect("clone"),
-            log,
-        }))
+        .with_generator(Box::new(Tap { inner: gen_io, log }))
         .with_daq(Box::new(Mute {
             inner: d.master.try_clone_native().expect("clone"),
             mute_at,
@@ -181,7 +188,7 @@ fn serve(config: &Path) {
         std::thread::sleep(Duration::from_secs(60));
         stop.store(true, Ordering::Relaxed);
     });
-    println!("ready");
+    println!("{ready}");
     // The DAQ's pty: dropped to unplug it (with the server's handle), reopened to plug a
     // fresh one in.
     let mut daq_pty = Some(d);
@@ -280,7 +287,18 @@ fn start_cfg(test: &str, env: &[(&str, String)], edit: impl FnOnce(&mut toml::Ta
     BufReader::new(instruments.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
-    assert_eq!(line.trim(), "ready", "the instrument process did not start");
+    let addr = line.trim().strip_prefix("ready");
+    assert!(
+        addr.is_some(),
+        "the instrument process did not start: {line:?}"
+    );
+    if let Some(addr) = addr.map(str::trim).filter(|a| !a.is_empty()) {
+        // The generator on TCP: the daemon connects to the port the instruments got.
+        let g = doc["devices"]["generator"].as_table_mut().unwrap();
+        g.remove("path");
+        g.insert("tcp".into(), addr.into());
+        std::fs::write(&config, toml::to_string(&doc).unwrap()).unwrap();
+    }
     Hil {
         dir,
         config,
@@ -737,5 +755,52 @@ fn sigint_while_reconnecting_ends_the_run() {
         util::event_kinds(&msgs).last().map(String::as_str),
         Some("stop_requested")
     );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn tcp_generator_holds_gamma() {
+    let hil = start_with("tcp", &[(SCPI_TCP_ENV, "1".into())]);
+    let cfg = daemon::config::Config::load(&hil.config).unwrap();
+    let addr = cfg
+        .devices
+        .unwrap()
+        .generator
+        .tcp
+        .expect("devices.generator.tcp");
+    let (status, s, stderr) = summary(shakerd(&hil, 6.0));
+    assert!(
+        status.success(),
+        "shakerd failed: {status}\n{stderr}\n{s:#}"
+    );
+    println!(
+        "hil tcp ({addr}): generator {}, Γ {:.4} ± {:.3} % (setpoint {}), {} running cycles, dropped {}, host latency p50 {:?} p99 {:?} s",
+        s["devices"]["generator_identity"],
+        s["gamma_mean"].as_f64().unwrap(),
+        s["gamma_std_percent"].as_f64().unwrap(),
+        s["setpoint"],
+        s["running_cycles"],
+        s["dropped_samples"],
+        s["host_latency_p50_s"].as_f64(),
+        s["host_latency_p99_s"].as_f64(),
+    );
+    assert!(
+        s["devices"]["generator_identity"]
+            .as_str()
+            .unwrap()
+            .contains("virtual-33220A"),
+        "{s:#}"
+    );
+    let setpoint = s["setpoint"].as_f64().unwrap();
+    let mean = s["gamma_mean"].as_f64().unwrap();
+    assert!(
+        (mean - setpoint).abs() < 0.02 * setpoint,
+        "Γ {mean} not held at {setpoint}: {s:#}"
+    );
+    assert!(s["running_cycles"].as_u64().unwrap() > 100, "{s:#}");
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_lost_samples"], 0, "{s:#}");
+    // The commands went over the socket.
+    let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
+    assert!(log.lines().any(|l| l.trim() == "OUTP ON"), "{log:.200}");
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
