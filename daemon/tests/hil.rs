@@ -52,7 +52,7 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    let tests: [(&str, fn()); 6] = [
+    let tests: [(&str, fn()); 7] = [
         (
             "nominal_run_holds_gamma_and_fires_the_triggers",
             nominal_run_holds_gamma_and_fires_the_triggers,
@@ -69,6 +69,10 @@ fn main() {
         (
             "daq_unplugged_and_back_is_reconnected_and_the_run_recovers",
             daq_unplugged_and_back_is_reconnected_and_the_run_recovers,
+        ),
+        (
+            "daq_that_stays_away_is_given_up_cleanly",
+            daq_that_stays_away_is_given_up_cleanly,
         ),
         (
             "sigint_while_reconnecting_ends_the_run",
@@ -802,5 +806,60 @@ fn tcp_generator_holds_gamma() {
     // The commands went over the socket.
     let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
     assert!(log.lines().any(|l| l.trim() == "OUTP ON"), "{log:.200}");
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn daq_that_stays_away_is_given_up_cleanly() {
+    // The DAQ never comes back; the daemon gives up 3 s after the loss.
+    let give_up_s = 3.0;
+    let hil = start_cfg(
+        "reconnect-give-up",
+        &[(UNPLUG_ENV, "6,1000".into())],
+        reconnect_enabled(give_up_s),
+    );
+    let (status, s, stderr) = summary(shakerd(&hil, 60.0));
+    assert!(status.success(), "{status}\n{stderr}");
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let logged = util::json(&msgs, "/events");
+    let kinds: Vec<&str> = logged.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    println!(
+        "hil reconnect give-up: events {kinds:?}, device {:.2} s, wall {:.1} s",
+        s["device_s"], s["wall_s"]
+    );
+    let lost = kinds
+        .iter()
+        .position(|k| *k == "sensor_lost")
+        .expect("a loss");
+    let tail: Vec<&str> = kinds[lost..]
+        .iter()
+        .copied()
+        .filter(|k| *k != "reconnect_failed")
+        .collect();
+    assert_eq!(
+        tail,
+        ["sensor_lost", "safe", "reconnecting", "reconnect_gave_up"],
+        "{kinds:?}"
+    );
+    let attempts = kinds.iter().filter(|k| **k == "reconnect_failed").count();
+    // 0.25, 0.5, 1, 1, … s apart: a few attempts fit in the give-up time.
+    assert!(attempts >= 2, "{kinds:?}");
+    let last = logged.last().unwrap();
+    let (t_lost, t_end) = (
+        logged[lost]["t_s"].as_f64().unwrap(),
+        last["t_s"].as_f64().unwrap(),
+    );
+    // Given up when the next attempt would have come after the limit: within one backoff.
+    assert!(
+        t_end - t_lost <= give_up_s + 0.5 && t_end - t_lost >= give_up_s - 1.5,
+        "gave up {:.3} s after the loss",
+        t_end - t_lost
+    );
+    assert!(logged[lost + 1]["message"]
+        .as_str()
+        .unwrap()
+        .contains("safe"));
+    assert_eq!(s["outages"], 1, "{s:#}");
+    assert_eq!(s["reconnects"], 0, "{s:#}");
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
