@@ -20,6 +20,7 @@
 //! - [`config`]: the TOML configuration, documented key by key.
 //! - [`gamma`]: per-cycle Γ by synchronous demodulation against the phase reference.
 //! - [`control`]: the control path: supervisor, PID, drive, camera, per batch and cycle.
+//! - [`drive`]: the instruments' drive output on its own thread, behind a mailbox.
 //! - [`protocol`]: the setpoint schedule built from the config's protocol.
 //! - [`camera`]: the camera trigger scheduler.
 //! - [`records`]: what is recorded on which topic, and the encodings and schemas.
@@ -36,6 +37,7 @@ pub mod api;
 pub mod camera;
 pub mod config;
 pub mod control;
+pub mod drive;
 pub mod gamma;
 pub mod protocol;
 pub mod recorder;

@@ -4,7 +4,9 @@
 //! Threads: `control` (the control path, [`crate::control`]); in a paced run a `source`
 //! thread that reads the sample source and hands batches over an SPSC ring (in virtual time
 //! the control thread reads the plant itself, in lock step, so a run is deterministic for a
-//! seed); `recorder`; `watchdog`; and the main thread running tokio for signals and the API.
+//! seed); with `[devices]`, a `drive` thread that owns the function generator and takes the
+//! control thread's amplitudes through a mailbox ([`crate::drive`]); `recorder`; `watchdog`;
+//! and the main thread running tokio for signals and the API.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -24,6 +26,7 @@ use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
 
 use crate::config::{Config, RigKind};
 use crate::control::{Command, Controller, Phase, Rig, Shared};
+use crate::drive::{DriveMailbox, DriveThread};
 use crate::recorder::{self, FileHeader, RecorderReport, RecorderSink};
 use crate::records::TruthRecord;
 use crate::watchdog::Watchdog;
@@ -245,23 +248,16 @@ pub struct DevicesReport {
     pub triggers_fired: u64,
     /// Lines from the trigger box that were not reports.
     pub trigger_garbage_lines: u64,
-}
-
-/// The rig's drive, shared between the control thread and the watchdog (which only
-/// `try_lock`s it: a control thread stuck inside a device call holds it).
-struct SharedDrive<D>(Arc<Mutex<D>>);
-
-impl<D: DriveOutput> DriveOutput for SharedDrive<D> {
-    type Error = D::Error;
-    fn set_amplitude(&mut self, volts_peak: f64) -> Result<(), D::Error> {
-        self.0
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .set_amplitude(volts_peak)
-    }
-    fn make_safe(&mut self) -> Result<(), D::Error> {
-        self.0.lock().unwrap_or_else(|e| e.into_inner()).make_safe()
-    }
+    /// Amplitudes the drive thread sent to the generator.
+    pub drive_commands: u64,
+    /// Amplitudes replaced by a newer one before the generator took them (the generator
+    /// was busy with the previous one).
+    pub drive_merged: u64,
+    /// From the control thread's post of an amplitude to the generator's acknowledgement,
+    /// median, in s (`host_latency_*` ends at the post).
+    pub drive_latency_p50_s: Option<f64>,
+    /// The same, 99th percentile, in s.
+    pub drive_latency_p99_s: Option<f64>,
 }
 
 /// A trigger box on the DAQ's clock, seen on the run's clock: after a reconnection the
@@ -291,17 +287,18 @@ impl<T: TriggerOutput> TriggerOutput for ShiftedTrigger<T> {
     }
 }
 
-/// The instruments of `[devices]` as the control thread's devices: a function generator
-/// and a trigger box (the DAQ is read by the source thread). No ground truth.
-struct DevicesRig<D, T> {
-    drive: SharedDrive<D>,
+/// The instruments of `[devices]` as the control thread's devices: the function generator
+/// (on the drive thread, behind its mailbox) and a trigger box (the DAQ is read by the
+/// source thread). No ground truth.
+struct DevicesRig<T> {
+    drive: DriveMailbox,
     trigger: ShiftedTrigger<T>,
 }
 
-impl<D: DriveOutput, T: TriggerOutput> Rig for DevicesRig<D, T> {
-    type Drive = SharedDrive<D>;
+impl<T: TriggerOutput> Rig for DevicesRig<T> {
+    type Drive = DriveMailbox;
     type Trigger = ShiftedTrigger<T>;
-    fn drive(&mut self) -> &mut SharedDrive<D> {
+    fn drive(&mut self) -> &mut DriveMailbox {
         &mut self.drive
     }
     fn trigger(&mut self) -> &mut ShiftedTrigger<T> {
@@ -477,10 +474,14 @@ where
         }
     };
     let stream = daq.stream_info().clone();
-    let generator = Arc::new(Mutex::new(generator));
-    let wd_generator = generator.clone();
+    // The generator's I/O on its own thread: a slow reply never holds up the control path.
+    // `make_safe` waits for its confirmation: an amplitude command in flight, then
+    // `OUTP OFF`, each a command and its `SYST:ERR?` reply.
+    let safe_timeout = Duration::from_secs_f64(3.0 * dev.generator.reply_timeout_s + 0.2);
+    let (drive_thread, mailbox, wd_drive) =
+        DriveThread::spawn(generator, safe_timeout).context("starting the drive thread")?;
     let rig = DevicesRig {
-        drive: SharedDrive(generator),
+        drive: mailbox,
         trigger: ShiftedTrigger {
             inner: trigger,
             offset_s: 0.0,
@@ -502,7 +503,7 @@ where
             }),
         }
     });
-    let (mut summary, _ctl, rig, daq) = run_with(
+    let run = run_with(
         cfg,
         config_text,
         opts,
@@ -510,16 +511,21 @@ where
         daq,
         stream,
         true,
-        Box::new(move || match wd_generator.try_lock() {
-            Ok(mut g) => g.make_safe().map_err(|e| e.to_string()),
-            Err(_) => Err("the generator is held by a blocked device call".into()),
-        }),
+        Box::new(move || wd_drive.make_safe_latched().map_err(|e| e.to_string())),
         reopener,
-    )?;
+    );
+    let drive_stats = drive_thread.stop().map(|(_, s)| s);
+    let (mut summary, _ctl, rig, daq) = run?;
     let mut report = DevicesReport {
         generator_identity: identity,
         ..DevicesReport::default()
     };
+    if let Some(d) = drive_stats {
+        report.drive_commands = d.sent;
+        report.drive_merged = d.merged;
+        report.drive_latency_p50_s = d.latency.quantile(0.5);
+        report.drive_latency_p99_s = d.latency.quantile(0.99);
+    }
     let mut s = *retired.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(mut daq) = daq {
         // Before `STOP`, whose reply wait drops (and counts) the frames still streaming.

@@ -37,6 +37,8 @@ const GEN_LOG_ENV: &str = "SHAKERD_HIL_GENERATOR_LOG";
 const UNPLUG_ENV: &str = "SHAKERD_HIL_UNPLUG_DAQ";
 /// File the instrument process writes the generator's state during the outage to (JSON).
 const OUTAGE_LOG_ENV: &str = "SHAKERD_HIL_OUTAGE_LOG";
+/// Milliseconds by which the instrument process delays every generator reply.
+const GEN_DELAY_ENV: &str = "SHAKERD_HIL_GENERATOR_DELAY_MS";
 /// Set: the instrument process serves the generator on a loopback TCP port (the raw SCPI
 /// socket of LAN instruments) instead of a pty, and prints `ready <address>`.
 const SCPI_TCP_ENV: &str = "SHAKERD_HIL_SCPI_TCP";
@@ -80,6 +82,11 @@ fn main() {
         ),
     ];
     let mut ran = 0;
+    // A measurement, not a test: only when asked for by its name.
+    if filter.iter().any(|f| f == "measure_slow_generator") {
+        measure_slow_generator();
+        return;
+    }
     for (name, test) in tests {
         if filter.is_empty() || filter.iter().any(|f| name.contains(f.as_str())) {
             println!("hil: {name}");
@@ -114,14 +121,29 @@ impl<S: std::io::Write> std::io::Write for Mute<S> {
     }
 }
 
-/// A port that copies what it reads to a log file.
+/// A port that copies what it reads to a log file, and holds what is written to it for
+/// `delay` (a slow instrument: its replies come `delay` late; the server does not wait).
 struct Tap<S> {
     inner: S,
     log: Option<std::fs::File>,
+    delay: Duration,
+    held: std::collections::VecDeque<(Instant, Vec<u8>)>,
 }
 
-impl<S: std::io::Read> std::io::Read for Tap<S> {
+impl<S: std::io::Write> Tap<S> {
+    fn release(&mut self) -> std::io::Result<()> {
+        while self.held.front().is_some_and(|(t, _)| *t <= Instant::now()) {
+            if let Some((_, bytes)) = self.held.pop_front() {
+                self.inner.write_all(&bytes)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<S: std::io::Read + std::io::Write> std::io::Read for Tap<S> {
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.release()?;
         let n = self.inner.read(buf)?;
         if let Some(log) = &mut self.log {
             use std::io::Write;
@@ -133,7 +155,12 @@ impl<S: std::io::Read> std::io::Read for Tap<S> {
 
 impl<S: std::io::Write> std::io::Write for Tap<S> {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.inner.write(buf)
+        if self.delay.is_zero() {
+            return self.inner.write(buf);
+        }
+        self.held
+            .push_back((Instant::now() + self.delay, buf.to_vec()));
+        Ok(buf.len())
     }
     fn flush(&mut self) -> std::io::Result<()> {
         self.inner.flush()
@@ -180,7 +207,18 @@ fn serve(config: &Path) {
         .ok()
         .map(|p| std::fs::File::create(p).expect("generator log"));
     let mut server = InstrumentServer::new(plant, plant_cfg.generator.frequency_hz)
-        .with_generator(Box::new(Tap { inner: gen_io, log }))
+        .with_generator(Box::new(Tap {
+            inner: gen_io,
+            log,
+            delay: Duration::from_secs_f64(
+                std::env::var(GEN_DELAY_ENV)
+                    .ok()
+                    .and_then(|v| v.parse::<f64>().ok())
+                    .unwrap_or(0.0)
+                    / 1e3,
+            ),
+            held: Default::default(),
+        }))
         .with_daq(Box::new(Mute {
             inner: d.master.try_clone_native().expect("clone"),
             mute_at,
@@ -348,7 +386,7 @@ fn nominal_run_holds_gamma_and_fires_the_triggers() {
         "shakerd failed: {status}\n{stderr}\n{s:#}"
     );
     println!(
-        "hil nominal: Γ {:.4} ± {:.3} % (setpoint {}), {} running cycles, dropped {}, DAQ lost {}, latency p50 {:?} p99 {:?} s, host p50 {:?} s, triggers {}, wall {:.1} s, cpu {:.2} s",
+        "hil nominal: Γ {:.4} ± {:.3} % (setpoint {}), {} running cycles, dropped {}, DAQ lost {}, latency p50 {:?} p99 {:?} s, host p50 {:?} p99 {:?} s, triggers {}, wall {:.1} s, cpu {:.2} s",
         s["gamma_mean"].as_f64().unwrap(),
         s["gamma_std_percent"].as_f64().unwrap(),
         s["setpoint"],
@@ -358,6 +396,7 @@ fn nominal_run_holds_gamma_and_fires_the_triggers() {
         s["latency_p50_s"].as_f64(),
         s["latency_p99_s"].as_f64(),
         s["host_latency_p50_s"].as_f64(),
+        s["host_latency_p99_s"].as_f64(),
         s["triggers"],
         s["wall_s"].as_f64().unwrap(),
         s["cpu_s"].as_f64().unwrap(),
@@ -861,5 +900,38 @@ fn daq_that_stays_away_is_given_up_cleanly() {
     assert_eq!(s["outages"], 1, "{s:#}");
     assert_eq!(s["reconnects"], 0, "{s:#}");
     assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+/// The control path's latency with a generator that answers every command late (default
+/// 40 ms, or `SHAKERD_HIL_GENERATOR_DELAY_MS`; an RS-232 instrument at 9600 baud takes
+/// ≈ 15 ms per line each way): prints the summary's figures as JSON.
+/// `cargo test -p daemon --test hil -- measure_slow_generator`.
+fn measure_slow_generator() {
+    let delay_ms: f64 = std::env::var(GEN_DELAY_ENV)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(40.0);
+    let hil = start_with("slow-generator", &[(GEN_DELAY_ENV, delay_ms.to_string())]);
+    let (status, s, _) = summary(shakerd(&hil, 10.0));
+    let pick = |k: &str| s[k].clone();
+    println!(
+        "{}",
+        serde_json::json!({
+            "generator_reply_delay_ms": delay_ms,
+            "exit": status.code(),
+            "host_latency_p50_s": pick("host_latency_p50_s"),
+            "host_latency_p99_s": pick("host_latency_p99_s"),
+            "latency_p50_s": pick("latency_p50_s"),
+            "latency_p99_s": pick("latency_p99_s"),
+            "gamma_mean": pick("gamma_mean"),
+            "gamma_std_percent": pick("gamma_std_percent"),
+            "running_cycles": pick("running_cycles"),
+            "pid_updates": pick("pid_updates"),
+            "dropped_samples": pick("dropped_samples"),
+            "events": pick("events"),
+            "devices": pick("devices"),
+        })
+    );
     let _ = std::fs::remove_dir_all(&hil.dir);
 }

@@ -1,0 +1,542 @@
+//! The drive output on a thread of its own, fed through a latest-value mailbox, so that a
+//! slow instrument (a SCPI round trip over RS-232 takes tens of ms) never holds up the
+//! control thread.
+//!
+//! [`DriveThread::spawn`] moves the device onto a `drive` thread and returns a
+//! [`DriveMailbox`], the control thread's [`DriveOutput`]:
+//!
+//! - [`DriveMailbox::set_amplitude`] posts the amplitude and returns at once. An amplitude not
+//!   yet taken by the drive thread is replaced by the newer one (the device only ever needs
+//!   the latest); [`DriveStats::merged`] counts those. A failure of the device is reported by
+//!   the next call (one control update later), as the error of the command that failed.
+//! - [`DriveMailbox::make_safe`] supersedes any pending amplitude and *waits* (at most its
+//!   deadline) for the drive thread to confirm the safe state, so that the caller knows whether
+//!   the output really is off.
+//!
+//! The lock of the mailbox is only ever held for a few field updates, never across device
+//! I/O. [`DriveHandle::make_safe_latched`] is the watchdog's way in: it makes the drive safe
+//! and refuses every later amplitude.
+
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use drivers::{DriveOutput, ErrorKind};
+
+use crate::control::LatencyHistogram;
+
+/// Errors of the mailbox drive.
+#[derive(Debug, Clone, thiserror::Error)]
+#[non_exhaustive]
+pub enum DriveThreadError {
+    /// The device failed a command (its error, as text, with its kind).
+    #[error("{message}")]
+    Device {
+        /// The device error's kind.
+        kind: ErrorKind,
+        /// The device error, with the device and the command.
+        message: String,
+    },
+    /// The drive thread did not confirm the safe state in time (it is stuck in a device
+    /// call).
+    #[error("the drive thread did not confirm the safe state within {0:?}")]
+    SafeTimeout(Duration),
+    /// The drive was made safe by the watchdog; it takes no amplitude any more.
+    #[error("the drive is latched safe (watchdog)")]
+    Latched,
+    /// The drive thread has ended.
+    #[error("the drive thread has ended")]
+    Stopped,
+}
+
+impl drivers::Error for DriveThreadError {
+    fn kind(&self) -> ErrorKind {
+        match self {
+            DriveThreadError::Device { kind, .. } => *kind,
+            DriveThreadError::SafeTimeout(_) => ErrorKind::Timeout,
+            DriveThreadError::Latched => ErrorKind::Rejected,
+            DriveThreadError::Stopped => ErrorKind::Disconnected,
+        }
+    }
+}
+
+/// A device whose own rate limit may hold an amplitude back (the SCPI generator's
+/// `min_update_interval`): the drive thread sends it when the limit allows.
+pub trait RateLimited: DriveOutput {
+    /// Whether an amplitude is held back.
+    fn held(&self) -> bool {
+        false
+    }
+    /// Send a held-back amplitude if the limit allows it now.
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+impl<P: std::io::Read + std::io::Write> RateLimited for drivers::scpi::FunctionGenerator<P> {
+    fn held(&self) -> bool {
+        self.has_pending()
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        self.flush_pending()
+    }
+}
+
+/// What the drive thread did, for the run's summary.
+#[derive(Debug, Clone, Default)]
+pub struct DriveStats {
+    /// Amplitudes sent to the device.
+    pub sent: u64,
+    /// Amplitudes replaced in the mailbox by a newer one before the device took them.
+    pub merged: u64,
+    /// From the post of an amplitude (the oldest one not yet sent) to the device's
+    /// acknowledgement of the command that sent it (after any hold of the device's rate
+    /// limit), in s.
+    pub latency: LatencyHistogram,
+}
+
+#[derive(Debug, Default)]
+struct Mail {
+    /// The latest amplitude not yet taken, in V peak, and when the oldest unsent one was
+    /// posted.
+    target: Option<(f64, Instant)>,
+    /// Safe-state requests made, and done (with the error of the last one done, if any).
+    safe_wanted: u64,
+    safe_done: u64,
+    safe_error: Option<DriveThreadError>,
+    /// Set by the watchdog: no more amplitudes.
+    latched: bool,
+    /// The first device failure not yet reported to the control thread.
+    error: Option<DriveThreadError>,
+    merged: u64,
+    /// The drive thread is to end (after any pending safe request).
+    stop: bool,
+    /// The drive thread has ended.
+    ended: bool,
+}
+
+#[derive(Debug, Default)]
+struct Shared {
+    mail: Mutex<Mail>,
+    /// Wakes the drive thread.
+    work: Condvar,
+    /// Wakes those waiting for a safe request to be done.
+    done: Condvar,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, Mail> {
+        self.mail.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Request the safe state and wait for it, at most `timeout`.
+    fn make_safe(&self, timeout: Duration, latch: bool) -> Result<(), DriveThreadError> {
+        let mut m = self.lock();
+        if m.ended {
+            return Err(DriveThreadError::Stopped);
+        }
+        m.target = None;
+        m.latched |= latch;
+        m.safe_wanted += 1;
+        let ticket = m.safe_wanted;
+        self.work.notify_one();
+        let deadline = Instant::now() + timeout;
+        while m.safe_done < ticket {
+            let now = Instant::now();
+            if now >= deadline || m.ended {
+                return Err(if m.ended {
+                    DriveThreadError::Stopped
+                } else {
+                    DriveThreadError::SafeTimeout(timeout)
+                });
+            }
+            m = self
+                .done
+                .wait_timeout(m, deadline - now)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+        match m.safe_error.clone() {
+            None => Ok(()),
+            Some(e) => Err(e),
+        }
+    }
+}
+
+/// The control thread's end of the drive: posts amplitudes, waits only for the safe state.
+#[derive(Debug)]
+pub struct DriveMailbox {
+    shared: Arc<Shared>,
+    safe_timeout: Duration,
+}
+
+/// A handle for other threads (the watchdog) to make the drive safe.
+#[derive(Debug, Clone)]
+pub struct DriveHandle {
+    shared: Arc<Shared>,
+    safe_timeout: Duration,
+}
+
+impl DriveHandle {
+    /// Make the drive safe and refuse every later amplitude; waits at most the safe
+    /// deadline for the confirmation.
+    pub fn make_safe_latched(&self) -> Result<(), DriveThreadError> {
+        self.shared.make_safe(self.safe_timeout, true)
+    }
+}
+
+impl DriveOutput for DriveMailbox {
+    type Error = DriveThreadError;
+
+    fn set_amplitude(&mut self, volts_peak: f64) -> Result<(), DriveThreadError> {
+        let mut m = self.shared.lock();
+        if let Some(e) = m.error.take() {
+            return Err(e);
+        }
+        if m.latched {
+            return Err(DriveThreadError::Latched);
+        }
+        if m.ended {
+            return Err(DriveThreadError::Stopped);
+        }
+        let since = match m.target {
+            Some((_, t)) => {
+                m.merged += 1;
+                t
+            }
+            None => Instant::now(),
+        };
+        m.target = Some((volts_peak, since));
+        self.shared.work.notify_one();
+        Ok(())
+    }
+
+    fn make_safe(&mut self) -> Result<(), DriveThreadError> {
+        self.shared.make_safe(self.safe_timeout, false)
+    }
+}
+
+/// The drive thread: owns the device until [`DriveThread::stop`].
+#[derive(Debug)]
+pub struct DriveThread<D> {
+    shared: Arc<Shared>,
+    handle: JoinHandle<(D, DriveStats)>,
+}
+
+/// What the drive thread does next.
+enum Job {
+    Safe(u64),
+    Amplitude(f64, Instant),
+    Flush,
+}
+
+impl<D> DriveThread<D>
+where
+    D: RateLimited + Send + 'static,
+{
+    /// Move `device` onto a `drive` thread. `safe_timeout` bounds the wait of
+    /// [`DriveMailbox::make_safe`].
+    pub fn spawn(
+        mut device: D,
+        safe_timeout: Duration,
+    ) -> std::io::Result<(DriveThread<D>, DriveMailbox, DriveHandle)> {
+        let shared = Arc::new(Shared::default());
+        let sh = shared.clone();
+        let handle = std::thread::Builder::new()
+            .name("drive".into())
+            .spawn(move || {
+                let mut stats = DriveStats::default();
+                let failed = |e: &D::Error| DriveThreadError::Device {
+                    kind: drivers::Error::kind(e),
+                    message: e.to_string(),
+                };
+                // The post time of an amplitude the device holds back.
+                let mut held_since: Option<Instant> = None;
+                loop {
+                    // Poll a held amplitude often; otherwise just wait for work.
+                    let nap = if held_since.is_some() {
+                        Duration::from_millis(2)
+                    } else {
+                        Duration::from_millis(50)
+                    };
+                    let job = {
+                        let mut m = sh.lock();
+                        loop {
+                            if m.safe_wanted > m.safe_done {
+                                break Job::Safe(m.safe_wanted);
+                            }
+                            if let Some((v, t)) = m.target.take() {
+                                break Job::Amplitude(v, t);
+                            }
+                            if m.stop {
+                                m.ended = true;
+                                stats.merged = m.merged;
+                                sh.done.notify_all();
+                                drop(m);
+                                return (device, stats);
+                            }
+                            let (g, to) = sh
+                                .work
+                                .wait_timeout(m, nap)
+                                .unwrap_or_else(|e| e.into_inner());
+                            m = g;
+                            if to.timed_out()
+                                && held_since.is_some()
+                                && !m.stop
+                                && m.safe_wanted == m.safe_done
+                                && m.target.is_none()
+                            {
+                                break Job::Flush;
+                            }
+                        }
+                    };
+                    match job {
+                        Job::Safe(ticket) => {
+                            held_since = None;
+                            let res = device.make_safe().map_err(|e| failed(&e));
+                            let mut m = sh.lock();
+                            m.safe_done = ticket;
+                            m.safe_error = res.err();
+                            sh.done.notify_all();
+                        }
+                        Job::Amplitude(v, posted) => {
+                            // A held amplitude is replaced by this one: the wait counts from
+                            // the older post.
+                            let since = held_since.take().map_or(posted, |h| h.min(posted));
+                            match device.set_amplitude(v) {
+                                Ok(()) if device.held() => held_since = Some(since),
+                                Ok(()) => {
+                                    stats.sent += 1;
+                                    stats.latency.push(since.elapsed().as_secs_f64());
+                                }
+                                Err(e) => {
+                                    let mut m = sh.lock();
+                                    m.error.get_or_insert(failed(&e));
+                                }
+                            }
+                        }
+                        Job::Flush => match device.flush() {
+                            Ok(()) if device.held() => {}
+                            Ok(()) => {
+                                if let Some(since) = held_since.take() {
+                                    stats.sent += 1;
+                                    stats.latency.push(since.elapsed().as_secs_f64());
+                                }
+                            }
+                            Err(e) => {
+                                held_since = None;
+                                let mut m = sh.lock();
+                                m.error.get_or_insert(failed(&e));
+                            }
+                        },
+                    }
+                }
+            })?;
+        Ok((
+            DriveThread {
+                shared: shared.clone(),
+                handle,
+            },
+            DriveMailbox {
+                shared: shared.clone(),
+                safe_timeout,
+            },
+            DriveHandle {
+                shared,
+                safe_timeout,
+            },
+        ))
+    }
+
+    /// End the drive thread (after a safe request still pending) and return the device
+    /// and what the thread did; `None` if the thread panicked.
+    pub fn stop(self) -> Option<(D, DriveStats)> {
+        {
+            let mut m = self.shared.lock();
+            m.stop = true;
+            // An amplitude posted after the run's last safe state is not sent.
+            m.target = None;
+            self.shared.work.notify_one();
+        }
+        self.handle.join().ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    /// A device that takes `delay` per command and records what it was told.
+    struct Slow {
+        delay: Duration,
+        log: Arc<Mutex<Vec<f64>>>,
+        fail_at: Option<f64>,
+        safe_calls: Arc<AtomicU64>,
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("slow device: {0} V refused")]
+    struct SlowError(f64);
+
+    impl drivers::Error for SlowError {
+        fn kind(&self) -> ErrorKind {
+            ErrorKind::Rejected
+        }
+    }
+
+    impl RateLimited for Slow {}
+
+    impl DriveOutput for Slow {
+        type Error = SlowError;
+        fn set_amplitude(&mut self, v: f64) -> Result<(), SlowError> {
+            std::thread::sleep(self.delay);
+            if self.fail_at == Some(v) {
+                return Err(SlowError(v));
+            }
+            self.log.lock().unwrap().push(v);
+            Ok(())
+        }
+        fn make_safe(&mut self) -> Result<(), SlowError> {
+            std::thread::sleep(self.delay);
+            self.safe_calls.fetch_add(1, Ordering::Relaxed);
+            self.log.lock().unwrap().push(0.0);
+            Ok(())
+        }
+    }
+
+    fn slow(delay_ms: u64, fail_at: Option<f64>) -> (Slow, Arc<Mutex<Vec<f64>>>, Arc<AtomicU64>) {
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let safe = Arc::new(AtomicU64::new(0));
+        (
+            Slow {
+                delay: Duration::from_millis(delay_ms),
+                log: log.clone(),
+                fail_at,
+                safe_calls: safe.clone(),
+            },
+            log,
+            safe,
+        )
+    }
+
+    #[test]
+    fn the_device_gets_the_latest_amplitude_and_make_safe_is_confirmed() {
+        let (dev, log, safe) = slow(20, None);
+        let (thread, mut mailbox, _) = DriveThread::spawn(dev, Duration::from_secs(5)).unwrap();
+        // Posted faster than the device takes them: some merge, the last one arrives.
+        for k in 1..=20 {
+            mailbox.set_amplitude(f64::from(k) * 0.1).unwrap();
+        }
+        mailbox.make_safe().unwrap();
+        assert_eq!(safe.load(Ordering::Relaxed), 1);
+        let (_, stats) = thread.stop().unwrap();
+        let seen = log.lock().unwrap().clone();
+        assert_eq!(seen.last(), Some(&0.0), "{seen:?}");
+        // Every amplitude the device got was posted, in order; all others were merged.
+        let sent: Vec<f64> = seen[..seen.len() - 1].to_vec();
+        assert!(sent.windows(2).all(|w| w[0] < w[1]), "{sent:?}");
+        assert_eq!(stats.sent as usize, sent.len());
+        assert!(stats.merged > 0, "{stats:?}");
+        assert!(stats.sent + stats.merged <= 20);
+        assert_eq!(stats.latency.count(), stats.sent);
+    }
+
+    #[test]
+    fn a_device_failure_is_reported_by_the_next_call_with_its_command() {
+        let (dev, _, _) = slow(0, Some(0.5));
+        let (thread, mut mailbox, _) = DriveThread::spawn(dev, Duration::from_secs(5)).unwrap();
+        mailbox.set_amplitude(0.5).unwrap();
+        // The failure surfaces on a later call (after the drive thread took the command).
+        let mut err = None;
+        for _ in 0..500 {
+            std::thread::sleep(Duration::from_millis(2));
+            if let Err(e) = mailbox.set_amplitude(0.4) {
+                err = Some(e);
+                break;
+            }
+        }
+        let err = err.expect("the failure was never reported");
+        assert_eq!(drivers::Error::kind(&err), ErrorKind::Rejected);
+        assert!(err.to_string().contains("0.5 V refused"), "{err}");
+        mailbox.make_safe().unwrap();
+        thread.stop().unwrap();
+    }
+
+    #[test]
+    fn the_watchdog_latch_refuses_later_amplitudes() {
+        let (dev, log, _) = slow(0, None);
+        let (thread, mut mailbox, handle) =
+            DriveThread::spawn(dev, Duration::from_secs(5)).unwrap();
+        mailbox.set_amplitude(1.0).unwrap();
+        handle.make_safe_latched().unwrap();
+        assert!(matches!(
+            mailbox.set_amplitude(2.0),
+            Err(DriveThreadError::Latched)
+        ));
+        thread.stop().unwrap();
+        assert_eq!(log.lock().unwrap().last(), Some(&0.0));
+        assert!(!log.lock().unwrap().contains(&2.0));
+    }
+
+    /// A device with a rate limit: every amplitude is held until one `flush` later.
+    struct Limited {
+        pending: Option<f64>,
+        sent: Arc<Mutex<Vec<f64>>>,
+    }
+
+    impl DriveOutput for Limited {
+        type Error = SlowError;
+        fn set_amplitude(&mut self, v: f64) -> Result<(), SlowError> {
+            self.pending = Some(v);
+            Ok(())
+        }
+    }
+
+    impl RateLimited for Limited {
+        fn held(&self) -> bool {
+            self.pending.is_some()
+        }
+        fn flush(&mut self) -> Result<(), SlowError> {
+            if let Some(v) = self.pending.take() {
+                self.sent.lock().unwrap().push(v);
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn an_amplitude_held_by_the_device_rate_limit_is_sent_without_another_post() {
+        let sent = Arc::new(Mutex::new(Vec::new()));
+        let dev = Limited {
+            pending: None,
+            sent: sent.clone(),
+        };
+        let (thread, mut mailbox, _) = DriveThread::spawn(dev, Duration::from_secs(5)).unwrap();
+        mailbox.set_amplitude(0.7).unwrap();
+        for _ in 0..1000 {
+            if !sent.lock().unwrap().is_empty() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let (_, stats) = thread.stop().unwrap();
+        assert_eq!(*sent.lock().unwrap(), [0.7]);
+        assert_eq!(stats.sent, 1);
+        assert_eq!(stats.latency.count(), 1);
+    }
+
+    #[test]
+    fn make_safe_on_a_stuck_device_times_out() {
+        let (dev, _, _) = slow(400, None);
+        let (thread, mut mailbox, _) = DriveThread::spawn(dev, Duration::from_millis(100)).unwrap();
+        mailbox.set_amplitude(1.0).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        // The drive thread is inside the 400 ms command.
+        assert!(matches!(
+            mailbox.make_safe(),
+            Err(DriveThreadError::SafeTimeout(_))
+        ));
+        thread.stop().unwrap();
+    }
+}
