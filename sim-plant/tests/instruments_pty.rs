@@ -145,3 +145,80 @@ fn serial_drivers_run_the_virtual_instruments_over_ptys() {
         "{err}"
     );
 }
+
+/// `unplug_daq` closes the DAQ's port (the driver sees the device gone, its path too) and
+/// `plug_daq` brings a fresh DAQ up at the same path, which the driver sets up again and
+/// which streams from its index 0.
+#[test]
+fn an_unplugged_daq_is_seen_gone_and_a_fresh_one_streams_from_index_0() {
+    let dir = std::env::temp_dir().join(format!("sim-plant-unplug-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let link = dir.join("daq");
+    let first = Pty::open(Some(&link)).unwrap();
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let unplug = Arc::new(AtomicBool::new(false));
+    let plug = Arc::new(AtomicBool::new(false));
+    let (stop, unplug_s, plug_s, link_s) =
+        (shutdown.clone(), unplug.clone(), plug.clone(), link.clone());
+    let server = thread::spawn(move || {
+        let mut pty = Some(first);
+        let io = pty.as_ref().unwrap().master.try_clone_native().unwrap();
+        let mut server = InstrumentServer::new(Tone::new(RATE, 2, DRIVE_HZ, 200), DRIVE_HZ)
+            .with_daq(Box::new(io));
+        server
+            .run_with(&stop, |server, _| {
+                if unplug_s.swap(false, Ordering::AcqRel) {
+                    assert!(server.unplug_daq());
+                    pty = None;
+                }
+                if plug_s.swap(false, Ordering::AcqRel) {
+                    let p = Pty::open(Some(&link_s)).unwrap();
+                    server.plug_daq(Box::new(p.master.try_clone_native().unwrap()));
+                    pty = Some(p);
+                }
+            })
+            .unwrap();
+    });
+    let path = link.display().to_string();
+    let mut daq = DaqStream::open_serial(&path, 921_600, daq_config()).unwrap();
+    let mut batch = SampleBatch::default();
+    for _ in 0..5 {
+        assert!(daq.read_batch(&mut batch).unwrap());
+    }
+    unplug.store(true, Ordering::Release);
+    let err = loop {
+        match daq.read_batch(&mut batch) {
+            Ok(_) => continue,
+            Err(e) => break e,
+        }
+    };
+    assert!(
+        matches!(err.kind(), ErrorKind::Disconnected | ErrorKind::Timeout),
+        "{err}"
+    );
+    drop(daq);
+    // Gone with its path.
+    assert!(DaqStream::open_serial(&path, 921_600, daq_config()).is_err());
+    plug.store(true, Ordering::Release);
+    let mut daq = loop {
+        match DaqStream::open_serial(&path, 921_600, daq_config()) {
+            Ok(d) => break d,
+            Err(_) => thread::sleep(Duration::from_millis(20)),
+        }
+    };
+    assert!(daq.read_batch(&mut batch).unwrap());
+    assert_eq!(batch.first_index, 0, "the fresh DAQ starts at index 0");
+    let mut next = batch.first_index + batch.frames() as u64;
+    for _ in 0..5 {
+        assert!(daq.read_batch(&mut batch).unwrap());
+        assert_eq!(batch.first_index, next);
+        assert_eq!(batch.lost_before, 0);
+        next += batch.frames() as u64;
+    }
+    assert_eq!(daq.stats().lost_samples, 0);
+    drop(daq);
+    shutdown.store(true, Ordering::Release);
+    server.join().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
