@@ -116,6 +116,22 @@ impl ReconnectConfig {
         let exp = i32::try_from(n.saturating_sub(1)).unwrap_or(i32::MAX);
         (self.initial_backoff_s * self.backoff_factor.powi(exp)).min(self.max_backoff_s)
     }
+
+    /// The plan in words, for the log: "reopening `device` after …".
+    pub fn plan(&self, device: &str) -> String {
+        format!(
+            "reopening {device} after {} s, waits ×{} up to {} s, giving up after {} s{}",
+            self.initial_backoff_s,
+            self.backoff_factor,
+            self.max_backoff_s,
+            self.give_up_after_s,
+            if self.max_attempts > 0 {
+                format!(" or {} attempts", self.max_attempts)
+            } else {
+                String::new()
+            }
+        )
+    }
 }
 
 /// A generator's output-load setting (`OUTP:LOAD`), or what its output really drives.

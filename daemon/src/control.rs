@@ -62,6 +62,15 @@ pub trait Rig {
     /// `offset_s` on the run's clock. Devices on the DAQ's clock (the trigger box) shift
     /// their times by it.
     fn restart_clock(&mut self, _offset_s: f64) {}
+    /// Start reopening the drive output after it failed (`[devices.reconnect]`); `false`
+    /// if this rig cannot.
+    fn reconnect_drive(&mut self) -> bool {
+        false
+    }
+    /// What became of the reopening, polled by the control loop.
+    fn poll_drive_reconnect(&mut self) -> Option<crate::drive::ReconnectReport> {
+        None
+    }
 }
 
 /// An operator command from the control API.
@@ -289,9 +298,20 @@ pub struct Counters {
     pub outage_s: f64,
 }
 
+/// Which device a `reconnecting` phase waits for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Lost {
+    /// The sample source (the DAQ): no samples; the drive is safe.
+    Source,
+    /// The drive output (the generator): samples go on; its output state is unknown until
+    /// it is reopened (its set-up switches the output off).
+    Drive,
+}
+
 /// A `reconnecting` phase in progress: its clock and what to resume.
 #[derive(Debug, Clone, Copy)]
 struct Outage {
+    lost: Lost,
     /// Run time of the last sample received before the loss, in s.
     anchor_t_s: f64,
     /// When that sample's batch arrived.
@@ -574,6 +594,9 @@ impl Controller {
                 );
                 self.drive_failed = true;
                 self.make_safe(rig, sink, "drive_error", msg);
+                if !self.last_safe_ok {
+                    self.begin_drive_outage(rig, sink);
+                }
                 Err(())
             }
         }
@@ -613,14 +636,18 @@ impl Controller {
             return;
         }
         if self.phase == Phase::Reconnecting {
-            // The drive is already safe: the run ends here.
+            let why = if self.waiting_for_drive() {
+                "the generator is still unreachable (its output state unknown)"
+            } else {
+                "the drive is already safe (reconnecting)"
+            };
             self.end_outage();
             self.phase = Phase::Safe;
             self.event(
                 sink,
                 kind,
                 severity,
-                format!("{message}; the drive is already safe (reconnecting): the run ends"),
+                format!("{message}; {why}: the run ends"),
             );
             return;
         }
@@ -694,6 +721,7 @@ impl Controller {
         // Resume the schedule where the loss interrupted it; before `running`, start anew.
         self.resume_from_s = self.protocol_t0.map(|_| lost_s);
         self.outage = Some(Outage {
+            lost: Lost::Source,
             anchor_t_s: self.batch_end_s,
             anchor_wall: last_batch,
             began: Instant::now(),
@@ -705,11 +733,51 @@ impl Controller {
         self.publish_status(sink);
     }
 
-    /// Run time on the outage's clock at wall time `at`, in s.
+    /// Whether the run waits for the drive output to be reopened (samples keep coming
+    /// and are handled as usual, without driving).
+    pub fn waiting_for_drive(&self) -> bool {
+        self.phase == Phase::Reconnecting && self.outage.is_some_and(|o| o.lost == Lost::Drive)
+    }
+
+    /// The drive output failed and could not be made safe through it: with
+    /// `[devices.reconnect]` and a rig that can reopen it, wait in `reconnecting` for it.
+    fn begin_drive_outage<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
+        let Some(r) = self.cfg.devices.as_ref().map(|d| d.reconnect.clone()) else {
+            return;
+        };
+        if !r.enabled
+            || self.shared.watchdog_tripped.load(Ordering::Acquire)
+            || !rig.reconnect_drive()
+        {
+            return;
+        }
+        let lost_s = self.stop_t_s.unwrap_or(self.t_now_s);
+        self.resume_from_s = self.protocol_t0.map(|_| lost_s);
+        self.outage = Some(Outage {
+            lost: Lost::Drive,
+            anchor_t_s: self.t_now_s,
+            anchor_wall: Instant::now(),
+            began: Instant::now(),
+        });
+        self.phase = Phase::Reconnecting;
+        self.counters.outages += 1;
+        let msg = format!(
+            "the generator is unreachable and its output state unknown; {} (its set-up \
+             switches the output off)",
+            r.plan("the generator")
+        );
+        self.event(sink, "reconnecting", Severity::Fault, msg);
+    }
+
+    /// Run time on the outage's clock at wall time `at`, in s (a DAQ outage: from the last
+    /// sample; a drive outage: the samples' own time).
     fn outage_time_s(&self, at: Instant) -> f64 {
-        self.outage.map_or(self.t_now_s, |o| {
-            o.anchor_t_s + at.saturating_duration_since(o.anchor_wall).as_secs_f64()
-        })
+        match self.outage {
+            Some(o) if o.lost == Lost::Source => {
+                o.anchor_t_s + at.saturating_duration_since(o.anchor_wall).as_secs_f64()
+            }
+            _ => self.t_now_s,
+        }
     }
 
     fn end_outage(&mut self) {
@@ -796,13 +864,50 @@ impl Controller {
             next
         };
         let outage_s = self.outage.map_or(0.0, |o| o.began.elapsed().as_secs_f64());
-        self.end_outage();
-        self.counters.reconnects += 1;
         self.next_index = Some(first);
         self.est.reset();
         self.batch_end_s = first as f64 * self.dt;
         self.t_now_s = self.t_now_s.max(self.batch_end_s);
-        self.last_cycle_end_s = self.batch_end_s;
+        rig.restart_clock(self.batch_end_s);
+        let gap = first - next;
+        let msg = format!(
+            "{detail} after {outage_s:.3} s in reconnecting; the device clock restarted: its \
+             index 0 is run index {first} (t = {:.4} s), {gap} frames ({:.3} s) of outage not \
+             counted as lost",
+            self.batch_end_s,
+            gap as f64 * self.dt,
+        );
+        self.restart(rig, sink, msg);
+        first
+    }
+
+    /// The drive output was reopened (and set up, output off) at attempt `attempt`: the
+    /// supervisor starts again from `starting`.
+    pub fn drive_reconnected<R: Rig>(
+        &mut self,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+        attempt: u32,
+    ) {
+        if !self.waiting_for_drive() {
+            return;
+        }
+        let outage_s = self.outage.map_or(0.0, |o| o.began.elapsed().as_secs_f64());
+        self.est.reset();
+        self.drive_failed = false;
+        self.last_safe_ok = true;
+        let msg = format!(
+            "generator reopened and set up (output off) at attempt {attempt} after \
+             {outage_s:.3} s in reconnecting"
+        );
+        self.restart(rig, sink, msg);
+    }
+
+    /// Start over from `starting` after an outage; `what` says what came back.
+    fn restart<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink, what: String) {
+        self.end_outage();
+        self.counters.reconnects += 1;
+        self.last_cycle_end_s = self.t_now_s;
         self.phase = Phase::Starting;
         self.lock_cycles = 0;
         self.acc_n = 0;
@@ -817,15 +922,9 @@ impl Controller {
         } else {
             self.protocol.initial()
         };
-        rig.restart_clock(self.batch_end_s);
-        let gap = first - next;
         let v = self.cfg.supervisor.initial_amplitude_v;
         let msg = format!(
-            "{detail} after {outage_s:.3} s in reconnecting; the device clock restarted: its index 0 is run \
-             index {first} (t = {:.4} s), {gap} frames ({:.3} s) of outage not counted as lost; \
-             drive to {v} V, waiting for the reference, soft start to {}",
-            self.batch_end_s,
-            gap as f64 * self.dt,
+            "{what}; drive to {v} V, waiting for the reference, soft start to {}",
             self.soft_start_target
         );
         self.event(sink, "reconnected", Severity::Info, msg);
@@ -834,7 +933,6 @@ impl Controller {
         self.last_cmd_t_s = self.t_now_s;
         let _ = self.apply(rig, sink, v, true);
         self.publish_status(sink);
-        first
     }
 
     /// Apply an operator command.

@@ -16,14 +16,65 @@
 //! The lock of the mailbox is only ever held for a few field updates, never across device
 //! I/O. [`DriveHandle::make_safe_latched`] is the watchdog's way in: it makes the drive safe
 //! and refuses every later amplitude.
+//!
+//! With a [`Reopen`], [`DriveMailbox::reconnect`] has the drive thread reopen a failed device
+//! with backoff (`[devices.reconnect]`), reporting every attempt
+//! ([`DriveMailbox::poll_reconnect`]).
 
+use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use drivers::{DriveOutput, ErrorKind};
 
+use crate::config::ReconnectConfig;
 use crate::control::LatencyHistogram;
+
+/// How the drive thread reopens a failed device.
+pub struct Reopen<D> {
+    /// Backoff and limits.
+    pub cfg: ReconnectConfig,
+    /// The device, for the log.
+    pub device: String,
+    /// Open and set the device up afresh (for the SCPI generator: `*RST`, output off).
+    pub open: Box<dyn FnMut() -> Result<D, String> + Send>,
+}
+
+impl<D> std::fmt::Debug for Reopen<D> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Reopen")
+            .field("cfg", &self.cfg)
+            .field("device", &self.device)
+            .finish()
+    }
+}
+
+/// What became of a reconnection asked for with [`DriveMailbox::reconnect`].
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum ReconnectReport {
+    /// Attempt `attempt` failed with `error`; the next follows after `next_wait_s` s
+    /// (`None`: it was the last).
+    AttemptFailed {
+        /// 1-based.
+        attempt: u32,
+        /// Why.
+        error: String,
+        /// Wait before the next attempt, in s.
+        next_wait_s: Option<f64>,
+    },
+    /// The device is open and set up again.
+    Reconnected {
+        /// The attempt that succeeded.
+        attempt: u32,
+    },
+    /// No more attempts.
+    GaveUp {
+        /// Why, for the log.
+        message: String,
+    },
+}
 
 /// Errors of the mailbox drive.
 #[derive(Debug, Clone, thiserror::Error)]
@@ -109,6 +160,10 @@ struct Mail {
     /// The first device failure not yet reported to the control thread.
     error: Option<DriveThreadError>,
     merged: u64,
+    /// The control thread asked for the device to be reopened.
+    reconnect_wanted: bool,
+    /// What became of it, oldest first.
+    reports: VecDeque<ReconnectReport>,
     /// The drive thread is to end (after any pending safe request).
     stop: bool,
     /// The drive thread has ended.
@@ -216,6 +271,24 @@ impl DriveOutput for DriveMailbox {
     }
 }
 
+impl DriveMailbox {
+    /// Ask the drive thread to reopen its device (after a failure); the outcome comes
+    /// through [`DriveMailbox::poll_reconnect`]. Pending amplitudes and the failure not yet
+    /// reported are dropped.
+    pub fn reconnect(&mut self) {
+        let mut m = self.shared.lock();
+        m.target = None;
+        m.error = None;
+        m.reconnect_wanted = true;
+        self.shared.work.notify_one();
+    }
+
+    /// The next report of a reconnection, if any.
+    pub fn poll_reconnect(&mut self) -> Option<ReconnectReport> {
+        self.shared.lock().reports.pop_front()
+    }
+}
+
 /// The drive thread: owns the device until [`DriveThread::stop`].
 #[derive(Debug)]
 pub struct DriveThread<D> {
@@ -226,8 +299,45 @@ pub struct DriveThread<D> {
 /// What the drive thread does next.
 enum Job {
     Safe(u64),
+    Reconnect,
     Amplitude(f64, Instant),
     Flush,
+}
+
+/// Wait `d` on the drive thread, serving safe requests meanwhile with `device` (the failed
+/// one: they fail fast, or time out on its deadline); `false` if the thread is to stop.
+fn nap_serving_safe<D: DriveOutput>(
+    sh: &Shared,
+    device: &mut D,
+    d: Duration,
+    failed: &dyn Fn(&D::Error) -> DriveThreadError,
+) -> bool {
+    let until = Instant::now() + d;
+    let mut m = sh.lock();
+    loop {
+        if m.stop {
+            return false;
+        }
+        if m.safe_wanted > m.safe_done {
+            let ticket = m.safe_wanted;
+            drop(m);
+            let res = device.make_safe().map_err(|e| failed(&e));
+            m = sh.lock();
+            m.safe_done = ticket;
+            m.safe_error = res.err();
+            sh.done.notify_all();
+            continue;
+        }
+        let now = Instant::now();
+        if now >= until {
+            return true;
+        }
+        m = sh
+            .work
+            .wait_timeout(m, until - now)
+            .unwrap_or_else(|e| e.into_inner())
+            .0;
+    }
 }
 
 impl<D> DriveThread<D>
@@ -235,10 +345,12 @@ where
     D: RateLimited + Send + 'static,
 {
     /// Move `device` onto a `drive` thread. `safe_timeout` bounds the wait of
-    /// [`DriveMailbox::make_safe`].
+    /// [`DriveMailbox::make_safe`]; `reopen`, if given, is how [`DriveMailbox::reconnect`]
+    /// reopens it.
     pub fn spawn(
         mut device: D,
         safe_timeout: Duration,
+        mut reopen: Option<Reopen<D>>,
     ) -> std::io::Result<(DriveThread<D>, DriveMailbox, DriveHandle)> {
         let shared = Arc::new(Shared::default());
         let sh = shared.clone();
@@ -264,6 +376,9 @@ where
                         loop {
                             if m.safe_wanted > m.safe_done {
                                 break Job::Safe(m.safe_wanted);
+                            }
+                            if m.reconnect_wanted && !m.stop {
+                                break Job::Reconnect;
                             }
                             if let Some((v, t)) = m.target.take() {
                                 break Job::Amplitude(v, t);
@@ -298,6 +413,64 @@ where
                             m.safe_done = ticket;
                             m.safe_error = res.err();
                             sh.done.notify_all();
+                        }
+                        Job::Reconnect => {
+                            held_since = None;
+                            let Some(r) = reopen.as_mut() else {
+                                let mut m = sh.lock();
+                                m.reconnect_wanted = false;
+                                m.reports.push_back(ReconnectReport::GaveUp {
+                                    message: "the drive cannot be reopened".into(),
+                                });
+                                continue;
+                            };
+                            let t0 = Instant::now();
+                            let give_up = Duration::from_secs_f64(r.cfg.give_up_after_s);
+                            let mut attempt = 0u32;
+                            loop {
+                                attempt += 1;
+                                let wait = Duration::from_secs_f64(r.cfg.backoff_s(attempt));
+                                if !nap_serving_safe(&sh, &mut device, wait, &failed) {
+                                    break;
+                                }
+                                let report = match (r.open)() {
+                                    Ok(d) => {
+                                        device = d;
+                                        Some(ReconnectReport::Reconnected { attempt })
+                                    }
+                                    Err(error) => {
+                                        let next = r.cfg.backoff_s(attempt + 1);
+                                        let elapsed = t0.elapsed();
+                                        let no_attempts =
+                                            r.cfg.max_attempts > 0 && attempt >= r.cfg.max_attempts;
+                                        let no_time =
+                                            elapsed + Duration::from_secs_f64(next) > give_up;
+                                        let last = no_attempts || no_time;
+                                        let mut m = sh.lock();
+                                        m.reports.push_back(ReconnectReport::AttemptFailed {
+                                            attempt,
+                                            error,
+                                            next_wait_s: (!last).then_some(next),
+                                        });
+                                        last.then(|| ReconnectReport::GaveUp {
+                                            message: format!(
+                                                "{} not reopened after {:.3} s and {attempt} \
+                                                 attempts (devices.reconnect)",
+                                                r.device,
+                                                elapsed.as_secs_f64()
+                                            ),
+                                        })
+                                    }
+                                };
+                                if let Some(report) = report {
+                                    let mut m = sh.lock();
+                                    m.reconnect_wanted = false;
+                                    m.error = None;
+                                    m.target = None;
+                                    m.reports.push_back(report);
+                                    break;
+                                }
+                            }
                         }
                         Job::Amplitude(v, posted) => {
                             // A held amplitude is replaced by this one: the wait counts from
@@ -423,7 +596,8 @@ mod tests {
     #[test]
     fn the_device_gets_the_latest_amplitude_and_make_safe_is_confirmed() {
         let (dev, log, safe) = slow(20, None);
-        let (thread, mut mailbox, _) = DriveThread::spawn(dev, Duration::from_secs(5)).unwrap();
+        let (thread, mut mailbox, _) =
+            DriveThread::spawn(dev, Duration::from_secs(5), None).unwrap();
         // Posted faster than the device takes them: some merge, the last one arrives.
         for k in 1..=20 {
             mailbox.set_amplitude(f64::from(k) * 0.1).unwrap();
@@ -445,7 +619,8 @@ mod tests {
     #[test]
     fn a_device_failure_is_reported_by_the_next_call_with_its_command() {
         let (dev, _, _) = slow(0, Some(0.5));
-        let (thread, mut mailbox, _) = DriveThread::spawn(dev, Duration::from_secs(5)).unwrap();
+        let (thread, mut mailbox, _) =
+            DriveThread::spawn(dev, Duration::from_secs(5), None).unwrap();
         mailbox.set_amplitude(0.5).unwrap();
         // The failure surfaces on a later call (after the drive thread took the command).
         let mut err = None;
@@ -467,7 +642,7 @@ mod tests {
     fn the_watchdog_latch_refuses_later_amplitudes() {
         let (dev, log, _) = slow(0, None);
         let (thread, mut mailbox, handle) =
-            DriveThread::spawn(dev, Duration::from_secs(5)).unwrap();
+            DriveThread::spawn(dev, Duration::from_secs(5), None).unwrap();
         mailbox.set_amplitude(1.0).unwrap();
         handle.make_safe_latched().unwrap();
         assert!(matches!(
@@ -512,7 +687,8 @@ mod tests {
             pending: None,
             sent: sent.clone(),
         };
-        let (thread, mut mailbox, _) = DriveThread::spawn(dev, Duration::from_secs(5)).unwrap();
+        let (thread, mut mailbox, _) =
+            DriveThread::spawn(dev, Duration::from_secs(5), None).unwrap();
         mailbox.set_amplitude(0.7).unwrap();
         for _ in 0..1000 {
             if !sent.lock().unwrap().is_empty() {
@@ -529,7 +705,8 @@ mod tests {
     #[test]
     fn make_safe_on_a_stuck_device_times_out() {
         let (dev, _, _) = slow(400, None);
-        let (thread, mut mailbox, _) = DriveThread::spawn(dev, Duration::from_millis(100)).unwrap();
+        let (thread, mut mailbox, _) =
+            DriveThread::spawn(dev, Duration::from_millis(100), None).unwrap();
         mailbox.set_amplitude(1.0).unwrap();
         std::thread::sleep(Duration::from_millis(20));
         // The drive thread is inside the 400 ms command.

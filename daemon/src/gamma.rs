@@ -67,6 +67,8 @@ pub struct GammaEstimator {
     ref_hi: f32,
     /// Midpoint and half range of the reference over the previous cycle.
     last_span: Option<(f64, f64)>,
+    /// Frames since the last rising crossing (or the start, or a reset).
+    since_crossing: usize,
     cycles: u64,
     rejected: u64,
 }
@@ -92,6 +94,7 @@ impl GammaEstimator {
             ref_lo: f32::INFINITY,
             ref_hi: f32::NEG_INFINITY,
             last_span: None,
+            since_crossing: 0,
             cycles: 0,
             rejected: 0,
         }
@@ -112,6 +115,7 @@ impl GammaEstimator {
         self.ref_lo = f32::INFINITY;
         self.ref_hi = f32::NEG_INFINITY;
         self.last_span = None;
+        self.since_crossing = 0;
     }
 
     /// Feed one frame (device sample `index`, acceleration and reference in V). Returns the
@@ -147,7 +151,19 @@ impl GammaEstimator {
                 self.t.clear();
                 self.a.clear();
                 self.cycle_start = Some(tc);
+                self.since_crossing = 0;
             }
+        }
+        self.since_crossing += 1;
+        if self.since_crossing > 2 * self.t.capacity() {
+            // No crossing for two of the longest cycles: the levels learnt from an earlier
+            // amplitude (e.g. before the drive dropped) may hold the hysteresis out of the
+            // reference's reach. Learn them again from here.
+            self.last_span = None;
+            self.ref_lo = f32::INFINITY;
+            self.ref_hi = f32::NEG_INFINITY;
+            self.armed = false;
+            self.since_crossing = 0;
         }
         self.prev = Some((index, reference));
         self.ref_lo = self.ref_lo.min(reference);
@@ -318,6 +334,30 @@ mod tests {
             accel_noise: 0.0,
             ref_noise: 0.0,
         }
+    }
+
+    #[test]
+    fn cycles_resume_after_the_reference_drops_a_hundredfold() {
+        // 0.5 s at 1 V, then at 0.02 V (still above the minimal hysteresis): the levels learnt
+        // at 1 V must not keep the crossings out of reach.
+        let cfg = SensorConfig::default();
+        let rate = 20_000.0;
+        let mut est = GammaEstimator::new(&cfg, rate);
+        let mut after = 0;
+        for k in 0..(rate as u64) {
+            let t = k as f64 / rate;
+            let amp = if t < 0.5 { 1.0 } else { 0.02 };
+            let s = (TAU * 70.0 * t).sin();
+            if est
+                .push(k, (0.1 * amp * s) as f32, (amp * s) as f32)
+                .is_some()
+                && t > 0.5
+            {
+                after += 1;
+            }
+        }
+        // 35 periods in the second half; a few go to the step and the re-learning.
+        assert!(after >= 28, "{after} cycles after the drop");
     }
 
     #[test]

@@ -26,7 +26,7 @@ use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
 
 use crate::config::{Config, RigKind};
 use crate::control::{Command, Controller, Phase, Rig, Shared};
-use crate::drive::{DriveMailbox, DriveThread};
+use crate::drive::{DriveMailbox, DriveThread, ReconnectReport, Reopen};
 use crate::recorder::{self, FileHeader, RecorderReport, RecorderSink};
 use crate::records::TruthRecord;
 use crate::watchdog::Watchdog;
@@ -293,6 +293,8 @@ impl<T: TriggerOutput> TriggerOutput for ShiftedTrigger<T> {
 struct DevicesRig<T> {
     drive: DriveMailbox,
     trigger: ShiftedTrigger<T>,
+    /// The drive thread can reopen the generator (`[devices.reconnect]`).
+    drive_reopens: bool,
 }
 
 impl<T: TriggerOutput> Rig for DevicesRig<T> {
@@ -306,6 +308,15 @@ impl<T: TriggerOutput> Rig for DevicesRig<T> {
     }
     fn restart_clock(&mut self, offset_s: f64) {
         self.trigger.offset_s = offset_s;
+    }
+    fn reconnect_drive(&mut self) -> bool {
+        if self.drive_reopens {
+            self.drive.reconnect();
+        }
+        self.drive_reopens
+    }
+    fn poll_drive_reconnect(&mut self) -> Option<crate::drive::ReconnectReport> {
+        self.drive.poll_reconnect()
     }
 }
 
@@ -413,20 +424,49 @@ fn run_devices(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Sum
     match (&g.path, &g.tcp) {
         (Some(path), _) => {
             let path = path.display().to_string();
-            let gen = FunctionGenerator::open_serial(&path, g.baud, gen_cfg)
+            let gen = FunctionGenerator::open_serial(&path, g.baud, gen_cfg.clone())
                 .with_context(|| format!("setting up the function generator on {path}"))?;
-            run_devices_with(cfg, config_text, opts, gen)
+            let (p, baud) = (path.clone(), g.baud);
+            let again = generator_reopen(
+                &dev.reconnect,
+                path,
+                Box::new(move || {
+                    FunctionGenerator::open_serial(&p, baud, gen_cfg.clone())
+                        .map_err(|e| e.to_string())
+                }),
+            );
+            run_devices_with(cfg, config_text, opts, gen, again)
         }
         (None, Some(addr)) => {
             let sock: std::net::SocketAddr = addr
                 .parse()
                 .with_context(|| format!("devices.generator.tcp: {addr:?}"))?;
-            let gen = FunctionGenerator::open_tcp(sock, gen_cfg)
+            let gen = FunctionGenerator::open_tcp(sock, gen_cfg.clone())
                 .with_context(|| format!("setting up the function generator at {addr}"))?;
-            run_devices_with(cfg, config_text, opts, gen)
+            let again = generator_reopen(
+                &dev.reconnect,
+                addr.clone(),
+                Box::new(move || {
+                    FunctionGenerator::open_tcp(sock, gen_cfg.clone()).map_err(|e| e.to_string())
+                }),
+            );
+            run_devices_with(cfg, config_text, opts, gen, again)
         }
         (None, None) => bail!("devices.generator: neither `path` nor `tcp` given"),
     }
+}
+
+/// With `[devices.reconnect] enabled`: how the drive thread reopens the generator.
+fn generator_reopen<D>(
+    r: &crate::config::ReconnectConfig,
+    device: String,
+    open: Box<dyn FnMut() -> std::result::Result<D, String> + Send>,
+) -> Option<Reopen<D>> {
+    r.enabled.then(|| Reopen {
+        cfg: r.clone(),
+        device,
+        open,
+    })
 }
 
 fn run_devices_with<P>(
@@ -434,6 +474,7 @@ fn run_devices_with<P>(
     config_text: &str,
     opts: &RunOptions,
     mut generator: FunctionGenerator<P>,
+    reopen_generator: Option<Reopen<FunctionGenerator<P>>>,
 ) -> Result<Summary>
 where
     P: std::io::Read + std::io::Write + Send + 'static,
@@ -478,9 +519,12 @@ where
     // `make_safe` waits for its confirmation: an amplitude command in flight, then
     // `OUTP OFF`, each a command and its `SYST:ERR?` reply.
     let safe_timeout = Duration::from_secs_f64(3.0 * dev.generator.reply_timeout_s + 0.2);
+    let drive_reopens = reopen_generator.is_some();
     let (drive_thread, mailbox, wd_drive) =
-        DriveThread::spawn(generator, safe_timeout).context("starting the drive thread")?;
+        DriveThread::spawn(generator, safe_timeout, reopen_generator)
+            .context("starting the drive thread")?;
     let rig = DevicesRig {
+        drive_reopens,
         drive: mailbox,
         trigger: ShiftedTrigger {
             inner: trigger,
@@ -929,22 +973,7 @@ fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     let abandon = Arc::new(AtomicBool::new(false));
     // Control → source: the drive is safe, reopen the source.
     let safe = Arc::new(AtomicBool::new(false));
-    let plan = reopener.as_ref().map(|r| {
-        let c = &r.cfg;
-        format!(
-            "reopening {} after {} s, waits ×{} up to {} s, giving up after {} s{}",
-            r.device,
-            c.initial_backoff_s,
-            c.backoff_factor,
-            c.max_backoff_s,
-            c.give_up_after_s,
-            if c.max_attempts > 0 {
-                format!(" or {} attempts", c.max_attempts)
-            } else {
-                String::new()
-            }
-        )
-    });
+    let plan = reopener.as_ref().map(|r| r.cfg.plan(&r.device));
     let control_thread = std::thread::current();
     let (src_stop, src_overflow) = (stop.clone(), overflow.clone());
     let (src_abandon, src_safe) = (abandon.clone(), safe.clone());
@@ -1028,13 +1057,26 @@ fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     while !ctl.finished() {
         ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
         drain_commands(ctl, rig, sink, cmds);
+        while let Some(r) = rig.poll_drive_reconnect() {
+            match r {
+                ReconnectReport::AttemptFailed {
+                    attempt,
+                    error,
+                    next_wait_s,
+                } => ctl.reconnect_failed(sink, attempt, &error, next_wait_s),
+                ReconnectReport::Reconnected { attempt } => {
+                    ctl.drive_reconnected(rig, sink, attempt)
+                }
+                ReconnectReport::GaveUp { message } => ctl.reconnect_gave_up(sink, message),
+            }
+        }
         if let Some(inc) = full_cons.try_pop() {
             match inc {
                 Incoming::Batch {
                     mut batch,
                     received,
                 } => {
-                    if ctl.phase() == Phase::Reconnecting {
+                    if ctl.phase() == Phase::Reconnecting && !ctl.waiting_for_drive() {
                         // Read before the loss was declared, after the stream was given up.
                         outage_frames += batch.frames() as u64;
                     } else {
@@ -1045,7 +1087,7 @@ fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
                     let _ = free_prod.try_push(batch);
                 }
                 Incoming::Lost { kind, message } => {
-                    if ctl.phase() != Phase::Reconnecting {
+                    if ctl.phase() != Phase::Reconnecting || ctl.waiting_for_drive() {
                         ctl.lost_samples_shutdown(rig, sink, kind, message);
                         wait_out(ctl, sink, plan.as_deref(), last_rx, &safe);
                     }
@@ -1073,7 +1115,7 @@ fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
             }
             continue;
         }
-        if ctl.phase() == Phase::Reconnecting {
+        if ctl.phase() == Phase::Reconnecting && !ctl.waiting_for_drive() {
             ctl.outage_tick(sink);
             std::thread::park_timeout(Duration::from_millis(5));
         } else if last_rx.elapsed() > sensor_timeout {

@@ -35,6 +35,9 @@ const GEN_LOG_ENV: &str = "SHAKERD_HIL_GENERATOR_LOG";
 /// `<at>,<for>`: unplug the DAQ `at` s after the start, plug a fresh one in `for` s later
 /// (`for` = `inf`: never).
 const UNPLUG_ENV: &str = "SHAKERD_HIL_UNPLUG_DAQ";
+/// `<at>,<for>`: cut the generator's link `at` s after the start (its pty closes; the
+/// instrument keeps its output), restore it at the same path `for` s later.
+const UNPLUG_GEN_ENV: &str = "SHAKERD_HIL_UNPLUG_GENERATOR";
 /// File the instrument process writes the generator's state during the outage to (JSON).
 const OUTAGE_LOG_ENV: &str = "SHAKERD_HIL_OUTAGE_LOG";
 /// Milliseconds by which the instrument process delays every generator reply.
@@ -54,7 +57,7 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    let tests: [(&str, fn()); 7] = [
+    let tests: [(&str, fn()); 8] = [
         (
             "nominal_run_holds_gamma_and_fires_the_triggers",
             nominal_run_holds_gamma_and_fires_the_triggers,
@@ -71,6 +74,10 @@ fn main() {
         (
             "daq_unplugged_and_back_is_reconnected_and_the_run_recovers",
             daq_unplugged_and_back_is_reconnected_and_the_run_recovers,
+        ),
+        (
+            "generator_link_cut_and_back_is_reconnected",
+            generator_link_cut_and_back_is_reconnected,
         ),
         (
             "daq_that_stays_away_is_given_up_cleanly",
@@ -199,6 +206,13 @@ fn serve(config: &Path) {
         )
     });
     let outage_log = std::env::var(OUTAGE_LOG_ENV).ok();
+    let unplug_gen = std::env::var(UNPLUG_GEN_ENV).ok().map(|v| {
+        let (at, dur) = v.split_once(',').expect("<at>,<for>");
+        (
+            at.parse::<f64>().expect("unplug time"),
+            dur.parse::<f64>().expect("outage length"),
+        )
+    });
     let mute_at = std::env::var(MUTE_ENV)
         .ok()
         .and_then(|v| v.parse::<f64>().ok())
@@ -236,12 +250,53 @@ fn serve(config: &Path) {
     let mut daq_pty = Some(d);
     let mut state = serde_json::Map::new();
     let mut logged = 0;
+    let mut gen_pty = g;
+    let gen_log = std::env::var(GEN_LOG_ENV).ok();
     let mut fault = |server: &mut InstrumentServer<sim_plant::plant::Plant>, elapsed: Duration| {
-        let Some((at, dur)) = unplug else { return };
         let e = elapsed.as_secs_f64();
-        if e < at {
-            return;
+        if let Some((at, dur)) = unplug_gen {
+            if e >= at && !state.contains_key("gen_unplugged_s") {
+                state.insert(
+                    "gen_output_on_at_unplug".into(),
+                    server.generator_output_on().unwrap_or(false).into(),
+                );
+                server.unplug_generator();
+                gen_pty = None;
+                state.insert("gen_unplugged_s".into(), e.into());
+            }
+            if e >= at + dur && !state.contains_key("gen_replugged_s") {
+                state.insert(
+                    "gen_output_on_at_replug".into(),
+                    server.generator_output_on().unwrap_or(false).into(),
+                );
+                let path = dev.generator.path.as_deref().expect("generator path");
+                let pty = open(path);
+                let log = gen_log.as_ref().map(|p| {
+                    std::fs::OpenOptions::new()
+                        .append(true)
+                        .open(p)
+                        .expect("generator log")
+                });
+                server.plug_generator(Box::new(Tap {
+                    inner: pty.master.try_clone_native().expect("clone"),
+                    log,
+                    delay: Duration::ZERO,
+                    held: Default::default(),
+                }));
+                gen_pty = Some(pty);
+                state.insert("gen_replugged_s".into(), e.into());
+            }
         }
+        let Some((at, dur)) = unplug.filter(|(at, _)| e >= *at) else {
+            if state.len() != logged {
+                logged = state.len();
+                if let Some(path) = &outage_log {
+                    let _ =
+                        std::fs::write(path, serde_json::Value::Object(state.clone()).to_string());
+                }
+            }
+            return;
+        };
         if daq_pty.is_some() && !state.contains_key("unplugged_s") {
             server.unplug_daq();
             daq_pty = None;
@@ -275,7 +330,7 @@ fn serve(config: &Path) {
         }
     };
     server.run_with(&shutdown, &mut fault).expect("serving");
-    drop((g, daq_pty, t));
+    drop((gen_pty, daq_pty, t));
 }
 
 struct Hil {
@@ -933,5 +988,122 @@ fn measure_slow_generator() {
             "devices": pick("devices"),
         })
     );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn generator_link_cut_and_back_is_reconnected() {
+    // The generator's link is cut 6 s after the start for 3 s; the instrument keeps driving
+    // the shaker meanwhile, the DAQ keeps streaming.
+    let outage = 3.0;
+    let dir =
+        std::env::temp_dir().join(format!("shakerd-hil-{}-gen-reconnect", std::process::id()));
+    let outage_log = dir.join("outage.json");
+    let hil = start_cfg(
+        "gen-reconnect",
+        &[
+            (UNPLUG_GEN_ENV, format!("6,{outage}")),
+            (OUTAGE_LOG_ENV, outage_log.display().to_string()),
+        ],
+        reconnect_enabled(20.0),
+    );
+    let (status, s, stderr) = summary(shakerd(&hil, 18.0));
+    assert!(
+        status.success(),
+        "shakerd failed: {status}\n{stderr}\n{s:#}"
+    );
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&outage_log).unwrap()).unwrap();
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let logged = util::json(&msgs, "/events");
+    let kinds: Vec<&str> = logged.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    println!(
+        "hil generator reconnect: events {kinds:?}, outages {}, reconnects {}, dropped {}, instruments saw {state}",
+        s["outages"], s["reconnects"], s["dropped_samples"]
+    );
+    let pos = |k: &str, from: usize| {
+        kinds[from..]
+            .iter()
+            .position(|x| *x == k)
+            .map(|p| p + from)
+            .unwrap_or_else(|| panic!("no {k} after #{from}: {kinds:?}"))
+    };
+    let running = pos("running", 0);
+    let lost = pos("drive_error", running);
+    let waiting = pos("reconnecting", lost);
+    assert_eq!(waiting, lost + 1, "{kinds:?}");
+    let back = pos("reconnected", waiting);
+    assert!(
+        kinds[waiting + 1..back]
+            .iter()
+            .all(|k| *k == "reconnect_failed")
+            && back > waiting + 1,
+        "{kinds:?}"
+    );
+    let soft = pos("soft_start", back);
+    let again = pos("running", soft);
+    assert_eq!(kinds.last().copied(), Some("safe"), "{kinds:?}");
+    println!("hil generator reconnect: {}", logged[back]["message"]);
+    assert_eq!(s["outages"], 1, "{s:#}");
+    assert_eq!(s["reconnects"], 1, "{s:#}");
+    // The DAQ never stopped: every sample is there, none lost.
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_lost_samples"], 0, "{s:#}");
+    let batches = util::samples(&msgs);
+    for w in batches.windows(2) {
+        assert_eq!(w[1].first_index, w[0].first_index + w[0].accel.len() as u64);
+    }
+    // The instrument was driving when its link was cut and still was when it came back (the
+    // daemon could not reach it); the set-up after the reconnection reset it and switched
+    // the output off before the soft start drove it again.
+    assert_eq!(state["gen_output_on_at_unplug"], true, "{state}");
+    assert_eq!(state["gen_output_on_at_replug"], true, "{state}");
+    let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
+    let lines: Vec<&str> = log.lines().map(str::trim).collect();
+    let resets: Vec<usize> = (0..lines.len()).filter(|&i| lines[i] == "*RST").collect();
+    assert_eq!(
+        resets.len(),
+        2,
+        "one set-up at the start, one after the reconnection"
+    );
+    let after = &lines[resets[1]..];
+    let off = after
+        .iter()
+        .position(|l| *l == "OUTP OFF")
+        .expect("OUTP OFF");
+    let on = after.iter().position(|l| *l == "OUTP ON").expect("OUTP ON");
+    assert!(off < on, "{after:?}");
+    // The cycles during the outage are logged, in the `reconnecting` phase.
+    let control = util::json(&msgs, "/control");
+    let (t_lost, t_back, t_again) = (
+        logged[lost]["t_s"].as_f64().unwrap(),
+        logged[back]["t_s"].as_f64().unwrap(),
+        logged[again]["t_s"].as_f64().unwrap(),
+    );
+    let during = control
+        .iter()
+        .filter(|c| c["phase"] == "reconnecting")
+        .count();
+    assert!(
+        during as f64 > 0.5 * (t_back - t_lost) * 70.0,
+        "{during} cycles logged in {:.2} s of outage",
+        t_back - t_lost
+    );
+    // Γ held again after the recovery.
+    let ratio: Vec<f64> = control
+        .iter()
+        .filter(|c| c["t_s"].as_f64().unwrap() > t_again && c["phase"] == "running")
+        .map(|c| c["gamma"].as_f64().unwrap() / c["setpoint"].as_f64().unwrap())
+        .collect();
+    assert!(
+        ratio.len() > 100,
+        "{} running cycles after the recovery",
+        ratio.len()
+    );
+    let mean = ratio.iter().sum::<f64>() / ratio.len() as f64;
+    println!(
+        "hil generator reconnect: Γ/setpoint {mean:.4} over {} cycles after the recovery",
+        ratio.len()
+    );
+    assert!((mean - 1.0).abs() < 0.02, "Γ/setpoint {mean}");
     let _ = std::fs::remove_dir_all(&hil.dir);
 }

@@ -4,8 +4,10 @@
 //! ports accept (keeping the rest).
 //!
 //! Faults: [`InstrumentServer::unplug_daq`] and [`InstrumentServer::plug_daq`] take the DAQ
-//! off its port and put a fresh one back (a USB adapter pulled and plugged in again), for
-//! the daemon's reconnection tests; the plant runs on meanwhile.
+//! off its port and put a fresh one back (a USB adapter pulled and plugged in again);
+//! [`InstrumentServer::unplug_generator`] and [`InstrumentServer::plug_generator`] cut and
+//! restore the generator's link while the instrument keeps its state and output (a cable
+//! pulled): for the daemon's reconnection tests. The plant runs on meanwhile.
 
 use std::io::{self, Read, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -156,6 +158,8 @@ pub struct InstrumentServer<B> {
     rate_hz: f64,
     frequency_hz: f64,
     generator: Option<(VirtualGenerator, Port)>,
+    /// The generator while its link is cut: it keeps its settings and its output.
+    unlinked_generator: Option<VirtualGenerator>,
     daq: Option<(VirtualDaq, Port)>,
     trigger: Option<(VirtualTriggerBox, Port)>,
     batch: SampleBatch,
@@ -177,6 +181,7 @@ where
             rate_hz,
             frequency_hz,
             generator: None,
+            unlinked_generator: None,
             daq: None,
             trigger: None,
             batch: SampleBatch::default(),
@@ -225,7 +230,34 @@ where
 
     /// Whether the generator's output is on (`OUTP ON`); `None` without a generator.
     pub fn generator_output_on(&self) -> Option<bool> {
-        self.generator.as_ref().map(|(g, _)| g.output_on())
+        self.generator
+            .as_ref()
+            .map(|(g, _)| g)
+            .or(self.unlinked_generator.as_ref())
+            .map(VirtualGenerator::output_on)
+    }
+
+    /// Cut the generator's link: its port is dropped (closed); the instrument keeps its
+    /// settings and goes on driving the plant at its amplitude. Returns whether a linked
+    /// generator was there.
+    pub fn unplug_generator(&mut self) -> bool {
+        match self.generator.take() {
+            Some((g, _port)) => {
+                self.unlinked_generator = Some(g);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Restore the generator's link on `io` (the same instrument, as it was; a fresh one if
+    /// there was none).
+    pub fn plug_generator(&mut self, io: Box<dyn Stream>) {
+        let g = self
+            .unlinked_generator
+            .take()
+            .unwrap_or_else(|| VirtualGenerator::new(self.frequency_hz));
+        self.generator = Some((g, Port::new("generator", io)));
     }
 
     /// Serve the trigger box on `io`.
