@@ -60,13 +60,13 @@ pub struct DevicesConfig {
     pub daq: DaqDevice,
     /// `[devices.trigger]`: the camera trigger box.
     pub trigger: TriggerDevice,
-    /// `[devices.reconnect]`: what the daemon does when the DAQ is lost mid-run. Default:
-    /// disabled (the run ends cleanly, drive safe).
+    /// `[devices.reconnect]`: what the daemon does when the DAQ or the generator is lost
+    /// mid-run. Default: disabled (the run ends cleanly, drive safe if it can be reached).
     #[serde(default)]
     pub reconnect: ReconnectConfig,
 }
 
-/// `[devices.reconnect]`: reopening a lost DAQ with exponential backoff.
+/// `[devices.reconnect]`: reopening a lost DAQ or generator with exponential backoff.
 ///
 /// When the DAQ is lost (`sensor_lost`, `sensor_timeout`, `stream_ended`) the drive is ramped
 /// down and made safe as always. Disabled, the run then ends. Enabled, the daemon waits in
@@ -77,12 +77,18 @@ pub struct DevicesConfig {
 /// protocol's clock is paused for the outage) or until `max_attempts` or
 /// `give_up_after_s` (`reconnect_gave_up`: the run ends). Every attempt is an event.
 /// A signal, an operator stop or the run's duration end the run during the outage too.
+///
+/// When the generator is lost and cannot be switched off (`drive_error` with "making the
+/// drive safe FAILED"), its output state is unknown: enabled, the daemon reopens it the same
+/// way (its set-up, `*RST` and `OUTP OFF`, is the first thing it gets), recording the DAQ's
+/// samples meanwhile (phase `reconnecting`), then starts again from `starting`.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReconnectConfig {
     /// Reconnect at all. Default false.
     pub enabled: bool,
-    /// Wait from the drive being safe to the first attempt, in s. Default 0.5 s.
+    /// Wait before the first attempt (from the drive being safe, or from the generator's
+    /// failure), in s. Default 0.5 s.
     pub initial_backoff_s: f64,
     /// Factor between successive waits (≥ 1). Default 2.
     pub backoff_factor: f64,
