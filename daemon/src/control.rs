@@ -15,9 +15,11 @@
 //! 4. `stopping`: PID in manual; the drive ramps down at `supervisor.soft_stop_rate_v_per_s`.
 //! 5. `safe`: the drive in its safe state; the run ends.
 //! 6. `reconnecting` (only with `[devices.reconnect] enabled`): the sample source was lost
-//!    and the drive made safe; the run waits for the source to be reopened
-//!    ([`Controller::begin_outage`]), then starts again from `starting`
-//!    ([`Controller::reconnected`]) or ends ([`Controller::reconnect_gave_up`]).
+//!    and the drive made safe ([`Controller::begin_outage`]), or the drive output failed
+//!    and could not be switched off (samples go on being handled and recorded, without
+//!    driving); the run waits for the device to be reopened, then starts again from
+//!    `starting` ([`Controller::reconnected`], [`Controller::drive_reconnected`]) or ends
+//!    ([`Controller::reconnect_gave_up`]).
 //!
 //! Faults: Γ above `limits.gamma_abort` or an implausible Γ go to `safe` at once (abort);
 //! a flat acceleration, a lost reference, lost samples, an open loop or an operator stop go to
@@ -122,7 +124,8 @@ pub enum Phase {
     Stopping,
     /// Drive safe; the run is over.
     Safe,
-    /// Drive safe after the loss of the sample source; waiting for it to be reopened.
+    /// Waiting for a lost device to be reopened: the sample source (drive safe), or the
+    /// drive output (its state unknown; samples still handled).
     Reconnecting,
 }
 
