@@ -111,9 +111,10 @@ pub struct Summary {
     pub recorder: RecorderReport,
     /// What the drivers counted (runs on `[devices]` only).
     pub devices: Option<DevicesReport>,
-    /// Losses of the DAQ that the run waited out in `reconnecting` (`[devices.reconnect]`).
+    /// Losses of the DAQ or the generator that the run waited out in `reconnecting`
+    /// (`[devices.reconnect]`).
     pub outages: u64,
-    /// Successful reconnections of the DAQ.
+    /// Successful reconnections (DAQ or generator).
     pub reconnects: u64,
     /// Time spent in `reconnecting`, in s (wall clock).
     pub outage_s: f64,
