@@ -7,6 +7,11 @@
 //! binaries), and the test kills it with SIGKILL for the unplugged case, so the kernel closes
 //! the instruments' pseudo-terminals exactly as when `cellsim serve` dies.
 //!
+//! For the reconnection runs the instrument process unplugs its DAQ on cue
+//! (`SHAKERD_HIL_UNPLUG_DAQ=<at>,<for>`, as `cellsim serve --unplug-daq-at/--unplug-daq-for`):
+//! the DAQ's pty closes and its path disappears, and a fresh DAQ is plugged in at the same
+//! path later.
+//!
 //! The config is `configs/hil-pty.toml` with the paths in a temporary directory and an empty
 //! cell (`[plant.cell.load] kind = "empty"`): the MD cell costs ≈ 1/14 of a core in real
 //! time, which a loaded 2-core CI machine may not spare for a paced plant.
@@ -27,6 +32,19 @@ const SERVE_ENV: &str = "SHAKERD_HIL_SERVE";
 const MUTE_ENV: &str = "SHAKERD_HIL_MUTE_DAQ_AFTER_S";
 /// File the instrument process copies every byte the generator receives to.
 const GEN_LOG_ENV: &str = "SHAKERD_HIL_GENERATOR_LOG";
+/// `<at>,<for>`: unplug the DAQ `at` s after the start, plug a fresh one in `for` s later
+/// (`for` = `inf`: never).
+const UNPLUG_ENV: &str = "SHAKERD_HIL_UNPLUG_DAQ";
+/// `<at>,<for>`: cut the generator's link `at` s after the start (its pty closes; the
+/// instrument keeps its output), restore it at the same path `for` s later.
+const UNPLUG_GEN_ENV: &str = "SHAKERD_HIL_UNPLUG_GENERATOR";
+/// File the instrument process writes the generator's state during the outage to (JSON).
+const OUTAGE_LOG_ENV: &str = "SHAKERD_HIL_OUTAGE_LOG";
+/// Milliseconds by which the instrument process delays every generator reply.
+const GEN_DELAY_ENV: &str = "SHAKERD_HIL_GENERATOR_DELAY_MS";
+/// Set: the instrument process serves the generator on a loopback TCP port (the raw SCPI
+/// socket of LAN instruments) instead of a pty, and prints `ready <address>`.
+const SCPI_TCP_ENV: &str = "SHAKERD_HIL_SCPI_TCP";
 const HIL_PTY: &str = include_str!("../../configs/hil-pty.toml");
 
 fn main() {
@@ -34,10 +52,56 @@ fn main() {
         serve(Path::new(&config));
         return;
     }
-    nominal_run_holds_gamma_and_fires_the_triggers();
-    instruments_killed_mid_run_stop_the_daemon_cleanly();
-    daq_silent_mid_run_turns_the_generator_off();
-    println!("hil: 3 tests passed");
+    // `cargo test --test hil -- WORD` runs the tests whose name contains WORD.
+    let filter: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let tests: [(&str, fn()); 8] = [
+        (
+            "nominal_run_holds_gamma_and_fires_the_triggers",
+            nominal_run_holds_gamma_and_fires_the_triggers,
+        ),
+        (
+            "instruments_killed_mid_run_stop_the_daemon_cleanly",
+            instruments_killed_mid_run_stop_the_daemon_cleanly,
+        ),
+        (
+            "daq_silent_mid_run_turns_the_generator_off",
+            daq_silent_mid_run_turns_the_generator_off,
+        ),
+        ("tcp_generator_holds_gamma", tcp_generator_holds_gamma),
+        (
+            "daq_unplugged_and_back_is_reconnected_and_the_run_recovers",
+            daq_unplugged_and_back_is_reconnected_and_the_run_recovers,
+        ),
+        (
+            "generator_link_cut_and_back_is_reconnected",
+            generator_link_cut_and_back_is_reconnected,
+        ),
+        (
+            "daq_that_stays_away_is_given_up_cleanly",
+            daq_that_stays_away_is_given_up_cleanly,
+        ),
+        (
+            "sigint_while_reconnecting_ends_the_run",
+            sigint_while_reconnecting_ends_the_run,
+        ),
+    ];
+    let mut ran = 0;
+    // A measurement, not a test: only when asked for by its name.
+    if filter.iter().any(|f| f == "measure_slow_generator") {
+        measure_slow_generator();
+        return;
+    }
+    for (name, test) in tests {
+        if filter.is_empty() || filter.iter().any(|f| name.contains(f.as_str())) {
+            println!("hil: {name}");
+            test();
+            ran += 1;
+        }
+    }
+    println!("hil: {ran} tests passed");
 }
 
 /// A port whose writes vanish after `mute_at` (a DAQ that stops sending, cable still in).
@@ -64,14 +128,29 @@ impl<S: std::io::Write> std::io::Write for Mute<S> {
     }
 }
 
-/// A port that copies what it reads to a log file.
+/// A port that copies what it reads to a log file, and holds what is written to it for
+/// `delay` (a slow instrument: its replies come `delay` late; the server does not wait).
 struct Tap<S> {
     inner: S,
     log: Option<std::fs::File>,
+    delay: Duration,
+    held: std::collections::VecDeque<(Instant, Vec<u8>)>,
 }
 
-impl<S: std::io::Read> std::io::Read for Tap<S> {
+impl<S: std::io::Write> Tap<S> {
+    fn release(&mut self) -> std::io::Result<()> {
+        while self.held.front().is_some_and(|(t, _)| *t <= Instant::now()) {
+            if let Some((_, bytes)) = self.held.pop_front() {
+                self.inner.write_all(&bytes)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<S: std::io::Read + std::io::Write> std::io::Read for Tap<S> {
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.release()?;
         let n = self.inner.read(buf)?;
         if let Some(log) = &mut self.log {
             use std::io::Write;
@@ -83,7 +162,12 @@ impl<S: std::io::Read> std::io::Read for Tap<S> {
 
 impl<S: std::io::Write> std::io::Write for Tap<S> {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.inner.write(buf)
+        if self.delay.is_zero() {
+            return self.inner.write(buf);
+        }
+        self.held
+            .push_back((Instant::now() + self.delay, buf.to_vec()));
+        Ok(buf.len())
     }
     fn flush(&mut self) -> std::io::Result<()> {
         self.inner.flush()
@@ -102,12 +186,33 @@ fn serve(config: &Path) {
     let plant_cfg = sim_plant::plant::PlantConfig::from_toml_str(&text).expect("[plant]");
     let plant = sim_plant::plant::Plant::from_config(&plant_cfg, 1).expect("plant");
     let open = |p: &Path| Pty::open(Some(p)).expect("pty");
-    let gen_path = dev.generator.path.expect("generator path");
-    let (g, d, t) = (
-        open(&gen_path),
-        open(&dev.daq.path),
-        open(&dev.trigger.path),
-    );
+    let tcp = std::env::var_os(SCPI_TCP_ENV).is_some();
+    let (g, gen_io, ready): (_, Box<dyn sim_plant::instruments::server::Stream>, _) = if tcp {
+        let endpoint = sim_plant::instruments::tcp::TcpEndpoint::bind(([127, 0, 0, 1], 0).into())
+            .expect("binding the SCPI port");
+        let addr = endpoint.local_addr().expect("address");
+        (None, Box::new(endpoint), format!("ready {addr}"))
+    } else {
+        let g = open(dev.generator.path.as_deref().expect("generator path"));
+        let io = Box::new(g.master.try_clone_native().expect("clone"));
+        (Some(g), io, "ready".to_string())
+    };
+    let (d, t) = (open(&dev.daq.path), open(&dev.trigger.path));
+    let unplug = std::env::var(UNPLUG_ENV).ok().map(|v| {
+        let (at, dur) = v.split_once(',').expect("<at>,<for>");
+        (
+            at.parse::<f64>().expect("unplug time"),
+            dur.parse::<f64>().expect("outage length"),
+        )
+    });
+    let outage_log = std::env::var(OUTAGE_LOG_ENV).ok();
+    let unplug_gen = std::env::var(UNPLUG_GEN_ENV).ok().map(|v| {
+        let (at, dur) = v.split_once(',').expect("<at>,<for>");
+        (
+            at.parse::<f64>().expect("unplug time"),
+            dur.parse::<f64>().expect("outage length"),
+        )
+    });
     let mute_at = std::env::var(MUTE_ENV)
         .ok()
         .and_then(|v| v.parse::<f64>().ok())
@@ -117,8 +222,16 @@ fn serve(config: &Path) {
         .map(|p| std::fs::File::create(p).expect("generator log"));
     let mut server = InstrumentServer::new(plant, plant_cfg.generator.frequency_hz)
         .with_generator(Box::new(Tap {
-            inner: g.master.try_clone_native().expect("clone"),
+            inner: gen_io,
             log,
+            delay: Duration::from_secs_f64(
+                std::env::var(GEN_DELAY_ENV)
+                    .ok()
+                    .and_then(|v| v.parse::<f64>().ok())
+                    .unwrap_or(0.0)
+                    / 1e3,
+            ),
+            held: Default::default(),
         }))
         .with_daq(Box::new(Mute {
             inner: d.master.try_clone_native().expect("clone"),
@@ -131,9 +244,93 @@ fn serve(config: &Path) {
         std::thread::sleep(Duration::from_secs(60));
         stop.store(true, Ordering::Relaxed);
     });
-    println!("ready");
-    server.run(&shutdown).expect("serving");
-    drop((g, d, t));
+    println!("{ready}");
+    // The DAQ's pty: dropped to unplug it (with the server's handle), reopened to plug a
+    // fresh one in.
+    let mut daq_pty = Some(d);
+    let mut state = serde_json::Map::new();
+    let mut logged = 0;
+    let mut gen_pty = g;
+    let gen_log = std::env::var(GEN_LOG_ENV).ok();
+    let mut fault = |server: &mut InstrumentServer<sim_plant::plant::Plant>, elapsed: Duration| {
+        let e = elapsed.as_secs_f64();
+        if let Some((at, dur)) = unplug_gen {
+            if e >= at && !state.contains_key("gen_unplugged_s") {
+                state.insert(
+                    "gen_output_on_at_unplug".into(),
+                    server.generator_output_on().unwrap_or(false).into(),
+                );
+                server.unplug_generator();
+                gen_pty = None;
+                state.insert("gen_unplugged_s".into(), e.into());
+            }
+            if e >= at + dur && !state.contains_key("gen_replugged_s") {
+                state.insert(
+                    "gen_output_on_at_replug".into(),
+                    server.generator_output_on().unwrap_or(false).into(),
+                );
+                let path = dev.generator.path.as_deref().expect("generator path");
+                let pty = open(path);
+                let log = gen_log.as_ref().map(|p| {
+                    std::fs::OpenOptions::new()
+                        .append(true)
+                        .open(p)
+                        .expect("generator log")
+                });
+                server.plug_generator(Box::new(Tap {
+                    inner: pty.master.try_clone_native().expect("clone"),
+                    log,
+                    delay: Duration::ZERO,
+                    held: Default::default(),
+                }));
+                gen_pty = Some(pty);
+                state.insert("gen_replugged_s".into(), e.into());
+            }
+        }
+        let Some((at, dur)) = unplug.filter(|(at, _)| e >= *at) else {
+            if state.len() != logged {
+                logged = state.len();
+                if let Some(path) = &outage_log {
+                    let _ =
+                        std::fs::write(path, serde_json::Value::Object(state.clone()).to_string());
+                }
+            }
+            return;
+        };
+        if daq_pty.is_some() && !state.contains_key("unplugged_s") {
+            server.unplug_daq();
+            daq_pty = None;
+            state.insert("unplugged_s".into(), e.into());
+        }
+        if daq_pty.is_none() {
+            if server.generator_output_on() == Some(false)
+                && !state.contains_key("output_off_after_unplug_s")
+            {
+                state.insert("output_off_after_unplug_s".into(), (e - at).into());
+            }
+            if e >= at + dur {
+                state.insert(
+                    "output_on_at_replug".into(),
+                    server.generator_output_on().unwrap_or(true).into(),
+                );
+                let pty = open(&dev.daq.path);
+                server.plug_daq(Box::new(Mute {
+                    inner: pty.master.try_clone_native().expect("clone"),
+                    mute_at: None,
+                }));
+                daq_pty = Some(pty);
+                state.insert("replugged_s".into(), e.into());
+            }
+        }
+        if state.len() != logged {
+            logged = state.len();
+            if let Some(path) = &outage_log {
+                let _ = std::fs::write(path, serde_json::Value::Object(state.clone()).to_string());
+            }
+        }
+    };
+    server.run_with(&shutdown, &mut fault).expect("serving");
+    drop((gen_pty, daq_pty, t));
 }
 
 struct Hil {
@@ -156,6 +353,11 @@ fn start(test: &str) -> Hil {
 
 /// [`start`], with extra environment for the instrument process.
 fn start_with(test: &str, env: &[(&str, String)]) -> Hil {
+    start_cfg(test, env, |_| {})
+}
+
+/// [`start_with`], with `edit` applied to the config.
+fn start_cfg(test: &str, env: &[(&str, String)], edit: impl FnOnce(&mut toml::Table)) -> Hil {
     let dir = std::env::temp_dir().join(format!("shakerd-hil-{}-{test}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -167,6 +369,7 @@ fn start_with(test: &str, env: &[(&str, String)]) -> Hil {
     load.insert("kind".into(), "empty".into());
     doc["plant"]["cell"]["load"] = toml::Value::Table(load);
     doc["run"]["out_dir"] = toml::Value::String(dir.join("runs").display().to_string());
+    edit(&mut doc);
     let config = dir.join("hil.toml");
     std::fs::write(&config, toml::to_string(&doc).unwrap()).unwrap();
 
@@ -181,7 +384,18 @@ fn start_with(test: &str, env: &[(&str, String)]) -> Hil {
     BufReader::new(instruments.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
-    assert_eq!(line.trim(), "ready", "the instrument process did not start");
+    let addr = line.trim().strip_prefix("ready");
+    assert!(
+        addr.is_some(),
+        "the instrument process did not start: {line:?}"
+    );
+    if let Some(addr) = addr.map(str::trim).filter(|a| !a.is_empty()) {
+        // The generator on TCP: the daemon connects to the port the instruments got.
+        let g = doc["devices"]["generator"].as_table_mut().unwrap();
+        g.remove("path");
+        g.insert("tcp".into(), addr.into());
+        std::fs::write(&config, toml::to_string(&doc).unwrap()).unwrap();
+    }
     Hil {
         dir,
         config,
@@ -227,7 +441,7 @@ fn nominal_run_holds_gamma_and_fires_the_triggers() {
         "shakerd failed: {status}\n{stderr}\n{s:#}"
     );
     println!(
-        "hil nominal: Γ {:.4} ± {:.3} % (setpoint {}), {} running cycles, dropped {}, DAQ lost {}, latency p50 {:?} p99 {:?} s, host p50 {:?} s, triggers {}, wall {:.1} s, cpu {:.2} s",
+        "hil nominal: Γ {:.4} ± {:.3} % (setpoint {}), {} running cycles, dropped {}, DAQ lost {}, latency p50 {:?} p99 {:?} s, host p50 {:?} p99 {:?} s, triggers {}, wall {:.1} s, cpu {:.2} s",
         s["gamma_mean"].as_f64().unwrap(),
         s["gamma_std_percent"].as_f64().unwrap(),
         s["setpoint"],
@@ -237,6 +451,7 @@ fn nominal_run_holds_gamma_and_fires_the_triggers() {
         s["latency_p50_s"].as_f64(),
         s["latency_p99_s"].as_f64(),
         s["host_latency_p50_s"].as_f64(),
+        s["host_latency_p99_s"].as_f64(),
         s["triggers"],
         s["wall_s"].as_f64().unwrap(),
         s["cpu_s"].as_f64().unwrap(),
@@ -405,5 +620,490 @@ fn daq_silent_mid_run_turns_the_generator_off() {
         "OUTP OFF",
         "generator log tail: {log:.200}"
     );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+/// `[devices.reconnect]` enabled, with short waits (0.25 s, ×2, at most 1 s).
+fn reconnect_enabled(give_up_after_s: f64) -> impl FnOnce(&mut toml::Table) {
+    move |doc: &mut toml::Table| {
+        let mut r = toml::Table::new();
+        r.insert("enabled".into(), true.into());
+        r.insert("initial_backoff_s".into(), 0.25.into());
+        r.insert("backoff_factor".into(), 2.0.into());
+        r.insert("max_backoff_s".into(), 1.0.into());
+        r.insert("give_up_after_s".into(), give_up_after_s.into());
+        doc["devices"]
+            .as_table_mut()
+            .unwrap()
+            .insert("reconnect".into(), toml::Value::Table(r));
+    }
+}
+
+/// Wait until the run's log (flushed every second) records an event of `kind`, for at most
+/// `limit`; returns whether it did.
+fn wait_for_event(hil: &Hil, kind: &str, limit: Duration) -> bool {
+    let runs = hil.dir.join("runs");
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        std::thread::sleep(Duration::from_millis(200));
+        let file = std::fs::read_dir(&runs)
+            .ok()
+            .and_then(|mut d| d.next())
+            .and_then(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 4096));
+        if let Some(file) = file {
+            if util::event_kinds(&util::read_mcap(&file, true))
+                .iter()
+                .any(|k| k == kind)
+            {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+fn daq_unplugged_and_back_is_reconnected_and_the_run_recovers() {
+    // Unplugged 6 s after the instruments start (the loop runs by then: soft start ≈ 3 s),
+    // for 4 s: the ramp down (≤ 2 s) and two or more failed attempts fit in the outage.
+    let (at, outage) = (6.0, 4.0);
+    // In the test's directory, which `start_cfg` makes afresh.
+    let dir_probe =
+        std::env::temp_dir().join(format!("shakerd-hil-{}-reconnect", std::process::id()));
+    let outage_log = dir_probe.join("outage.json");
+    let hil = start_cfg(
+        "reconnect",
+        &[
+            (UNPLUG_ENV, format!("{at},{outage}")),
+            (OUTAGE_LOG_ENV, outage_log.display().to_string()),
+        ],
+        reconnect_enabled(20.0),
+    );
+    let (status, s, stderr) = summary(shakerd(&hil, 22.0));
+    assert!(
+        status.success(),
+        "shakerd failed: {status}\n{stderr}\n{s:#}"
+    );
+    let events: Vec<String> = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap().to_string())
+        .collect();
+    println!(
+        "hil reconnect: events {events:?}, outages {}, reconnects {}, outage {:.2} s, \
+         running cycles {}, Γ {:.4} ± {:.3} %, dropped {}, DAQ lost {}, device {:.2} s, wall {:.1} s",
+        s["outages"],
+        s["reconnects"],
+        s["outage_s"].as_f64().unwrap(),
+        s["running_cycles"],
+        s["gamma_mean"].as_f64().unwrap(),
+        s["gamma_std_percent"].as_f64().unwrap(),
+        s["dropped_samples"],
+        s["devices"]["daq_lost_samples"],
+        s["device_s"].as_f64().unwrap(),
+        s["wall_s"].as_f64().unwrap(),
+    );
+    assert_eq!(s["outages"], 1, "{s:#}");
+    assert_eq!(s["reconnects"], 1, "{s:#}");
+    // The outage is one logged gap: no sample counted lost, by the controller or the driver.
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_lost_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_corrupt_frames"], 0, "{s:#}");
+
+    // The generator was off during the outage and when the DAQ came back.
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&outage_log).unwrap()).unwrap();
+    println!("hil reconnect: instruments saw {state}");
+    assert_eq!(state["output_on_at_replug"], false, "{state}");
+    assert!(
+        state["output_off_after_unplug_s"].as_f64().unwrap() < outage,
+        "{state}"
+    );
+
+    // The story in the file, in order.
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let logged = util::json(&msgs, "/events");
+    let kinds: Vec<&str> = logged.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    let pos = |k: &str, from: usize| {
+        kinds[from..]
+            .iter()
+            .position(|x| *x == k)
+            .map(|p| p + from)
+            .unwrap_or_else(|| panic!("no {k} after #{from}: {kinds:?}"))
+    };
+    let first_running = pos("running", 0);
+    let lost = pos("sensor_lost", first_running);
+    let safe = pos("safe", lost);
+    let waiting = pos("reconnecting", safe);
+    let failed = pos("reconnect_failed", waiting);
+    let back = pos("reconnected", failed);
+    let soft = pos("soft_start", back);
+    let running = pos("running", soft);
+    assert!(
+        !kinds[waiting..back]
+            .iter()
+            .any(|k| *k != "reconnect_failed" && *k != "reconnecting"),
+        "{kinds:?}"
+    );
+    assert!(
+        !logged[safe]["message"].as_str().unwrap().contains("FAILED"),
+        "{:#}",
+        logged[safe]
+    );
+    let attempts = kinds[waiting..back]
+        .iter()
+        .filter(|k| **k == "reconnect_failed")
+        .count();
+    println!(
+        "hil reconnect: {attempts} failed attempts; {}",
+        logged[back]["message"]
+    );
+    assert!(attempts >= 1, "{kinds:?}");
+    assert_eq!(kinds.last().copied(), Some("safe"), "{kinds:?}");
+    let t_back = logged[back]["t_s"].as_f64().unwrap();
+    let t_lost = logged[lost]["t_s"].as_f64().unwrap();
+    assert!(t_back - t_lost > 0.5 * outage, "{t_lost} → {t_back}");
+
+    // The samples: contiguous before and after, with one gap at the reconnection, as long
+    // as the outage (within the ramp, the backoff and a block), and ordered in time.
+    let batches = util::samples(&msgs);
+    let mut gaps = Vec::new();
+    for w in batches.windows(2) {
+        let end = w[0].first_index + w[0].accel.len() as u64;
+        assert!(w[1].first_index >= end, "samples out of order at {end}");
+        assert_eq!(w[1].lost_before, 0);
+        if w[1].first_index != end {
+            gaps.push((end, w[1].first_index));
+        }
+    }
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    let rate = s["sample_rate_hz"].as_f64().unwrap();
+    let (g0, g1) = gaps[0];
+    let gap_s = (g1 - g0) as f64 / rate;
+    println!(
+        "hil reconnect: one sample gap of {gap_s:.3} s at t = {:.3} s",
+        g0 as f64 / rate
+    );
+    assert!(
+        gap_s > 0.5 * outage && gap_s < outage + 3.0,
+        "gap {gap_s} s for a {outage} s outage"
+    );
+
+    // Γ held again after the recovery.
+    let t_running = logged[running]["t_s"].as_f64().unwrap();
+    let control = util::json(&msgs, "/control");
+    let after: Vec<f64> = control
+        .iter()
+        .filter(|c| c["t_s"].as_f64().unwrap() > t_running && c["phase"] == "running")
+        .map(|c| c["gamma"].as_f64().unwrap() / c["setpoint"].as_f64().unwrap())
+        .collect();
+    assert!(
+        after.len() > 100,
+        "{} running cycles after the recovery",
+        after.len()
+    );
+    let mean = after.iter().sum::<f64>() / after.len() as f64;
+    println!(
+        "hil reconnect: Γ/setpoint {mean:.4} over {} cycles after the recovery",
+        after.len()
+    );
+    assert!(
+        (mean - 1.0).abs() < 0.02,
+        "Γ/setpoint {mean} after the recovery"
+    );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn sigint_while_reconnecting_ends_the_run() {
+    // The DAQ never comes back; SIGINT while the daemon waits between attempts.
+    let hil = start_cfg(
+        "reconnect-sigint",
+        &[(UNPLUG_ENV, "6,1000".into())],
+        reconnect_enabled(50.0),
+    );
+    let daemon = shakerd(&hil, 60.0);
+    let waiting = wait_for_event(&hil, "reconnect_failed", Duration::from_secs(20));
+    let sent = Command::new("kill")
+        .args(["-INT", &daemon.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let (status, s, stderr) = summary(daemon);
+    assert!(waiting, "no reconnect attempt logged: {s:#}\n{stderr}");
+    let events: Vec<&str> = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    println!(
+        "hil reconnect sigint: events {events:?}, device {:.2} s, wall {:.1} s, exit {status}",
+        s["device_s"], s["wall_s"]
+    );
+    assert!(status.success(), "{status}\n{stderr}");
+    assert_eq!(events.last().copied(), Some("stop_requested"), "{events:?}");
+    assert!(events.contains(&"reconnecting"), "{events:?}");
+    assert_eq!(s["reconnects"], 0, "{s:#}");
+    // Ended by the signal, long before giving up.
+    assert!(!events.contains(&"reconnect_gave_up"), "{events:?}");
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    assert_eq!(
+        util::event_kinds(&msgs).last().map(String::as_str),
+        Some("stop_requested")
+    );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn tcp_generator_holds_gamma() {
+    let hil = start_with("tcp", &[(SCPI_TCP_ENV, "1".into())]);
+    let cfg = daemon::config::Config::load(&hil.config).unwrap();
+    let addr = cfg
+        .devices
+        .unwrap()
+        .generator
+        .tcp
+        .expect("devices.generator.tcp");
+    let (status, s, stderr) = summary(shakerd(&hil, 6.0));
+    assert!(
+        status.success(),
+        "shakerd failed: {status}\n{stderr}\n{s:#}"
+    );
+    println!(
+        "hil tcp ({addr}): generator {}, Γ {:.4} ± {:.3} % (setpoint {}), {} running cycles, dropped {}, host latency p50 {:?} p99 {:?} s",
+        s["devices"]["generator_identity"],
+        s["gamma_mean"].as_f64().unwrap(),
+        s["gamma_std_percent"].as_f64().unwrap(),
+        s["setpoint"],
+        s["running_cycles"],
+        s["dropped_samples"],
+        s["host_latency_p50_s"].as_f64(),
+        s["host_latency_p99_s"].as_f64(),
+    );
+    assert!(
+        s["devices"]["generator_identity"]
+            .as_str()
+            .unwrap()
+            .contains("virtual-33220A"),
+        "{s:#}"
+    );
+    let setpoint = s["setpoint"].as_f64().unwrap();
+    let mean = s["gamma_mean"].as_f64().unwrap();
+    assert!(
+        (mean - setpoint).abs() < 0.02 * setpoint,
+        "Γ {mean} not held at {setpoint}: {s:#}"
+    );
+    assert!(s["running_cycles"].as_u64().unwrap() > 100, "{s:#}");
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_lost_samples"], 0, "{s:#}");
+    // The commands went over the socket.
+    let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
+    assert!(log.lines().any(|l| l.trim() == "OUTP ON"), "{log:.200}");
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn daq_that_stays_away_is_given_up_cleanly() {
+    // The DAQ never comes back; the daemon gives up 3 s after the loss.
+    let give_up_s = 3.0;
+    let hil = start_cfg(
+        "reconnect-give-up",
+        &[(UNPLUG_ENV, "6,1000".into())],
+        reconnect_enabled(give_up_s),
+    );
+    let (status, s, stderr) = summary(shakerd(&hil, 60.0));
+    assert!(status.success(), "{status}\n{stderr}");
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let logged = util::json(&msgs, "/events");
+    let kinds: Vec<&str> = logged.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    println!(
+        "hil reconnect give-up: events {kinds:?}, device {:.2} s, wall {:.1} s",
+        s["device_s"], s["wall_s"]
+    );
+    let lost = kinds
+        .iter()
+        .position(|k| *k == "sensor_lost")
+        .expect("a loss");
+    let tail: Vec<&str> = kinds[lost..]
+        .iter()
+        .copied()
+        .filter(|k| *k != "reconnect_failed")
+        .collect();
+    assert_eq!(
+        tail,
+        ["sensor_lost", "safe", "reconnecting", "reconnect_gave_up"],
+        "{kinds:?}"
+    );
+    let attempts = kinds.iter().filter(|k| **k == "reconnect_failed").count();
+    // 0.25, 0.5, 1, 1, … s apart: a few attempts fit in the give-up time.
+    assert!(attempts >= 2, "{kinds:?}");
+    let last = logged.last().unwrap();
+    let (t_lost, t_end) = (
+        logged[lost]["t_s"].as_f64().unwrap(),
+        last["t_s"].as_f64().unwrap(),
+    );
+    // Given up when the next attempt would have come after the limit: within one backoff.
+    assert!(
+        t_end - t_lost <= give_up_s + 0.5 && t_end - t_lost >= give_up_s - 1.5,
+        "gave up {:.3} s after the loss",
+        t_end - t_lost
+    );
+    assert!(logged[lost + 1]["message"]
+        .as_str()
+        .unwrap()
+        .contains("safe"));
+    assert_eq!(s["outages"], 1, "{s:#}");
+    assert_eq!(s["reconnects"], 0, "{s:#}");
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+/// The control path's latency with a generator that answers every command late (default
+/// 40 ms, or `SHAKERD_HIL_GENERATOR_DELAY_MS`; an RS-232 instrument at 9600 baud takes
+/// ≈ 15 ms per line each way): prints the summary's figures as JSON.
+/// `cargo test -p daemon --test hil -- measure_slow_generator`.
+fn measure_slow_generator() {
+    let delay_ms: f64 = std::env::var(GEN_DELAY_ENV)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(40.0);
+    let hil = start_with("slow-generator", &[(GEN_DELAY_ENV, delay_ms.to_string())]);
+    let (status, s, _) = summary(shakerd(&hil, 10.0));
+    let pick = |k: &str| s[k].clone();
+    println!(
+        "{}",
+        serde_json::json!({
+            "generator_reply_delay_ms": delay_ms,
+            "exit": status.code(),
+            "host_latency_p50_s": pick("host_latency_p50_s"),
+            "host_latency_p99_s": pick("host_latency_p99_s"),
+            "latency_p50_s": pick("latency_p50_s"),
+            "latency_p99_s": pick("latency_p99_s"),
+            "gamma_mean": pick("gamma_mean"),
+            "gamma_std_percent": pick("gamma_std_percent"),
+            "running_cycles": pick("running_cycles"),
+            "pid_updates": pick("pid_updates"),
+            "dropped_samples": pick("dropped_samples"),
+            "events": pick("events"),
+            "devices": pick("devices"),
+        })
+    );
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+fn generator_link_cut_and_back_is_reconnected() {
+    // The generator's link is cut 6 s after the start for 3 s; the instrument keeps driving
+    // the shaker meanwhile, the DAQ keeps streaming.
+    let outage = 3.0;
+    let dir =
+        std::env::temp_dir().join(format!("shakerd-hil-{}-gen-reconnect", std::process::id()));
+    let outage_log = dir.join("outage.json");
+    let hil = start_cfg(
+        "gen-reconnect",
+        &[
+            (UNPLUG_GEN_ENV, format!("6,{outage}")),
+            (OUTAGE_LOG_ENV, outage_log.display().to_string()),
+        ],
+        reconnect_enabled(20.0),
+    );
+    let (status, s, stderr) = summary(shakerd(&hil, 18.0));
+    assert!(
+        status.success(),
+        "shakerd failed: {status}\n{stderr}\n{s:#}"
+    );
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&outage_log).unwrap()).unwrap();
+    let msgs = util::read_mcap(&mcap_file(&s), false);
+    let logged = util::json(&msgs, "/events");
+    let kinds: Vec<&str> = logged.iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    println!(
+        "hil generator reconnect: events {kinds:?}, outages {}, reconnects {}, dropped {}, instruments saw {state}",
+        s["outages"], s["reconnects"], s["dropped_samples"]
+    );
+    let pos = |k: &str, from: usize| {
+        kinds[from..]
+            .iter()
+            .position(|x| *x == k)
+            .map(|p| p + from)
+            .unwrap_or_else(|| panic!("no {k} after #{from}: {kinds:?}"))
+    };
+    let running = pos("running", 0);
+    let lost = pos("drive_error", running);
+    let waiting = pos("reconnecting", lost);
+    assert_eq!(waiting, lost + 1, "{kinds:?}");
+    let back = pos("reconnected", waiting);
+    assert!(
+        kinds[waiting + 1..back]
+            .iter()
+            .all(|k| *k == "reconnect_failed")
+            && back > waiting + 1,
+        "{kinds:?}"
+    );
+    let soft = pos("soft_start", back);
+    let again = pos("running", soft);
+    assert_eq!(kinds.last().copied(), Some("safe"), "{kinds:?}");
+    println!("hil generator reconnect: {}", logged[back]["message"]);
+    assert_eq!(s["outages"], 1, "{s:#}");
+    assert_eq!(s["reconnects"], 1, "{s:#}");
+    // The DAQ never stopped: every sample is there, none lost.
+    assert_eq!(s["dropped_samples"], 0, "{s:#}");
+    assert_eq!(s["devices"]["daq_lost_samples"], 0, "{s:#}");
+    let batches = util::samples(&msgs);
+    for w in batches.windows(2) {
+        assert_eq!(w[1].first_index, w[0].first_index + w[0].accel.len() as u64);
+    }
+    // The instrument was driving when its link was cut and still was when it came back (the
+    // daemon could not reach it); the set-up after the reconnection reset it and switched
+    // the output off before the soft start drove it again.
+    assert_eq!(state["gen_output_on_at_unplug"], true, "{state}");
+    assert_eq!(state["gen_output_on_at_replug"], true, "{state}");
+    let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
+    let lines: Vec<&str> = log.lines().map(str::trim).collect();
+    let resets: Vec<usize> = (0..lines.len()).filter(|&i| lines[i] == "*RST").collect();
+    assert_eq!(
+        resets.len(),
+        2,
+        "one set-up at the start, one after the reconnection"
+    );
+    let after = &lines[resets[1]..];
+    let off = after
+        .iter()
+        .position(|l| *l == "OUTP OFF")
+        .expect("OUTP OFF");
+    let on = after.iter().position(|l| *l == "OUTP ON").expect("OUTP ON");
+    assert!(off < on, "{after:?}");
+    // The cycles during the outage are logged, in the `reconnecting` phase.
+    let control = util::json(&msgs, "/control");
+    let (t_lost, t_back, t_again) = (
+        logged[lost]["t_s"].as_f64().unwrap(),
+        logged[back]["t_s"].as_f64().unwrap(),
+        logged[again]["t_s"].as_f64().unwrap(),
+    );
+    let during = control
+        .iter()
+        .filter(|c| c["phase"] == "reconnecting")
+        .count();
+    assert!(
+        during as f64 > 0.5 * (t_back - t_lost) * 70.0,
+        "{during} cycles logged in {:.2} s of outage",
+        t_back - t_lost
+    );
+    // Γ held again after the recovery.
+    let ratio: Vec<f64> = control
+        .iter()
+        .filter(|c| c["t_s"].as_f64().unwrap() > t_again && c["phase"] == "running")
+        .map(|c| c["gamma"].as_f64().unwrap() / c["setpoint"].as_f64().unwrap())
+        .collect();
+    assert!(
+        ratio.len() > 100,
+        "{} running cycles after the recovery",
+        ratio.len()
+    );
+    let mean = ratio.iter().sum::<f64>() / ratio.len() as f64;
+    println!(
+        "hil generator reconnect: Γ/setpoint {mean:.4} over {} cycles after the recovery",
+        ratio.len()
+    );
+    assert!((mean - 1.0).abs() < 0.02, "Γ/setpoint {mean}");
     let _ = std::fs::remove_dir_all(&hil.dir);
 }

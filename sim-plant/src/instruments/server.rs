@@ -2,6 +2,12 @@
 //! wall clock: each turn it answers the commands that arrived, lets the plant catch up with
 //! real time, streams the DAQ blocks and trigger reports that are due, and writes what the
 //! ports accept (keeping the rest).
+//!
+//! Faults: [`InstrumentServer::unplug_daq`] and [`InstrumentServer::plug_daq`] take the DAQ
+//! off its port and put a fresh one back (a USB adapter pulled and plugged in again);
+//! [`InstrumentServer::unplug_generator`] and [`InstrumentServer::plug_generator`] cut and
+//! restore the generator's link while the instrument keeps its state and output (a cable
+//! pulled): for the daemon's reconnection tests. The plant runs on meanwhile.
 
 use std::io::{self, Read, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -152,10 +158,14 @@ pub struct InstrumentServer<B> {
     rate_hz: f64,
     frequency_hz: f64,
     generator: Option<(VirtualGenerator, Port)>,
+    /// The generator while its link is cut: it keeps its settings and its output.
+    unlinked_generator: Option<VirtualGenerator>,
     daq: Option<(VirtualDaq, Port)>,
     trigger: Option<(VirtualTriggerBox, Port)>,
     batch: SampleBatch,
     next_index: u64,
+    /// The DAQ's origin (its index 0 on the source's clock), kept while it is unplugged.
+    daq_origin: u64,
     stats: ServeStats,
 }
 
@@ -171,10 +181,12 @@ where
             rate_hz,
             frequency_hz,
             generator: None,
+            unlinked_generator: None,
             daq: None,
             trigger: None,
             batch: SampleBatch::default(),
             next_index: 0,
+            daq_origin: 0,
             stats: ServeStats::default(),
         }
     }
@@ -196,6 +208,56 @@ where
             Port::new("daq", io),
         ));
         self
+    }
+
+    /// Unplug the DAQ: its port is dropped, which closes it (the caller closes any other
+    /// handle on the same device, e.g. the pty pair, for the client to see the hang-up).
+    /// The plant and the other instruments run on. Returns whether a DAQ was plugged in.
+    pub fn unplug_daq(&mut self) -> bool {
+        self.daq.take().is_some()
+    }
+
+    /// Plug a DAQ in on `io`: a device fresh from power-up (stopped, default range and
+    /// block size) on the same plant; the client sets it up and starts it again, from its
+    /// index 0.
+    pub fn plug_daq(&mut self, io: Box<dyn Stream>) {
+        let channels = self.backend.stream_info().channels.len();
+        self.daq = Some((
+            VirtualDaq::new(self.rate_hz, channels),
+            Port::new("daq", io),
+        ));
+    }
+
+    /// Whether the generator's output is on (`OUTP ON`); `None` without a generator.
+    pub fn generator_output_on(&self) -> Option<bool> {
+        self.generator
+            .as_ref()
+            .map(|(g, _)| g)
+            .or(self.unlinked_generator.as_ref())
+            .map(VirtualGenerator::output_on)
+    }
+
+    /// Cut the generator's link: its port is dropped (closed); the instrument keeps its
+    /// settings and goes on driving the plant at its amplitude. Returns whether a linked
+    /// generator was there.
+    pub fn unplug_generator(&mut self) -> bool {
+        match self.generator.take() {
+            Some((g, _port)) => {
+                self.unlinked_generator = Some(g);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Restore the generator's link on `io` (the same instrument, as it was; a fresh one if
+    /// there was none).
+    pub fn plug_generator(&mut self, io: Box<dyn Stream>) {
+        let g = self
+            .unlinked_generator
+            .take()
+            .unwrap_or_else(|| VirtualGenerator::new(self.frequency_hz));
+        self.generator = Some((g, Port::new("generator", io)));
     }
 
     /// Serve the trigger box on `io`.
@@ -236,7 +298,11 @@ where
             busy |= port.write_out()?;
         }
 
-        let origin = self.daq.as_ref().map_or(0, |(d, _)| d.origin());
+        let origin = self
+            .daq
+            .as_ref()
+            .map_or(self.daq_origin, |(d, _)| d.origin());
+        self.daq_origin = origin;
         if let Some((device, port)) = &mut self.daq {
             busy |= port.read_lines(&mut lines)?;
             for line in lines.drain(..) {
@@ -287,9 +353,23 @@ where
     /// Serve until `shutdown` is set or the plant's stream ends, keeping the plant on the
     /// wall clock (each turn brings it to the frames due since the start).
     pub fn run(&mut self, shutdown: &AtomicBool) -> Result<ServeStats, ServeError> {
+        self.run_with(shutdown, |_, _| {})
+    }
+
+    /// [`InstrumentServer::run`], calling `between(self, elapsed)` before every turn
+    /// (`elapsed`: wall time since the start), e.g. to unplug and plug the DAQ on cue.
+    pub fn run_with<F>(
+        &mut self,
+        shutdown: &AtomicBool,
+        mut between: F,
+    ) -> Result<ServeStats, ServeError>
+    where
+        F: FnMut(&mut Self, Duration),
+    {
         let start = Instant::now();
         let first = self.next_index;
         while !shutdown.load(Ordering::Relaxed) {
+            between(self, start.elapsed());
             let due = first + (start.elapsed().as_secs_f64() * self.rate_hz) as u64;
             let (busy, alive) = self.turn(due)?;
             if !alive {
