@@ -55,14 +55,13 @@ fn the_md_plates_follow_the_shaker_exactly() {
 
 #[test]
 fn the_absorbing_state_lowers_gamma_at_constant_power() {
-    // Perfect plates and a drive a little above the default, so that the fluid falls into
-    // the absorbing state within seconds and stays there.
+    // Perfect plates at the default drive: the fluid falls into the absorbing state within
+    // seconds and stays there.
     let mut cfg = config();
     if let LoadConfig::Md { md } = &mut cfg.cell.load {
         md.plate_tilt = 0.0;
         md.roughness_kick = 0.0;
     }
-    cfg.initial_amplitude_v = 3.6;
     let mut plant = Plant::from_config(&cfg, 1).expect("plant");
     let mut records: Vec<GroundTruth> = Vec::new();
     // Up to 20 s; stop once 3 s of absorbing state have passed.
@@ -80,7 +79,7 @@ fn the_absorbing_state_lowers_gamma_at_constant_power() {
             };
         }
     }
-    let warm = 70;
+    let warm = 35;
     let s = stages(&records[warm..], cfg.truth.absorbing_below_kn, 35, 70);
     assert!(
         s.transitions_to_absorbing >= 1 && s.gamma_fluid.n > 50 && s.gamma_absorbing.n > 50,

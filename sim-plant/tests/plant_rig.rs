@@ -607,6 +607,36 @@ fn stages_find_the_transitions_and_the_drop() {
         s.mean_drop_percent
     );
     assert!((s.absorbing_fraction - 1.0 / 3.0).abs() < 0.03);
+    // One complete residence and one complete fluid stage (the last one is censored), each
+    // 300 periods up to the smoothing window; the exponential estimates count every period.
+    assert_eq!(s.residences_periods.len(), 1);
+    assert_eq!(s.fluid_periods.len(), 1);
+    assert!(
+        s.residences_periods[0].abs_diff(300) <= 35,
+        "{:?}",
+        s.residences_periods
+    );
+    assert!(
+        s.fluid_periods[0].abs_diff(300) <= 35,
+        "{:?}",
+        s.fluid_periods
+    );
+    assert_eq!(s.residence.median, s.residences_periods[0] as f64);
+    let tau = s.tau_mean_exp_periods.expect("one transition");
+    assert!((tau - 600.0).abs() <= 35.0, "⟨τ⟩ estimate {tau}");
+    let res = s.residence_mean_exp_periods.expect("one refluidization");
+    assert_eq!(res, s.residences_periods[0] as f64);
+}
+
+#[test]
+fn duration_statistics_take_the_median_of_odd_and_even_lists() {
+    use sim_plant::plant::stages::DurationStats;
+    let odd = DurationStats::of(&[900, 100, 300]);
+    assert_eq!((odd.n, odd.median, odd.min, odd.max), (3, 300.0, 100, 900));
+    assert!((odd.mean - 433.333).abs() < 1e-3);
+    let even = DurationStats::of(&[100, 400, 200, 1000]);
+    assert_eq!(even.median, 300.0);
+    assert_eq!(DurationStats::of(&[]), DurationStats::default());
 }
 
 #[test]

@@ -125,3 +125,40 @@ fn energy_balances_over_a_cycle_and_over_a_transient() {
         "coil work {c_coil} J vs electrical minus Joule {c_elec_to_mech} J"
     );
 }
+
+#[test]
+fn the_precomputed_sine_step_is_the_general_step_with_a_sine() {
+    // Two shakers from the same states, one stepped with the voltage evaluated at every
+    // RK4 node, one from the precomputed response; different states, phases and loads.
+    let p = params();
+    let w = TAU * 70.0;
+    let h = 5.0 / 10240.0;
+    let mut general = Shaker::new(p);
+    let mut table = Shaker::new(p);
+    for n in 0..4000 {
+        let t0 = n as f64 * h;
+        let amp = 4.0 + 0.5 * (0.01 * n as f64).sin();
+        let phase = (w * t0).rem_euclid(TAU);
+        let load = -0.4 + 0.3 * (0.37 * n as f64).cos();
+        let a = general.step(h, |tau| amp * (phase + w * tau).sin(), load);
+        let b = table.step_sine(h, amp, phase, w, load);
+        let close = |x: f64, y: f64, scale: f64| (x - y).abs() <= 1e-9 * scale;
+        assert!(
+            close(a.a_m_per_s2, b.a_m_per_s2, 1.0 + a.a_m_per_s2.abs()),
+            "step {n}: {a:?} vs {b:?}"
+        );
+        for (x, y) in [
+            (a.electrical_energy_j, b.electrical_energy_j),
+            (a.joule_energy_j, b.joule_energy_j),
+            (a.coil_work_j, b.coil_work_j),
+            (a.damper_energy_j, b.damper_energy_j),
+            (a.work_on_load_j, b.work_on_load_j),
+        ] {
+            assert!(close(x, y, 1e-6 + x.abs()), "step {n}: {a:?} vs {b:?}");
+        }
+        // Keep both on the same trajectory so that rounding differences cannot grow.
+        table.set_state(general.state());
+    }
+    let s = general.state();
+    assert!(s.v_m_per_s.abs() > 1e-3, "the shaker moved: {s:?}");
+}

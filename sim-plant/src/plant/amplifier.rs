@@ -110,6 +110,15 @@ impl Amplifier {
         (self.gain * v_in).clamp(-m, m)
     }
 
+    /// The gain from input to output, in V/V, if it is linear (no clipping) for inputs up
+    /// to `input_peak_v` volts peak: the internal gain, or 0 when dead.
+    pub fn linear_gain(&self, input_peak_v: f64) -> Option<f64> {
+        if self.dead {
+            return Some(0.0);
+        }
+        (self.gain * input_peak_v.abs() <= self.params.max_output_v).then_some(self.gain)
+    }
+
     /// Feed the detectors with the step's mean output power `power_w` (W) and mean input
     /// square `input_ms_v2` (V²) over `h` seconds, and regulate the gain in power mode.
     pub fn update(&mut self, h: f64, power_w: f64, input_ms_v2: f64) {

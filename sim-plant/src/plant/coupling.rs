@@ -22,6 +22,7 @@
 //! response is `(ωh)²/12 = π²/(3n²)` smaller than the continuous lumped model's (0.38 % at the
 //! default 29.3 steps per period), the same for every load, so Γ per volt is that much lower.
 
+use crate::cell::Counters;
 use crate::wall::{PlateImpulse, WallPiece};
 
 /// Boxed error returned by a [`CellLoad`].
@@ -54,6 +55,12 @@ pub trait CellLoad {
     fn plate(&self) -> Option<(f64, f64)> {
         None
     }
+
+    /// The MD's event counts since the load was built, for an event-driven load (cost
+    /// diagnostics: events per grain and period in each state).
+    fn md_counters(&self) -> Option<Counters> {
+        None
+    }
 }
 
 impl<T: CellLoad + ?Sized> CellLoad for Box<T> {
@@ -71,6 +78,9 @@ impl<T: CellLoad + ?Sized> CellLoad for Box<T> {
     }
     fn plate(&self) -> Option<(f64, f64)> {
         T::plate(self)
+    }
+    fn md_counters(&self) -> Option<Counters> {
+        T::md_counters(self)
     }
 }
 

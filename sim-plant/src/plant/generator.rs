@@ -127,9 +127,27 @@ impl Generator {
         }
     }
 
+    /// The amplitude (real volts peak at the driven input) if it is the same over the whole
+    /// interval `[t0_s, t1_s]`, i.e. no programmed change takes effect inside it.
+    pub fn steady_amplitude(&self, t0_s: f64, t1_s: f64) -> Option<f64> {
+        match self.pending {
+            None => Some(self.current_real_v),
+            Some((at, v)) if at <= t0_s => Some(v),
+            Some((at, _)) if at > t1_s => Some(self.current_real_v),
+            Some((_, v)) if v == self.current_real_v => Some(v),
+            Some(_) => None,
+        }
+    }
+
+    /// Phase of the sine at `t_s`, in rad in `[0, 2π)`: the output is
+    /// `amplitude·sin(phase)`.
+    pub fn phase_rad(&self, t_s: f64) -> f64 {
+        TAU * (self.params.frequency_hz * t_s).fract()
+    }
+
     /// Main output at the driven input at `t_s`, in V.
     pub fn output(&self, t_s: f64) -> f64 {
-        self.amplitude_at(t_s) * (TAU * (self.params.frequency_hz * t_s).fract()).sin()
+        self.amplitude_at(t_s) * self.phase_rad(t_s).sin()
     }
 
     /// Sync output (high during the positive half of the sine) at `t_s`, in V.

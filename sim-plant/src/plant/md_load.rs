@@ -5,7 +5,7 @@
 //! the bottom plate: base and walls are one rigid body).
 
 use super::coupling::{CellLoad, LoadError};
-use crate::cell::Cell;
+use crate::cell::{Cell, Counters};
 use crate::wall::{PlateImpulse, WallPiece};
 
 impl CellLoad for Cell {
@@ -29,5 +29,9 @@ impl CellLoad for Cell {
 
     fn plate(&self) -> Option<(f64, f64)> {
         Some((self.plate_position(), self.plate_velocity()))
+    }
+
+    fn md_counters(&self) -> Option<Counters> {
+        Some(*self.counters())
     }
 }

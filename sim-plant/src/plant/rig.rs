@@ -129,6 +129,64 @@ pub struct Plant {
     positions: Vec<[f64; 3]>,
     pace_start: Option<Instant>,
     failed: Option<String>,
+    rotations: Rotations,
+}
+
+/// `(cos, sin)` of the drive phase advances the step needs, fixed by `h`, the DAQ rate and
+/// the frequency: so that a step with a steady sine evaluates one `sin_cos` instead of one
+/// `sin` per voltage sample.
+#[derive(Debug, Clone)]
+struct Rotations {
+    /// ω·h/2 and ω·h.
+    half_step: (f64, f64),
+    step: (f64, f64),
+    /// ω·(j + ½)/f_s for the DAQ frames j of a step (the reference is sampled mid-frame).
+    frames: Vec<(f64, f64)>,
+}
+
+impl Rotations {
+    fn new(cfg: &PlantConfig) -> Rotations {
+        let w = TAU * cfg.generator.frequency_hz;
+        let h = cfg.step_s();
+        let dt = 1.0 / cfg.daq.sample_rate_hz;
+        let cs = |x: f64| {
+            let (s, c) = x.sin_cos();
+            (c, s)
+        };
+        Rotations {
+            half_step: cs(0.5 * w * h),
+            step: cs(w * h),
+            frames: (0..cfg.samples_per_step)
+                .map(|j| cs(w * (f64::from(j) + 0.5) * dt))
+                .collect(),
+        }
+    }
+}
+
+/// The drive over one coupling step when it is a steady sine: generator amplitude constant
+/// over the step, amplifier linear (not clipping).
+#[derive(Debug, Clone, Copy)]
+struct SteadySine {
+    /// Amplitude at the amplifier input, V peak.
+    input_v: f64,
+    /// Amplitude at the amplifier output, V peak.
+    output_v: f64,
+    /// Phase at the step start, rad, and its sine and cosine.
+    phase_rad: f64,
+    sin0: f64,
+    cos0: f64,
+}
+
+impl SteadySine {
+    /// `sin(phase + δ)` for a rotation `(cos δ, sin δ)`.
+    fn sin_after(&self, (c, s): (f64, f64)) -> f64 {
+        self.sin0 * c + self.cos0 * s
+    }
+
+    /// `cos(phase + δ)` for a rotation `(cos δ, sin δ)`.
+    fn cos_after(&self, (c, s): (f64, f64)) -> f64 {
+        self.cos0 * c - self.sin0 * s
+    }
 }
 
 impl std::fmt::Debug for Plant {
@@ -226,6 +284,7 @@ impl Plant {
             positions: Vec::new(),
             pace_start: None,
             failed: None,
+            rotations: Rotations::new(cfg),
             cfg: cfg.clone(),
         })
     }
@@ -363,15 +422,26 @@ impl Plant {
             }
         }
 
-        // Phase 2: the shaker on one parabola.
-        let out = {
-            let amp = &self.amplifier;
-            let generator = &self.generator;
-            self.shaker.step(
+        // Phase 2: the shaker on one parabola (from its precomputed sine response when the
+        // drive is a steady sine over the step, the same scheme as the general step).
+        let sine = self.steady_sine(t0);
+        let out = match sine {
+            Some(d) => self.shaker.step_sine(
                 h,
-                |tau| amp.output(generator.output(t0 + tau)),
+                d.output_v,
+                d.phase_rad,
+                TAU * self.cfg.generator.frequency_hz,
                 self.load_force_n,
-            )
+            ),
+            None => {
+                let amp = &self.amplifier;
+                let generator = &self.generator;
+                self.shaker.step(
+                    h,
+                    |tau| amp.output(generator.output(t0 + tau)),
+                    self.load_force_n,
+                )
+            }
         };
         self.last_step = out;
         self.step_force_n = self.load_force_n;
@@ -381,19 +451,44 @@ impl Plant {
         self.load_force_n = impulse * self.units.impulse_n_s() / h;
 
         // Phase 4: DAQ frames.
-        self.emit_samples(out.a_m_per_s2);
+        self.emit_samples(out.a_m_per_s2, sine.as_ref());
 
         // Phase 5: ground truth.
-        self.accumulate_truth(t0, &out);
+        self.accumulate_truth(t0, &out, sine.as_ref());
 
         // Phase 6: amplifier detectors, generator commit.
-        let vin = |t: f64| self.generator.output(t).powi(2);
-        let vin_ms = (vin(t0) + 4.0 * vin(t0 + 0.5 * h) + vin(t0 + h)) / 6.0;
+        let vin_ms = match sine {
+            Some(d) => {
+                let v1 = d.input_v * d.sin_after(self.rotations.half_step);
+                let v2 = d.input_v * d.sin_after(self.rotations.step);
+                let v0 = d.input_v * d.sin0;
+                (v0 * v0 + 4.0 * v1 * v1 + v2 * v2) / 6.0
+            }
+            None => {
+                let vin = |t: f64| self.generator.output(t).powi(2);
+                (vin(t0) + 4.0 * vin(t0 + 0.5 * h) + vin(t0 + h)) / 6.0
+            }
+        };
         self.amplifier
             .update(h, out.electrical_energy_j / h, vin_ms);
         self.step_index += 1;
         self.generator.commit(self.time_s());
         Ok(())
+    }
+
+    /// The drive over the step from `t0` if it is a steady sine (see [`SteadySine`]).
+    fn steady_sine(&self, t0: f64) -> Option<SteadySine> {
+        let input_v = self.generator.steady_amplitude(t0, t0 + self.h)?;
+        let gain = self.amplifier.linear_gain(input_v)?;
+        let phase_rad = self.generator.phase_rad(t0);
+        let (sin0, cos0) = phase_rad.sin_cos();
+        Some(SteadySine {
+            input_v,
+            output_v: gain * input_v,
+            phase_rad,
+            sin0,
+            cos0,
+        })
     }
 
     fn advance_load(&mut self, t0: f64, out: &StepOutcome) -> Result<f64, PlantError> {
@@ -473,7 +568,7 @@ impl Plant {
         self.frames.push_back(frame);
     }
 
-    fn emit_samples(&mut self, a_m_per_s2: f64) {
+    fn emit_samples(&mut self, a_m_per_s2: f64, sine: Option<&SteadySine>) {
         let dt = 1.0 / self.daq.sample_rate_hz;
         let accel_in = self.accelerometer.volts(a_m_per_s2 / self.units.g_m_per_s2);
         let first = self.step_index * u64::from(self.cfg.samples_per_step);
@@ -491,29 +586,41 @@ impl Plant {
             self.buffer.push_back(accel);
             self.buffer.push_back(reference);
             let tm = ts + 0.5 * dt;
-            let ref_in = match self.daq.reference {
-                ReferenceSource::AmplifierMonitor => {
+            let ref_in = match (self.daq.reference, sine) {
+                (ReferenceSource::AmplifierMonitor, Some(d)) => {
+                    d.output_v
+                        * d.sin_after(self.rotations.frames[j as usize])
+                        * self.amplifier.params().monitor_v_per_v
+                }
+                (ReferenceSource::AmplifierMonitor, None) => {
                     self.amplifier.output(self.generator.output(tm))
                         * self.amplifier.params().monitor_v_per_v
                 }
-                ReferenceSource::GeneratorSync => self.generator.sync(tm),
+                (ReferenceSource::GeneratorSync, _) => self.generator.sync(tm),
             };
             self.aa_accel.advance(accel_in);
             self.aa_ref.advance(ref_in);
         }
     }
 
-    fn accumulate_truth(&mut self, t0: f64, out: &StepOutcome) {
+    fn accumulate_truth(&mut self, t0: f64, out: &StepOutcome, sine: Option<&SteadySine>) {
         let f = self.cfg.generator.frequency_hz;
         let w = TAU * f;
         let period = 1.0 / f;
         let t1 = t0 + self.h;
         let a = out.a_m_per_s2;
         let force = self.step_force_n;
+        // sin, cos of the drive phase at t (at the step's ends from the steady sine if any).
+        let rot = self.rotations.step;
+        let phase = |t: f64| match sine {
+            Some(d) if t == t0 => (d.sin0, d.cos0),
+            Some(d) if t == t1 => (d.sin_after(rot), d.cos_after(rot)),
+            _ => (TAU * (f * t).fract()).sin_cos(),
+        };
         // ∫ a·e^{−iωt} dt over [ta, tb] for constant a: a·(e^{−iωtb} − e^{−iωta})/(−iω).
         let lock_in = |ta: f64, tb: f64, acc: &mut CycleAccumulator| {
-            let (sa, ca) = (TAU * (f * ta).fract()).sin_cos();
-            let (sb, cb) = (TAU * (f * tb).fract()).sin_cos();
+            let (sa, ca) = phase(ta);
+            let (sb, cb) = phase(tb);
             // (e^{−iθb} − e^{−iθa}) = (cb − ca) − i(sb − sa); divided by −iω.
             let re = (cb - ca, -(sb - sa));
             acc.lock_in_re += a * (-re.1) / w;

@@ -29,6 +29,17 @@
 //!
 //! `F_load` is constant over a step (the grains' impulse of the *previous* step divided by
 //! `h`, see [`super::coupling`]).
+//!
+//! # Sinusoidal voltage: the same step, precomputed
+//! The current equation is linear with constant coefficients, so over a step the current is
+//! a superposition `I₀(τ) = i(0)·φ₁ + ẋ(0)·φ₂ + P·φ₃ + Q·φ₄` for a voltage
+//! `V(τ) = P·cos ωτ + Q·sin ωτ`, with basis responses `φ_k` that depend only on `h`, `ω` and
+//! the parameters; every integral above is then a linear or quadratic form in
+//! `(i(0), ẋ(0), P, Q)`. [`Shaker::step_sine`] integrates the basis once with the same RK4
+//! sub-steps as [`Shaker::step`] (RK4 applied to a linear system is itself linear in the
+//! inputs, and the quadratic integrands are products of the same stage values) and then
+//! steps with a few dozen multiplications and no voltage evaluation: the same scheme, equal
+//! to [`Shaker::step`] with `V(τ) = A·sin(θ₀ + ωτ)` up to rounding.
 
 use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
@@ -144,6 +155,144 @@ pub struct StepOutcome {
 pub struct Shaker {
     params: ShakerParams,
     state: ShakerState,
+    sine: Option<Box<SineTable>>,
+}
+
+/// The step's response to the four inputs `u = (i(0), ẋ(0), P, Q)` (module doc), for one
+/// `(h, ω)`: `I₀ = u·φ`, and the integrals of the step as forms in `u`.
+#[derive(Debug, Clone, PartialEq)]
+struct SineTable {
+    h: f64,
+    omega: f64,
+    /// `φ_k(h)`.
+    end: [f64; 4],
+    /// `∫φ_k`.
+    int: [f64; 4],
+    /// `∫φ_k·φ_l`.
+    sq: [[f64; 4]; 4],
+    /// `∫φ_k·I₁`.
+    with_i1: [f64; 4],
+    /// `∫φ_k·τ`.
+    with_tau: [f64; 4],
+    /// `∫cos ωτ·φ_k`.
+    cos_phi: [f64; 4],
+    /// `∫sin ωτ·φ_k`.
+    sin_phi: [f64; 4],
+    /// `I₁(h)`, `∫I₁`, `∫I₁²`, `∫I₁·τ`, `∫cos ωτ·I₁`, `∫sin ωτ·I₁`.
+    i1: [f64; 6],
+}
+
+fn dot(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+}
+
+/// RK4 sub-steps of a step of `h` s (λ·δ ≤ 0.25 with λ = R/L; at least 4).
+fn sub_steps(p: &ShakerParams, h: f64) -> usize {
+    let lambda = p.resistance_ohm * (1.0 / p.inductance_h);
+    ((lambda * h / 0.25).ceil() as usize).clamp(4, 4096)
+}
+
+impl SineTable {
+    /// Integrate the basis with the sub-steps of [`Shaker::step`].
+    fn new(p: &ShakerParams, h: f64, omega: f64) -> SineTable {
+        // State: φ₁..φ₄ (0..4), I₁ (4), then the integrands below (5..).
+        const N: usize = 5 + 4 + 10 + 4 + 4 + 4 + 4 + 5;
+        let bl = p.force_factor_n_per_a;
+        let inv_l = 1.0 / p.inductance_h;
+        let r = p.resistance_ohm;
+        let pairs: Vec<(usize, usize)> = (0..4).flat_map(|k| (k..4).map(move |l| (k, l))).collect();
+        let deriv = |tau: f64, y: &[f64; N]| -> [f64; N] {
+            let (c, s) = ((omega * tau).cos(), (omega * tau).sin());
+            let mut d = [0.0; N];
+            d[0] = -r * y[0] * inv_l;
+            d[1] = (-r * y[1] - bl) * inv_l;
+            d[2] = (c - r * y[2]) * inv_l;
+            d[3] = (s - r * y[3]) * inv_l;
+            d[4] = (-r * y[4] - bl * tau) * inv_l;
+            d[5..9].copy_from_slice(&y[0..4]);
+            let mut j = 9;
+            for &(k, l) in &pairs {
+                d[j] = y[k] * y[l];
+                j += 1;
+            }
+            for (k, &phi) in y[0..4].iter().enumerate() {
+                d[j + k] = phi * y[4];
+                d[j + 4 + k] = phi * tau;
+                d[j + 8 + k] = c * phi;
+                d[j + 12 + k] = s * phi;
+            }
+            j += 16;
+            d[j] = y[4];
+            d[j + 1] = y[4] * y[4];
+            d[j + 2] = y[4] * tau;
+            d[j + 3] = c * y[4];
+            d[j + 4] = s * y[4];
+            d
+        };
+        let n_sub = sub_steps(p, h);
+        let dt = h / n_sub as f64;
+        let mut y = [0.0; N];
+        y[0] = 1.0;
+        let axpy = |y: &[f64; N], k: &[f64; N], f: f64| {
+            let mut o = *y;
+            for j in 0..N {
+                o[j] += f * k[j];
+            }
+            o
+        };
+        for step in 0..n_sub {
+            let t0 = step as f64 * dt;
+            let k1 = deriv(t0, &y);
+            let k2 = deriv(t0 + 0.5 * dt, &axpy(&y, &k1, 0.5 * dt));
+            let k3 = deriv(t0 + 0.5 * dt, &axpy(&y, &k2, 0.5 * dt));
+            let k4 = deriv(t0 + dt, &axpy(&y, &k3, dt));
+            for j in 0..N {
+                y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+            }
+        }
+        let four = |at: usize| [y[at], y[at + 1], y[at + 2], y[at + 3]];
+        let mut sq = [[0.0; 4]; 4];
+        for (m, &(k, l)) in pairs.iter().enumerate() {
+            sq[k][l] = y[9 + m];
+            sq[l][k] = y[9 + m];
+        }
+        SineTable {
+            h,
+            omega,
+            end: four(0),
+            int: four(5),
+            sq,
+            with_i1: four(19),
+            with_tau: four(23),
+            cos_phi: four(27),
+            sin_phi: four(31),
+            i1: [y[4], y[35], y[36], y[37], y[38], y[39]],
+        }
+    }
+
+    /// The integrals of [`Shaker::step`] for inputs `u` and voltage `P·cos ωτ + Q·sin ωτ`.
+    fn integrals(&self, u: &[f64; 4], p: f64, q: f64) -> Integrals {
+        let sq_u = [
+            dot(&self.sq[0], u),
+            dot(&self.sq[1], u),
+            dot(&self.sq[2], u),
+            dot(&self.sq[3], u),
+        ];
+        let [i1_end, i1_int, i1_sq, i1_tau, i1_cos, i1_sin] = self.i1;
+        [
+            dot(&self.end, u),
+            i1_end,
+            dot(&self.int, u),
+            i1_int,
+            dot(u, &sq_u),
+            dot(&self.with_i1, u),
+            i1_sq,
+            p * dot(&self.cos_phi, u) + q * dot(&self.sin_phi, u),
+            p * i1_cos + q * i1_sin,
+            dot(&self.with_tau, u),
+            i1_tau,
+        ]
+    }
 }
 
 /// The integrals of the current response accumulated by RK4 over one step.
@@ -157,6 +306,7 @@ impl Shaker {
         Shaker {
             params,
             state: ShakerState::default(),
+            sine: None,
         }
     }
 
@@ -192,10 +342,9 @@ impl Shaker {
         let s = self.state;
         let bl = p.force_factor_n_per_a;
         let inv_l = 1.0 / p.inductance_h;
-        let lambda = p.resistance_ohm * inv_l;
         // Sub-steps: RK4 is accurate to ~1e-6 with λ·δ ≤ 0.25; at least 4 per step keeps
         // ω·δ ≤ 0.08 at 70 Hz for the half-millisecond plant step.
-        let n_sub = ((lambda * h / 0.25).ceil() as usize).clamp(4, 4096);
+        let n_sub = sub_steps(&p, h);
         let d = h / n_sub as f64;
 
         let deriv = |tau: f64, y: &Integrals| -> Integrals {
@@ -228,7 +377,40 @@ impl Shaker {
                 y[j] += d / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
             }
         }
+        self.finish(h, &y, load_force_n)
+    }
 
+    /// [`Shaker::step`] with the voltage `amplitude_v·sin(phase_rad + omega·τ)` (volts,
+    /// rad, rad/s), from a table of the step's response computed once per `(h, omega)`
+    /// (module doc). Equal to [`Shaker::step`] with that voltage up to rounding.
+    pub fn step_sine(
+        &mut self,
+        h: f64,
+        amplitude_v: f64,
+        phase_rad: f64,
+        omega: f64,
+        load_force_n: f64,
+    ) -> StepOutcome {
+        if !matches!(&self.sine, Some(t) if t.h == h && t.omega == omega) {
+            self.sine = None;
+        }
+        let params = self.params;
+        let table = self
+            .sine
+            .get_or_insert_with(|| Box::new(SineTable::new(&params, h, omega)));
+        let (sn, cs) = phase_rad.sin_cos();
+        let s = self.state;
+        let u = [s.i_a, s.v_m_per_s, amplitude_v * sn, amplitude_v * cs];
+        let y = table.integrals(&u, u[2], u[3]);
+        self.finish(h, &y, load_force_n)
+    }
+
+    /// The acceleration that balances momentum over the step, the energy flows and the new
+    /// state, from the current integrals `y` of the step.
+    fn finish(&mut self, h: f64, y: &Integrals, load_force_n: f64) -> StepOutcome {
+        let p = self.params;
+        let s = self.state;
+        let bl = p.force_factor_n_per_a;
         // Momentum balance on the parabola: one linear equation for a.
         let h2 = h * h;
         let h3 = h2 * h;

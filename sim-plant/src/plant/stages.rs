@@ -7,6 +7,12 @@
 //! stage skip its first `settle_cycles` periods (the amplifier's power loop and the grains
 //! need them to settle). The drop of a transition is `1 − ⟨Γ⟩_absorbing/⟨Γ⟩_fluid` between a
 //! fluid stage and the absorbing stage that follows it, both long enough to have settled.
+//!
+//! Durations: an absorbing stage that ends in a refluidization is a *residence*; a fluid
+//! stage that ends in a transition is a fluidization time τ (the first one runs from the
+//! start of the records). The last stage is cut by the end of the run (censored), so it is
+//! left out of the duration lists but counted in the exponential (Poisson) estimates
+//! `total time in the state / number of exits`, which use every stage.
 
 use super::rig::GroundTruth;
 use serde::Serialize;
@@ -44,6 +50,45 @@ impl MeanSd {
             mean,
             sd: var.sqrt(),
             n,
+        }
+    }
+}
+
+/// Order statistics of a list of stage durations, in drive periods.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct DurationStats {
+    /// Number of durations.
+    pub n: usize,
+    /// Mean, in periods (0 without durations).
+    pub mean: f64,
+    /// Median, in periods (0 without durations).
+    pub median: f64,
+    /// Shortest, in periods (0 without durations).
+    pub min: usize,
+    /// Longest, in periods (0 without durations).
+    pub max: usize,
+}
+
+impl DurationStats {
+    /// Statistics of `periods`.
+    pub fn of(periods: &[usize]) -> DurationStats {
+        if periods.is_empty() {
+            return DurationStats::default();
+        }
+        let mut v = periods.to_vec();
+        v.sort_unstable();
+        let n = v.len();
+        let median = if n % 2 == 1 {
+            v[n / 2] as f64
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2]) as f64
+        };
+        DurationStats {
+            n,
+            mean: v.iter().sum::<usize>() as f64 / n as f64,
+            median,
+            min: v[0],
+            max: v[n - 1],
         }
     }
 }
@@ -90,6 +135,20 @@ pub struct StageSummary {
     pub grain_added_mass_absorbing_kg: f64,
     /// Fraction of periods in absorbing stages.
     pub absorbing_fraction: f64,
+    /// Durations of the absorbing stages that ended in a refluidization, in periods.
+    pub residences_periods: Vec<usize>,
+    /// Statistics of `residences_periods`.
+    pub residence: DurationStats,
+    /// Durations of the fluid stages that ended in a transition to absorbing, in periods.
+    pub fluid_periods: Vec<usize>,
+    /// Statistics of `fluid_periods`.
+    pub fluid: DurationStats,
+    /// Mean residence for exponentially distributed residences, with the censored last
+    /// stage: periods in absorbing stages / refluidizations (None without refluidization).
+    pub residence_mean_exp_periods: Option<f64>,
+    /// Mean fluidization time ⟨τ⟩ estimated the same way: periods in fluid stages /
+    /// transitions to absorbing (None without transition).
+    pub tau_mean_exp_periods: Option<f64>,
 }
 
 /// Split `records` into stages (see the module doc).
@@ -162,6 +221,22 @@ pub fn stages(
         .filter(|s| s.absorbing)
         .map(|s| s.end - s.start)
         .sum();
+    let fluid_cycles: usize = stages
+        .iter()
+        .filter(|s| !s.absorbing)
+        .map(|s| s.end - s.start)
+        .sum();
+    // A stage followed by another one ended by a switch of state (not by the run's end).
+    let ended = |want: bool| -> Vec<usize> {
+        stages
+            .windows(2)
+            .filter(|w| w[0].absorbing == want)
+            .map(|w| w[0].end - w[0].start)
+            .collect()
+    };
+    let residences = ended(true);
+    let fluid_periods = ended(false);
+    let exits = |cycles: usize, count: usize| (count > 0).then(|| cycles as f64 / count as f64);
     StageSummary {
         cycles: n,
         transitions_to_absorbing: stages
@@ -189,6 +264,12 @@ pub fn stages(
         } else {
             0.0
         },
+        residence: DurationStats::of(&residences),
+        fluid: DurationStats::of(&fluid_periods),
+        residence_mean_exp_periods: exits(abs_cycles, residences.len()),
+        tau_mean_exp_periods: exits(fluid_cycles, fluid_periods.len()),
+        residences_periods: residences,
+        fluid_periods,
         stages,
     }
 }

@@ -7,8 +7,9 @@
 use anyhow::{bail, Context};
 use clap::Args;
 use drivers::{DriveOutput, SampleBatch, SampleSource};
+use sim_plant::cell::Counters;
 use sim_plant::plant::stages::stages;
-use sim_plant::plant::{GroundTruth, Plant, PlantConfig};
+use sim_plant::plant::{CellState, GroundTruth, Plant, PlantConfig};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -89,12 +90,39 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
     let cpu_start = process_cpu_s();
     let frames_total = (args.duration * cfg.daq.sample_rate_hz).ceil() as u64;
     let mut frames = 0u64;
+    // Cost per state: each batch's CPU, wall time and MD events go to the state of the
+    // last period it completed (fluid or absorbing by the per-period K_n threshold).
+    let mut cost = [StateCost::default(), StateCost::default()];
+    let mut cpu_mark = cpu_start;
+    let mut counters_mark = plant.load().md_counters();
     while frames < frames_total {
+        let batch_start = Instant::now();
         if !plant.read_batch(&mut batch)? {
             break;
         }
-        frames += batch.frames() as u64;
+        let batch_frames = batch.frames() as u64;
+        frames += batch_frames;
         plant.drain_truth(&mut fresh);
+        let slot = match plant.latest_truth().map(|t| t.state) {
+            Some(CellState::Absorbing) => Some(1),
+            Some(CellState::Fluid) => Some(0),
+            _ => None,
+        };
+        let cpu_now = process_cpu_s();
+        let counters_now = plant.load().md_counters();
+        if let Some(k) = slot {
+            let c = &mut cost[k];
+            c.simulated_s += batch_frames as f64 / cfg.daq.sample_rate_hz;
+            c.wall_s += batch_start.elapsed().as_secs_f64();
+            if let (Some(a), Some(b)) = (cpu_mark, cpu_now) {
+                c.cpu_s += b - a;
+            }
+            if let (Some(a), Some(b)) = (counters_mark, counters_now) {
+                c.add(&a, &b);
+            }
+        }
+        cpu_mark = cpu_now;
+        counters_mark = counters_now;
         if let Some(w) = trace.as_mut() {
             for r in &fresh {
                 writeln!(
@@ -129,6 +157,7 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
         args.window,
         args.settle,
     );
+    let grains = plant.load().grains();
     let report = serde_json::json!({
         "seed": args.seed,
         "simulated_s": simulated,
@@ -136,7 +165,7 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
         "real_time_factor": simulated / wall,
         "cpu_s": cpu,
         "real_time_factor_cpu": cpu.map(|c| simulated / c),
-        "grains": plant.load().grains(),
+        "grains": grains,
         "amplifier_mode": cfg.amplifier.mode,
         "drive_amplitude_v": plant.drive_amplitude_v(),
         "daq_rate_hz": cfg.daq.sample_rate_hz,
@@ -154,6 +183,16 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
         "grain_added_mass_fluid_kg": summary.grain_added_mass_fluid_kg,
         "grain_added_mass_absorbing_kg": summary.grain_added_mass_absorbing_kg,
         "electrical_power_w": analysed.last().map(|r| r.electrical_power_w),
+        "residences_periods": summary.residences_periods,
+        "residence": summary.residence,
+        "residence_mean_exp_periods": summary.residence_mean_exp_periods,
+        "fluid_periods": summary.fluid_periods,
+        "fluid": summary.fluid,
+        "tau_mean_exp_periods": summary.tau_mean_exp_periods,
+        "cost_by_state": {
+            "fluid": cost[0].report(grains, cfg.generator.frequency_hz),
+            "absorbing": cost[1].report(grains, cfg.generator.frequency_hz),
+        },
         "stages": summary.stages.iter().map(|s| serde_json::json!({
             "absorbing": s.absorbing,
             "start_s": analysed.get(s.start).map(|r| r.end_time_s),
@@ -187,8 +226,62 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
             "{} transitions to absorbing, {} refluidizations, mean drop {:.2} %",
             summary.transitions_to_absorbing, summary.refluidizations, summary.mean_drop_percent
         )?;
+        writeln!(
+            out,
+            "absorbing residences: median {:.0}, mean {:.0} periods ({}); fluid stages: median \
+             {:.0}, mean {:.0} periods ({})",
+            summary.residence.median,
+            summary.residence.mean,
+            summary.residence.n,
+            summary.fluid.median,
+            summary.fluid.mean,
+            summary.fluid.n
+        )?;
     }
     Ok(())
+}
+
+/// CPU, wall time and MD events spent in one state.
+#[derive(Debug, Default)]
+struct StateCost {
+    simulated_s: f64,
+    wall_s: f64,
+    cpu_s: f64,
+    events: u64,
+    pair_collisions: u64,
+    tc_collisions: u64,
+    plate_collisions: u64,
+    stale: u64,
+}
+
+impl StateCost {
+    fn add(&mut self, a: &Counters, b: &Counters) {
+        self.events += b.events - a.events;
+        self.pair_collisions += b.pair_collisions - a.pair_collisions;
+        self.tc_collisions += b.tc_collisions - a.tc_collisions;
+        self.plate_collisions += b.plate_collisions - a.plate_collisions;
+        self.stale += b.stale - a.stale;
+    }
+
+    fn report(&self, grains: usize, frequency_hz: f64) -> serde_json::Value {
+        let per = |n: u64| {
+            let gp = grains as f64 * self.simulated_s * frequency_hz;
+            (gp > 0.0).then(|| n as f64 / gp)
+        };
+        let ratio = |t: f64| (t > 0.0).then(|| self.simulated_s / t);
+        serde_json::json!({
+            "simulated_s": self.simulated_s,
+            "wall_s": self.wall_s,
+            "cpu_s": self.cpu_s,
+            "real_time_factor": ratio(self.wall_s),
+            "real_time_factor_cpu": ratio(self.cpu_s),
+            "md_events_per_grain_period": per(self.events),
+            "pair_collisions_per_grain_period": per(self.pair_collisions),
+            "tc_collisions_per_grain_period": per(self.tc_collisions),
+            "plate_collisions_per_grain_period": per(self.plate_collisions),
+            "stale_per_grain_period": per(self.stale),
+        })
+    }
 }
 
 /// CPU time of this process (user + system), in s, from `/proc/self/stat` (Linux only; the
