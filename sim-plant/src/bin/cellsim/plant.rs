@@ -3,6 +3,12 @@
 //! Runs the plant through its sample source (so the DAQ chain is part of the cost), splits
 //! the ground truth into fluid and absorbing stages and prints Γ in each, the transitions,
 //! the mean Γ drop and the real-time factor. `--trace` writes one CSV row per drive period.
+//!
+//! The JSON report also lists the drop of every transition (`drops_percent`), the durations
+//! of the completed absorbing stages (`residences_periods`, `residence`) and fluid stages
+//! (`fluid_periods`, `fluid`) with their exponential estimates, and `cost_by_state`: the
+//! CPU and wall time and the MD events per grain and period spent in fluid and absorbing
+//! periods (each DAQ batch is booked to the state of the last period it completed).
 
 use anyhow::{bail, Context};
 use clap::Args;
