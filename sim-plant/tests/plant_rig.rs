@@ -526,6 +526,11 @@ fn generator_amplitude_changes_at_the_next_zero_crossing_or_at_once() {
         "continuous"
     );
     assert!((g.amplitude_at(at + eps) - 2.0 * factor).abs() < 1e-12);
+    // A coupling step is a steady sine only if no change takes effect inside it.
+    let h = cfg.step_s();
+    assert_eq!(g.steady_amplitude(now, now + h), Some(factor));
+    assert_eq!(g.steady_amplitude(at - 0.5 * h, at + 0.5 * h), None);
+    assert_eq!(g.steady_amplitude(at, at + h), Some(2.0 * factor));
 
     let mut gcfg = cfg.generator;
     gcfg.amplitude_update = AmplitudeUpdate::Immediate;
