@@ -11,9 +11,16 @@ pub type Vec3 = nalgebra::Vector3<f64>;
 /// (`c ≤ 0`, `q < 0`, no real root: a grain set free on a plate that presses it, at zero
 /// or rounding-small relative speed); a root where `h` increases (leaving a contact) is
 /// ignored, which is what makes a bounce not re-collide at `s ≈ 0` through rounding.
+#[inline]
 pub fn earliest_gap_root(c: f64, b: f64, q: f64, s_max: f64) -> Option<f64> {
     if c <= 0.0 && (b < 0.0 || (q < 0.0 && b * b - 4.0 * q * c <= 0.0)) {
         return Some(0.0);
+    }
+    // Cheap exclusion before the roots: on [0, s_max], h ≥ c + min(b, 0) s_max +
+    // min(q, 0) s_max², so a gap wider than that cannot close within the window (most
+    // grains in flight at the start of a short external piece).
+    if c > 0.0 && c + b.min(0.0) * s_max + q.min(0.0) * s_max * s_max > 0.0 {
+        return None;
     }
     let mut best: Option<f64> = None;
     let mut consider = |s: f64| {
@@ -103,6 +110,10 @@ mod tests {
         assert_eq!(earliest_gap_root(-1e-16, 1e-9, -0.5, 10.0), Some(0.0));
         // The same with the plate pulling away faster than g: no contact.
         assert_eq!(earliest_gap_root(0.0, 0.0, 0.5, 10.0), None);
+        // A wide gap that cannot close within a short window, and the same gap with room.
+        assert_eq!(earliest_gap_root(0.5, -1.0, -0.5, 0.1), None);
+        let s = earliest_gap_root(0.5, -1.0, -0.5, 10.0).unwrap();
+        assert!((0.5 - s - 0.5 * s * s).abs() < 1e-12);
     }
 
     #[test]
