@@ -796,6 +796,13 @@ impl Controller {
             return;
         }
         self.t_now_s = self.t_now_s.max(self.outage_time_s(Instant::now()));
+        self.stop_if_requested_or_due(sink);
+        self.publish_status(sink);
+    }
+
+    /// Soft stop on an operator's stop request (signal) or once the run's duration is
+    /// reached.
+    fn stop_if_requested_or_due(&mut self, sink: &mut RecorderSink) {
         if self.shared.stop_requested.load(Ordering::Acquire) {
             self.soft_stop(
                 sink,
@@ -807,7 +814,6 @@ impl Controller {
             let msg = format!("run duration {} s reached", self.duration_s);
             self.soft_stop(sink, "duration_reached", Severity::Info, msg);
         }
-        self.publish_status(sink);
     }
 
     /// Attempt `attempt` to reopen the source failed with `error`; the next one follows in
@@ -1179,18 +1185,7 @@ impl Controller {
                 self.soft_stop(sink, "reference_lost", Severity::Fault, msg);
             }
         }
-        if self.shared.stop_requested.load(Ordering::Acquire) {
-            self.soft_stop(
-                sink,
-                "stop_requested",
-                Severity::Info,
-                "stop requested (signal)".into(),
-            );
-        }
-        if self.duration_s > 0.0 && self.t_now_s >= self.duration_s {
-            let msg = format!("run duration {} s reached", self.duration_s);
-            self.soft_stop(sink, "duration_reached", Severity::Info, msg);
-        }
+        self.stop_if_requested_or_due(sink);
         if self.phase == Phase::Running && self.schedule.is_none() {
             if let Some(t0) = self.protocol_t0 {
                 if self.t_now_s - t0 >= self.protocol.end_s() {
