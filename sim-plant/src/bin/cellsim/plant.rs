@@ -258,6 +258,7 @@ struct StateCost {
     tc_collisions: u64,
     plate_collisions: u64,
     stale: u64,
+    sticks: u64,
 }
 
 impl StateCost {
@@ -267,6 +268,7 @@ impl StateCost {
         self.tc_collisions += b.tc_collisions - a.tc_collisions;
         self.plate_collisions += b.plate_collisions - a.plate_collisions;
         self.stale += b.stale - a.stale;
+        self.sticks += b.sticks - a.sticks;
     }
 
     fn report(&self, grains: usize, frequency_hz: f64) -> serde_json::Value {
@@ -286,6 +288,7 @@ impl StateCost {
             "tc_collisions_per_grain_period": per(self.tc_collisions),
             "plate_collisions_per_grain_period": per(self.plate_collisions),
             "stale_per_grain_period": per(self.stale),
+            "sticks_per_grain_period": per(self.sticks),
         })
     }
 }
