@@ -64,7 +64,7 @@ fn serial_drivers_run_the_virtual_instruments_over_ptys() {
             .with_generator(Box::new(gen_pty.master.try_clone_native().unwrap()))
             .with_daq(Box::new(daq_pty.master.try_clone_native().unwrap()))
             .with_trigger_box(Box::new(trig_pty.master.try_clone_native().unwrap()));
-        let stats = server.run(&stop).unwrap();
+        let stats = server.run(&stop);
         drop(server);
         drop((gen_pty, daq_pty, trig_pty));
         stats
@@ -131,7 +131,11 @@ fn serial_drivers_run_the_virtual_instruments_over_ptys() {
 
     generator.make_safe().unwrap();
     shutdown.store(true, Ordering::Relaxed);
-    let stats = server.join().unwrap();
+    let stats = match server.join() {
+        Ok(Ok(stats)) => stats,
+        Ok(Err(e)) => panic!("the instrument server failed: {e}"),
+        Err(_) => panic!("the instrument server thread panicked"),
+    };
     assert!(stats.frames >= expected_index);
     // The instruments are gone: the drivers say so instead of hanging.
     let err = daq.read_batch(&mut batch).unwrap_err();
