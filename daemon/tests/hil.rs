@@ -429,16 +429,6 @@ fn summary(child: Child) -> (std::process::ExitStatus, serde_json::Value, String
     (out.status, v, stderr)
 }
 
-/// The event kinds of a run's summary, in order.
-fn summary_events(s: &serde_json::Value) -> Vec<String> {
-    s["events"]
-        .as_array()
-        .expect("the summary lists its events")
-        .iter()
-        .map(|e| e.as_str().expect("an event kind").to_string())
-        .collect()
-}
-
 fn mcap_file(s: &serde_json::Value) -> PathBuf {
     PathBuf::from(s["recorder"]["files"][0].as_str().expect("a recorded file"))
 }
@@ -546,7 +536,7 @@ fn instruments_killed_mid_run_stop_the_daemon_cleanly() {
         s["device_s"].as_f64().unwrap() < 25.0,
         "the run went on after the kill: {s:#}"
     );
-    let events = summary_events(&s);
+    let events = util::summary_events(&s);
     let lost = [
         "sensor_lost",
         "sensor_timeout",
@@ -580,7 +570,7 @@ fn daq_silent_mid_run_turns_the_generator_off() {
     // Silent 5 s after the instruments start: the loop is running by then (soft start ≈ 3 s).
     let hil = start_with("daq-silent", &[(MUTE_ENV, "5".into())]);
     let (_, s, stderr) = summary(shakerd(&hil, 30.0));
-    let events = summary_events(&s);
+    let events = util::summary_events(&s);
     println!(
         "hil daq silent: events {events:?}, device time {:.2} s",
         s["device_s"]
@@ -685,7 +675,7 @@ fn daq_unplugged_and_back_is_reconnected_and_the_run_recovers() {
         status.success(),
         "shakerd failed: {status}\n{stderr}\n{s:#}"
     );
-    let events = summary_events(&s);
+    let events = util::summary_events(&s);
     println!(
         "hil reconnect: events {events:?}, outages {}, reconnects {}, outage {:.2} s, \
          running cycles {}, Γ {:.4} ± {:.3} %, dropped {}, DAQ lost {}, device {:.2} s, wall {:.1} s",
@@ -827,7 +817,7 @@ fn sigint_while_reconnecting_ends_the_run() {
     assert!(sent.success());
     let (status, s, stderr) = summary(daemon);
     assert!(waiting, "no reconnect attempt logged: {s:#}\n{stderr}");
-    let events = summary_events(&s);
+    let events = util::summary_events(&s);
     println!(
         "hil reconnect sigint: events {events:?}, device {:.2} s, wall {:.1} s, exit {status}",
         s["device_s"], s["wall_s"]
@@ -841,7 +831,10 @@ fn sigint_while_reconnecting_ends_the_run() {
     assert!(events.iter().any(|e| e == "reconnecting"), "{events:?}");
     assert_eq!(s["reconnects"], 0, "{s:#}");
     // Ended by the signal, long before giving up.
-    assert!(!events.iter().any(|e| e == "reconnect_gave_up"), "{events:?}");
+    assert!(
+        !events.iter().any(|e| e == "reconnect_gave_up"),
+        "{events:?}"
+    );
     let msgs = util::read_mcap(&mcap_file(&s), false);
     assert_eq!(
         util::event_kinds(&msgs).last().map(String::as_str),

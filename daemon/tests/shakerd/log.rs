@@ -159,14 +159,9 @@ fn sigterm_soft_stops_and_closes_a_valid_file() {
         String::from_utf8_lossy(&out.stderr)
     );
     let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let events: Vec<_> = s["events"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e.as_str().unwrap())
-        .collect();
-    assert!(events.contains(&"stop_requested"), "{events:?}");
-    assert_eq!(events.last(), Some(&"safe"));
+    let events = util::summary_events(&s);
+    assert!(events.iter().any(|e| e == "stop_requested"), "{events:?}");
+    assert_eq!(events.last().map(String::as_str), Some("safe"));
     assert_eq!(s["dropped_samples"].as_u64(), Some(0));
     assert_eq!(s["dropped_records"].as_u64(), Some(0));
     let buf = std::fs::read(&file).unwrap();
@@ -282,14 +277,9 @@ fn control_api_over_the_socket() {
         String::from_utf8_lossy(&out.stderr)
     );
     let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let events: Vec<_> = s["events"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e.as_str().unwrap())
-        .collect();
+    let events = util::summary_events(&s);
     for kind in ["setpoint", "video_start", "operator_stop", "safe"] {
-        assert!(events.contains(&kind), "no {kind} in {events:?}");
+        assert!(events.iter().any(|e| e == kind), "no {kind} in {events:?}");
     }
     assert!(!sock.exists());
 }

@@ -138,3 +138,13 @@ pub fn assert_drive_limits(control: &[serde_json::Value], max_v: f64, slew_v_per
         }
     }
 }
+
+/// The event kinds of a run's summary, in order.
+pub fn summary_events(s: &serde_json::Value) -> Vec<String> {
+    s["events"]
+        .as_array()
+        .expect("the summary lists its events")
+        .iter()
+        .map(|e| e.as_str().expect("an event kind").to_string())
+        .collect()
+}
