@@ -19,6 +19,17 @@ pub struct WallPiece {
 }
 
 impl WallPiece {
+    /// A piece of zero length at height `z0` and velocity `v0`: where a plate starts before
+    /// its first real piece.
+    pub fn at_rest(z0: f64, v0: f64) -> Self {
+        WallPiece {
+            duration: 0.0,
+            z0,
+            v0,
+            a: 0.0,
+        }
+    }
+
     /// Plate height `t` after the start of the piece, in σ.
     pub fn position(&self, t: f64) -> f64 {
         self.z0 + t * (self.v0 + 0.5 * self.a * t)

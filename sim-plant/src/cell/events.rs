@@ -4,6 +4,7 @@ use super::collision::{collide_grains, collide_wall};
 use super::math::Vec3;
 use super::queue::{kind, Event};
 use super::state::Stuck;
+use super::sticking::plate_lets_go;
 use super::{Cell, CellError};
 
 /// Gap below which an event counts as a contact (σ, or σ² for pairs); larger gaps at an
@@ -217,13 +218,11 @@ impl Cell {
                 }
             }
             self.plate_kicks(i, j.z.abs());
-            self.maybe_stick(i, lid, u);
             self.counters.plate_collisions += 1;
-        } else {
-            // Touching without approaching (a grain freed on the plate by a horizontal
-            // collision): it rests on the plate if the plate presses it, else it leaves.
-            self.maybe_stick(i, lid, u);
         }
+        // After a bounce, or touching without approaching (a grain freed on the plate by a
+        // horizontal collision): it rests on the plate if slow and pressed, else it leaves.
+        self.maybe_stick(i, lid, u);
         self.g.traj_ver[i] = self.g.traj_ver[i].wrapping_add(1);
         self.finite(i)?;
         self.schedule(i);
@@ -311,14 +310,13 @@ impl Cell {
                     let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
                     let pc = self.plate_contact(r.z, v.z);
                     self.set_plate_cache(i, pc);
-                    if let Some((t, k)) = pc.filter(|&(_, k)| k != kind::RECHECK) {
+                    // External pieces never give RECHECK: a contact or none in the piece.
+                    if let Some((t, k)) = pc {
                         self.improve(i, t, k);
                     }
                 }
                 st => {
-                    let release =
-                        (st == Stuck::Bottom && acc < -1.0) || (st == Stuck::Lid && acc > -1.0);
-                    if release {
+                    if plate_lets_go(st, acc) {
                         self.advance(i);
                         self.unstick(i);
                         self.g.traj_ver[i] = self.g.traj_ver[i].wrapping_add(1);

@@ -127,7 +127,6 @@ pub enum CellError {
 #[derive(Debug, Clone, Copy)]
 struct PlateCache {
     traj: u32,
-    epoch: u32,
     t: f64,
     kind: u32,
 }
@@ -135,7 +134,6 @@ struct PlateCache {
 impl PlateCache {
     const INVALID: PlateCache = PlateCache {
         traj: u32::MAX,
-        epoch: u32::MAX,
         t: f64::NAN,
         kind: 0,
     };
@@ -177,8 +175,6 @@ pub struct Cell {
     pair_cand: Vec<PairCand>,
     /// Time of each grain's last grain–grain collision (TC model).
     last_pair: Vec<f64>,
-    /// Bumped at every new external wall piece.
-    wall_epoch: u32,
     now: f64,
     impulse: PlateImpulse,
     rng: ChaCha8Rng,
@@ -216,13 +212,7 @@ impl Cell {
         params.drive = DriveKind::External;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let states = init::homogeneous(&params, z0, &mut rng)?;
-        let piece = WallPiece {
-            duration: 0.0,
-            z0,
-            v0,
-            a: 0.0,
-        };
-        Self::build(params, &states, 0.0, Some(piece), rng)
+        Self::build(params, &states, 0.0, Some(WallPiece::at_rest(z0, v0)), rng)
     }
 
     /// A cell from given grain states at time `t0`. With an external drive the plate starts
@@ -234,13 +224,7 @@ impl Cell {
         seed: u64,
     ) -> Result<Self, CellError> {
         let rng = ChaCha8Rng::seed_from_u64(seed);
-        let piece = (params.drive == DriveKind::External).then_some(WallPiece {
-            duration: 0.0,
-            z0: 0.0,
-            v0: 0.0,
-            a: 0.0,
-        });
-        Self::build(params, states, t0, piece, rng)
+        Self::build(params, states, t0, None, rng)
     }
 
     fn build(
@@ -269,18 +253,12 @@ impl Cell {
             },
             (DriveKind::External, p) => WallMotion::External {
                 start: t0,
-                piece: p.unwrap_or(WallPiece {
-                    duration: 0.0,
-                    z0: 0.0,
-                    v0: 0.0,
-                    a: 0.0,
-                }),
+                piece: p.unwrap_or(WallPiece::at_rest(0.0, 0.0)),
             },
         };
         let mut g = Grains::with_capacity(n);
         let mut cells = CellList::new(params.lx, params.ly, n);
         let zw = wall.z(t0);
-        let uw = wall.u(t0);
         for (i, s) in states.iter().enumerate() {
             let r = Vec3::from(s.r);
             let v = Vec3::from(s.v);
@@ -324,7 +302,6 @@ impl Cell {
             g.stuck_impulse.push(0.0);
             cells.insert(i as u32, c);
         }
-        let _ = uw;
         let mut cell = Cell {
             periodic: params.boundary == Boundary::Periodic,
             params,
@@ -334,7 +311,6 @@ impl Cell {
             queue: EventQueue::default(),
             next_t: vec![f64::INFINITY; n],
             plate_cache: vec![PlateCache::INVALID; n],
-            wall_epoch: 0,
             last_pair: vec![f64::NEG_INFINITY; n],
             pair_cand: vec![PairCand::INVALID; n],
             now: t0,

@@ -71,9 +71,7 @@ impl Cell {
     /// Recompute grain `i`'s cached plate prediction unless it is still valid.
     fn refresh_plate_cache(&mut self, i: usize) {
         let c = self.plate_cache[i];
-        let valid = c.traj == self.g.traj_ver[i]
-            && c.epoch == self.wall_epoch
-            && (c.kind != kind::RECHECK || c.t > self.now);
+        let valid = c.traj == self.g.traj_ver[i] && (c.kind != kind::RECHECK || c.t > self.now);
         if !valid {
             let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
             self.set_plate_cache(i, self.plate_contact(r.z, v.z));
@@ -85,7 +83,6 @@ impl Cell {
         let (t, kind) = p.unwrap_or((f64::INFINITY, kind::RECHECK));
         self.plate_cache[i] = PlateCache {
             traj: self.g.traj_ver[i],
-            epoch: self.wall_epoch,
             t,
             kind,
         };
@@ -313,7 +310,7 @@ impl Cell {
                         return;
                     }
                     let limit = rest.0.min(plate.0);
-                    if let Some(t) = self.pair_contact(i, &ri, &vi, si, window_i, j, limit) {
+                    if let Some(t) = self.pair_contact(&ri, &vi, si, window_i, j, limit) {
                         take(t, j as u32, &mut rest);
                     }
                 });
@@ -370,12 +367,11 @@ impl Cell {
         d
     }
 
-    /// Contact time of grains `i` (state `ri`, `vi` now) and `j`, if before `limit`.
-    #[allow(clippy::too_many_arguments)]
+    /// Contact time of a grain (state `ri`, `vi`, `si` now, its sticking window ending at
+    /// `window_i`) and grain `j`, if before `limit`.
     #[inline]
     fn pair_contact(
         &self,
-        i: usize,
         ri: &Vec3,
         vi: &Vec3,
         si: Stuck,
@@ -383,7 +379,6 @@ impl Cell {
         j: usize,
         limit: f64,
     ) -> Option<f64> {
-        let _ = i;
         let now = self.now;
         let lz = self.params.lz;
         let (rj, vj) = self.g.at(j, now, &self.wall, lz);

@@ -14,6 +14,12 @@ use super::state::Stuck;
 use super::wall_motion::WallMotion;
 use super::Cell;
 
+/// Whether a plate accelerating at `acc` (g) stops pressing a grain stuck to it as `st`:
+/// the bottom once it falls faster than g, the lid once it does not.
+pub(super) fn plate_lets_go(st: Stuck, acc: f64) -> bool {
+    (st == Stuck::Bottom && acc < -1.0) || (st == Stuck::Lid && acc > -1.0)
+}
+
 impl Cell {
     /// After a plate collision of grain `i` (plate velocity `u`): stick if slow and pressed.
     pub(super) fn maybe_stick(&mut self, i: usize, lid: bool, u: f64) {
@@ -78,7 +84,7 @@ impl Cell {
         let st = self.g.stuck[i];
         let release = match self.wall {
             WallMotion::Sinusoid { .. } => true,
-            _ => (st == Stuck::Bottom && acc < -1.0) || (st == Stuck::Lid && acc > -1.0),
+            _ => plate_lets_go(st, acc),
         };
         if release && st != Stuck::Free {
             self.unstick(i);
