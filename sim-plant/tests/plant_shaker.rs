@@ -141,7 +141,7 @@ fn the_precomputed_sine_step_is_the_general_step_with_a_sine() {
         let phase = (w * t0).rem_euclid(TAU);
         let load = -0.4 + 0.3 * (0.37 * n as f64).cos();
         let a = general.step(h, |tau| amp * (phase + w * tau).sin(), load);
-        let b = table.step_sine(h, amp, phase, w, load);
+        let b = table.step_sine(h, amp, phase.sin_cos(), w, load);
         let close = |x: f64, y: f64, scale: f64| (x - y).abs() <= 1e-9 * scale;
         assert!(
             close(a.a_m_per_s2, b.a_m_per_s2, 1.0 + a.a_m_per_s2.abs()),
@@ -156,8 +156,17 @@ fn the_precomputed_sine_step_is_the_general_step_with_a_sine() {
         ] {
             assert!(close(x, y, 1e-6 + x.abs()), "step {n}: {a:?} vs {b:?}");
         }
+        // The end-of-step state (the current comes from the table's own end-of-step rows).
+        let (sa, sb) = (general.state(), table.state());
+        for (x, y) in [
+            (sa.x_m, sb.x_m),
+            (sa.v_m_per_s, sb.v_m_per_s),
+            (sa.i_a, sb.i_a),
+        ] {
+            assert!(close(x, y, 1e-9 + x.abs()), "step {n}: {sa:?} vs {sb:?}");
+        }
         // Keep both on the same trajectory so that rounding differences cannot grow.
-        table.set_state(general.state());
+        table.set_state(sa);
     }
     let s = general.state();
     assert!(s.v_m_per_s.abs() > 1e-3, "the shaker moved: {s:?}");

@@ -171,8 +171,7 @@ struct SteadySine {
     input_v: f64,
     /// Amplitude at the amplifier output, V peak.
     output_v: f64,
-    /// Phase at the step start, rad, and its sine and cosine.
-    phase_rad: f64,
+    /// Sine and cosine of the phase at the step start.
     sin0: f64,
     cos0: f64,
 }
@@ -429,7 +428,7 @@ impl Plant {
             Some(d) => self.shaker.step_sine(
                 h,
                 d.output_v,
-                d.phase_rad,
+                (d.sin0, d.cos0),
                 TAU * self.cfg.generator.frequency_hz,
                 self.load_force_n,
             ),
@@ -480,12 +479,10 @@ impl Plant {
     fn steady_sine(&self, t0: f64) -> Option<SteadySine> {
         let input_v = self.generator.steady_amplitude(t0, t0 + self.h)?;
         let gain = self.amplifier.linear_gain(input_v)?;
-        let phase_rad = self.generator.phase_rad(t0);
-        let (sin0, cos0) = phase_rad.sin_cos();
+        let (sin0, cos0) = self.generator.phase_rad(t0).sin_cos();
         Some(SteadySine {
             input_v,
             output_v: gain * input_v,
-            phase_rad,
             sin0,
             cos0,
         })

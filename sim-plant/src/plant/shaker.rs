@@ -270,8 +270,10 @@ impl SineTable {
         }
     }
 
-    /// The integrals of [`Shaker::step`] for inputs `u` and voltage `P·cos ωτ + Q·sin ωτ`.
-    fn integrals(&self, u: &[f64; 4], p: f64, q: f64) -> Integrals {
+    /// The integrals of [`Shaker::step`] for inputs `u = (i(0), ẋ(0), P, Q)`, the voltage
+    /// being `P·cos ωτ + Q·sin ωτ`.
+    fn integrals(&self, u: &[f64; 4]) -> Integrals {
+        let (p, q) = (u[2], u[3]);
         let sq_u = [
             dot(&self.sq[0], u),
             dot(&self.sq[1], u),
@@ -380,14 +382,15 @@ impl Shaker {
         self.finish(h, &y, load_force_n)
     }
 
-    /// [`Shaker::step`] with the voltage `amplitude_v·sin(phase_rad + omega·τ)` (volts,
-    /// rad, rad/s), from a table of the step's response computed once per `(h, omega)`
-    /// (module doc). Equal to [`Shaker::step`] with that voltage up to rounding.
+    /// [`Shaker::step`] with the voltage `amplitude_v·sin(φ + omega·τ)` (volts, rad/s),
+    /// given `(sin φ, cos φ)` of the phase φ at the step start (the caller has them), from a
+    /// table of the step's response computed once per `(h, omega)` (module doc). Equal to
+    /// [`Shaker::step`] with that voltage up to rounding.
     pub fn step_sine(
         &mut self,
         h: f64,
         amplitude_v: f64,
-        phase_rad: f64,
+        (sn, cs): (f64, f64),
         omega: f64,
         load_force_n: f64,
     ) -> StepOutcome {
@@ -398,10 +401,9 @@ impl Shaker {
         let table = self
             .sine
             .get_or_insert_with(|| Box::new(SineTable::new(&params, h, omega)));
-        let (sn, cs) = phase_rad.sin_cos();
         let s = self.state;
         let u = [s.i_a, s.v_m_per_s, amplitude_v * sn, amplitude_v * cs];
-        let y = table.integrals(&u, u[2], u[3]);
+        let y = table.integrals(&u);
         self.finish(h, &y, load_force_n)
     }
 
