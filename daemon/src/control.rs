@@ -1144,7 +1144,7 @@ impl Controller {
         sink.push(Record::Samples(SamplesRecord {
             first_index: batch.first_index,
             dt_s: self.dt,
-            host_time_ns: unix_ns(),
+            host_time_ns: crate::recorder::now_ns(),
             lost_before: batch.lost_before,
             accel,
             reference,
@@ -1158,13 +1158,13 @@ impl Controller {
             let dt = (self.t_now_s - self.last_cmd_t_s).max(0.0);
             self.ramp_down(rig, sink, dt);
         }
-        self.batch_checks(rig, sink);
+        self.batch_checks(sink);
         self.collect_truth(rig, sink);
         self.poll_camera(rig, sink);
         self.publish_status(sink);
     }
 
-    fn batch_checks<R: Rig>(&mut self, _rig: &mut R, sink: &mut RecorderSink) {
+    fn batch_checks(&mut self, sink: &mut RecorderSink) {
         let s = &self.cfg.supervisor;
         let driving = matches!(
             self.phase,
@@ -1473,11 +1473,4 @@ impl Controller {
     pub fn gains(&self) -> &Gains {
         &self.gains
     }
-}
-
-fn unix_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
 }

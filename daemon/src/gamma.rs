@@ -57,6 +57,8 @@ pub struct GammaEstimator {
     f_max: f64,
     hyst_fraction: f64,
     hyst_min: f64,
+    /// Most samples a cycle may hold (the longest accepted cycle, and a margin).
+    max_samples: usize,
     /// Times (relative to `cycle_start`) and values of the current cycle's samples.
     t: Vec<f64>,
     a: Vec<f32>,
@@ -86,6 +88,7 @@ impl GammaEstimator {
             f_max,
             hyst_fraction: cfg.ref_hysteresis_fraction,
             hyst_min: cfg.ref_min_hysteresis_v,
+            max_samples: cap,
             t: Vec::with_capacity(cap),
             a: Vec::with_capacity(cap),
             armed: false,
@@ -112,10 +115,21 @@ impl GammaEstimator {
         self.armed = false;
         self.prev = None;
         self.cycle_start = None;
+        self.forget_levels();
+        self.since_crossing = 0;
+    }
+
+    /// Forget the reference levels learnt so far (they are learnt again from the next frame).
+    fn forget_levels(&mut self) {
         self.ref_lo = f32::INFINITY;
         self.ref_hi = f32::NEG_INFINITY;
         self.last_span = None;
-        self.since_crossing = 0;
+    }
+
+    /// Midpoint and half range of the reference levels seen since they were last reset.
+    fn levels_span(&self) -> (f64, f64) {
+        let (hi, lo) = (f64::from(self.ref_hi), f64::from(self.ref_lo));
+        ((hi + lo) / 2.0, (hi - lo) / 2.0)
     }
 
     /// Feed one frame (device sample `index`, acceleration and reference in V). Returns the
@@ -123,8 +137,7 @@ impl GammaEstimator {
     pub fn push(&mut self, index: u64, accel: f32, reference: f32) -> Option<CycleMeasurement> {
         let (level, half) = self.last_span.unwrap_or_else(|| {
             if self.ref_hi >= self.ref_lo {
-                let (hi, lo) = (f64::from(self.ref_hi), f64::from(self.ref_lo));
-                ((hi + lo) / 2.0, (hi - lo) / 2.0)
+                self.levels_span()
             } else {
                 (0.0, 0.0)
             }
@@ -144,8 +157,7 @@ impl GammaEstimator {
                 if let Some(t0) = self.cycle_start {
                     result = self.close_cycle(t0, tc, index);
                 }
-                let (hi, lo) = (f64::from(self.ref_hi), f64::from(self.ref_lo));
-                self.last_span = Some(((hi + lo) / 2.0, (hi - lo) / 2.0));
+                self.last_span = Some(self.levels_span());
                 self.ref_lo = f32::INFINITY;
                 self.ref_hi = f32::NEG_INFINITY;
                 self.t.clear();
@@ -155,13 +167,11 @@ impl GammaEstimator {
             }
         }
         self.since_crossing += 1;
-        if self.since_crossing > 2 * self.t.capacity() {
+        if self.since_crossing > 2 * self.max_samples {
             // No crossing for two of the longest cycles: the levels learnt from an earlier
             // amplitude (e.g. before the drive dropped) may hold the hysteresis out of the
             // reference's reach. Learn them again from here.
-            self.last_span = None;
-            self.ref_lo = f32::INFINITY;
-            self.ref_hi = f32::NEG_INFINITY;
+            self.forget_levels();
             self.armed = false;
             self.since_crossing = 0;
         }
@@ -169,7 +179,7 @@ impl GammaEstimator {
         self.ref_lo = self.ref_lo.min(reference);
         self.ref_hi = self.ref_hi.max(reference);
         if let Some(t0) = self.cycle_start {
-            if self.t.len() == self.t.capacity() {
+            if self.t.len() >= self.max_samples {
                 // Far longer than any accepted cycle: drop it and wait for a crossing.
                 self.rejected += 1;
                 self.cycles += 1;

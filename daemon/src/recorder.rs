@@ -186,7 +186,8 @@ struct Recorder {
     free: HeapProd<Vec<f32>>,
 }
 
-fn now_ns() -> u64 {
+/// Wall-clock time now, ns since the Unix epoch (0 if the clock is before it).
+pub(crate) fn now_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)

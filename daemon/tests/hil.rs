@@ -506,25 +506,7 @@ fn instruments_killed_mid_run_stop_the_daemon_cleanly() {
     let daemon = shakerd(&hil, 30.0);
     // Kill the instruments once the loop is running (the log, flushed every second, says
     // so), or after 15 s at most.
-    let runs = hil.dir.join("runs");
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(15) {
-        std::thread::sleep(Duration::from_millis(200));
-        let file = std::fs::read_dir(&runs)
-            .ok()
-            .and_then(|mut d| d.next())
-            .and_then(|e| e.ok())
-            .map(|e| e.path())
-            .filter(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 4096));
-        if let Some(file) = file {
-            if util::event_kinds(&util::read_mcap(&file, true))
-                .iter()
-                .any(|k| k == "running")
-            {
-                break;
-            }
-        }
-    }
+    wait_for_event(&hil, "running", Duration::from_secs(15));
     hil.instruments.kill().unwrap();
     let _ = hil.instruments.wait();
     let (status, s, stderr) = summary(daemon);
