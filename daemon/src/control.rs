@@ -617,6 +617,8 @@ impl Controller {
         self.last_safe_ok = res.is_ok();
         self.pid.set_mode(Mode::Manual);
         self.drive_v = 0.0;
+        // An abort while reconnecting (Γ limit, operator) ends the outage too.
+        self.end_outage();
         self.phase = Phase::Safe;
         self.stop_t_s.get_or_insert(self.t_now_s);
         let _ = self.camera.stop(rig.trigger());
