@@ -205,10 +205,16 @@ fn an_unplugged_daq_is_seen_gone_and_a_fresh_one_streams_from_index_0() {
     // Gone with its path.
     assert!(DaqStream::open_serial(&path, 921_600, daq_config()).is_err());
     plug.store(true, Ordering::Release);
+    // The server plugs the fresh DAQ in on its next turn: allow it 2 s.
+    let mut attempts = 0;
     let mut daq = loop {
         match DaqStream::open_serial(&path, 921_600, daq_config()) {
             Ok(d) => break d,
-            Err(_) => thread::sleep(Duration::from_millis(20)),
+            Err(_) if attempts < 100 => {
+                attempts += 1;
+                thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => panic!("the replugged DAQ never answered: {e}"),
         }
     };
     assert!(daq.read_batch(&mut batch).unwrap());

@@ -193,20 +193,13 @@ where
 
     /// Serve the function generator on `io`.
     pub fn with_generator(mut self, io: Box<dyn Stream>) -> Self {
-        self.generator = Some((
-            VirtualGenerator::new(self.frequency_hz),
-            Port::new("generator", io),
-        ));
+        self.plug_generator(io);
         self
     }
 
     /// Serve the DAQ on `io`.
     pub fn with_daq(mut self, io: Box<dyn Stream>) -> Self {
-        let channels = self.backend.stream_info().channels.len();
-        self.daq = Some((
-            VirtualDaq::new(self.rate_hz, channels),
-            Port::new("daq", io),
-        ));
+        self.plug_daq(io);
         self
     }
 
