@@ -16,30 +16,22 @@ const MIN_SEPARATION: f64 = 1e-9;
 const STALL_CHECK: u64 = 1 << 18;
 
 impl Cell {
+    /// Whether a pair event's partner still flies on the trajectory it was predicted with.
     fn is_live(&self, e: &Event) -> bool {
-        let i = e.i as usize;
-        self.g.own_ver[i] == e.own
-            && (e.kind >= kind::FIRST_SPECIAL || self.g.traj_ver[e.kind as usize] == e.partner_ver)
+        e.kind >= kind::FIRST_SPECIAL || self.g.traj_ver[e.kind as usize] == e.partner_ver
     }
 
     /// Process every event with time ≤ `t_end`, then set the clock to `t_end`.
     pub(super) fn run_until(&mut self, t_end: f64) -> Result<(), CellError> {
-        while let Some(tn) = self.queue.peek_time() {
-            if tn > t_end {
-                break;
-            }
-            let Some(e) = self.queue.pop() else { break };
+        while let Some(e) = self.queue.pop_until(t_end) {
+            self.now = e.t.max(self.now);
             if !self.is_live(&e) {
                 self.counters.stale += 1;
-                // The owner's live event was with a partner whose trajectory has changed:
+                // The owner's event was with a partner whose trajectory has changed:
                 // everything else the owner predicted is still later, so predict again now.
-                if self.g.own_ver[e.i as usize] == e.own {
-                    self.now = e.t().max(self.now);
-                    self.schedule(e.i as usize);
-                }
+                self.schedule(e.i as usize);
                 continue;
             }
-            self.now = e.t().max(self.now);
             self.process(e)?;
         }
         if t_end > self.now {

@@ -11,8 +11,8 @@
 //!    grains of the 3 × 3 neighbouring cells (`cell_list.rs`), plate contact (`wall_motion.rs`:
 //!    closed-form quadratics on parabolic pieces, a safeguarded root solve on the sinusoid),
 //!    side wall, cell crossing, release from sticking, or a re-check at the horizon;
-//! 2. **queue** (`queue.rs`): one live event per grain in a binary heap, stale entries
-//!    recognised by per-grain counters;
+//! 2. **queue** (`queue.rs`): one event per grain in a tournament tree, stale pair events
+//!    recognised by the partner's trajectory counter;
 //! 3. **process** (`events.rs`): advance the grains involved to the event time, apply the
 //!    rule, stick or release (`sticking.rs`), count impulses on the plates, predict again;
 //! 4. **observe** ([`observables`]): K(t), snapshots, the absorbing-state test.
@@ -165,8 +165,6 @@ pub struct Cell {
     g: Grains,
     cells: CellList,
     queue: EventQueue,
-    /// Time of each grain's live event (∞ if none).
-    next_t: Vec<f64>,
     /// Each free grain's plate prediction, reused while its trajectory and the wall piece
     /// are unchanged (cell crossings and stale partners do not change either).
     plate_cache: Vec<PlateCache>,
@@ -297,7 +295,6 @@ impl Cell {
             g.w.push(w);
             g.stuck.push(Stuck::Free);
             g.cell.push(c as u32);
-            g.own_ver.push(0);
             g.traj_ver.push(0);
             g.stuck_impulse.push(0.0);
             cells.insert(i as u32, c);
@@ -308,8 +305,7 @@ impl Cell {
             wall,
             g,
             cells,
-            queue: EventQueue::default(),
-            next_t: vec![f64::INFINITY; n],
+            queue: EventQueue::new(n),
             plate_cache: vec![PlateCache::INVALID; n],
             last_pair: vec![f64::NEG_INFINITY; n],
             pair_cand: vec![PairCand::INVALID; n],
@@ -358,7 +354,7 @@ impl Cell {
         self.wall.u(self.now)
     }
 
-    /// Entries in the event queue, live and stale.
+    /// Grains with a scheduled event.
     pub fn queue_len(&self) -> usize {
         self.queue.len()
     }

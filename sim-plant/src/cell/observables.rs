@@ -10,7 +10,7 @@ use super::{Boundary, Cell, CellError};
 pub struct Counters {
     /// Live events processed (all kinds).
     pub events: u64,
-    /// Stale queue entries dropped.
+    /// Pair events found stale (the partner moved on first) and predicted again.
     pub stale: u64,
     /// Grain–grain collisions.
     pub pair_collisions: u64,

@@ -1,7 +1,7 @@
 //! Phase 1, prediction: a grain's earliest event from now.
 
 use super::math::{earliest_gap_root, safeguarded_root, SafeRoot, Vec3};
-use super::queue::{kind, Event};
+use super::queue::kind;
 use super::state::Stuck;
 use super::wall_motion::WallMotion;
 use super::{Boundary, Cell, PairCand, PlateCache};
@@ -29,7 +29,6 @@ impl Cell {
     }
 
     fn schedule_with(&mut self, i: usize, crossed: Option<(usize, isize)>) {
-        self.g.own_ver[i] = self.g.own_ver[i].wrapping_add(1);
         if self.g.stuck[i] == Stuck::Free {
             self.refresh_plate_cache(i);
         }
@@ -50,21 +49,17 @@ impl Cell {
         match best {
             Some((t, k)) => {
                 let partner_ver = ver(k);
-                self.queue
-                    .push(Event::new(t, i as u32, k, self.g.own_ver[i], partner_ver));
-                self.next_t[i] = t;
+                self.queue.set(i as u32, t, k, partner_ver);
             }
-            None => self.next_t[i] = f64::INFINITY,
+            None => self.queue.clear(i as u32),
         }
     }
 
-    /// Push `(t, k)` as grain `i`'s live event if it is earlier than the current one.
+    /// Make `(t, k)` (a plate contact) grain `i`'s event if it is earlier than its current
+    /// one.
     pub(super) fn improve(&mut self, i: usize, t: f64, k: u32) {
-        if t < self.next_t[i] {
-            self.g.own_ver[i] = self.g.own_ver[i].wrapping_add(1);
-            self.queue
-                .push(Event::new(t, i as u32, k, self.g.own_ver[i], 0));
-            self.next_t[i] = t;
+        if t < self.queue.time(i as u32) {
+            self.queue.set(i as u32, t, k, 0);
         }
     }
 
@@ -391,17 +386,21 @@ impl Cell {
                 return None;
             }
             let c = dr.norm_squared() - 1.0;
+            if c <= 0.0 {
+                // Touching (or overlapping by rounding) and approaching: contact now.
+                return (now < limit).then_some(now);
+            }
+            // The root c / (−b + √disc) is at least c / (−2b) (disc ≤ b²): a contact that
+            // late cannot beat `limit`, and needs no square root.
+            if c >= (limit - now) * (-2.0 * b) {
+                return None;
+            }
             let v2 = dv.norm_squared();
             let disc = b * b - v2 * c;
             if disc < 0.0 {
                 return None;
             }
-            let s = if c <= 0.0 {
-                0.0
-            } else {
-                c / (-b + disc.sqrt())
-            };
-            let t = now + s;
+            let t = now + c / (-b + disc.sqrt());
             return (t < limit).then_some(t);
         }
         // At least one grain moves with a plate: the gap is not a quadratic; solve it with

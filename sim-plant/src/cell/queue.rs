@@ -1,12 +1,12 @@
-//! Event queue: a binary min-heap with lazy invalidation.
+//! Event queue: a complete binary tournament tree over the grains (Marín, Risso & Cordero,
+//! J. Comput. Phys. 109, 306 (1993)).
 //!
-//! Each grain owns at most one live event (its earliest prediction). An entry is stale when
-//! its owner has been rescheduled since (`own` no longer matches the owner's counter) or,
-//! for a pair event, the partner's trajectory changed (`partner_ver` no longer matches).
-//! Stale entries are dropped when they reach the top.
-
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
+//! Each grain owns exactly one slot, holding its earliest predicted event (or none). Every
+//! internal node keeps the grain whose event is the earliest below it, so the next event is
+//! at the root and re-predicting a grain updates the log₂ N nodes above its leaf in place:
+//! no entry outlives its prediction, and the tree has a fixed N slots however often grains
+//! are re-predicted. A pair event is stale when the partner's trajectory changed since it
+//! was predicted (`partner_ver` no longer matches); the owner then predicts again.
 
 /// Event kinds above every grain index; a kind below them is the partner grain's index.
 pub(crate) mod kind {
@@ -50,80 +50,142 @@ fn time_of(k: u64) -> f64 {
     f64::from_bits(if k >> 63 == 1 { k & !(1 << 63) } else { !k })
 }
 
-/// One scheduled event. The time is kept as an order-preserving integer key: the heap's
-/// comparisons are then plain integer compares.
+/// Key of an empty slot: above the key of every time, +∞ and NaN included.
+const EMPTY: u64 = u64::MAX;
+
+/// One scheduled event.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Event {
-    key: u64,
+    /// Event time, √(σ/g).
+    pub t: f64,
+    /// Owner grain.
     pub i: u32,
+    /// Partner grain, or one of [`kind`].
     pub kind: u32,
-    pub own: u32,
+    /// The partner's trajectory version when predicted (0 for special kinds).
     pub partner_ver: u32,
 }
 
-impl Event {
-    #[inline(always)]
-    pub fn new(t: f64, i: u32, kind: u32, own: u32, partner_ver: u32) -> Self {
-        Event {
-            key: key_of(t),
-            i,
-            kind,
-            own,
-            partner_ver,
-        }
-    }
-
-    /// Event time, √(σ/g).
-    #[inline(always)]
-    pub fn t(&self) -> f64 {
-        time_of(self.key)
-    }
-}
-
-impl PartialEq for Event {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == Ordering::Equal
-    }
-}
-impl Eq for Event {}
-impl PartialOrd for Event {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Event {
-    /// Reversed (earliest first in a max-heap), ties broken by grain and kind so the order
-    /// is deterministic.
-    #[inline(always)]
-    fn cmp(&self, o: &Self) -> Ordering {
-        (o.key, o.i, o.kind).cmp(&(self.key, self.i, self.kind))
-    }
-}
-
-/// The queue.
-#[derive(Debug, Clone, Default)]
+/// The queue. Times are kept as order-preserving integer keys, so the tournament's
+/// comparisons are plain integer compares; ties go to the lower grain index, which makes
+/// the order deterministic.
+#[derive(Debug, Clone)]
 pub(crate) struct EventQueue {
-    heap: BinaryHeap<Event>,
+    /// Leaves: a power of two ≥ the number of grains.
+    leaves: usize,
+    /// Per grain: (kind, partner_ver) of its event.
+    what: Vec<(u32, u32)>,
+    /// `(key, grain)` of the earliest event below each node 1 .. 2·leaves; the leaf of
+    /// grain i is node leaves + i and holds its own event's key.
+    tree: Vec<(u64, u32)>,
+    /// A grain whose event was handed out by [`EventQueue::pop_until`] and not yet replaced:
+    /// its slot is emptied lazily, since processing nearly always predicts it again.
+    taken: Option<u32>,
 }
 
 impl EventQueue {
-    pub fn push(&mut self, e: Event) {
-        self.heap.push(e);
+    /// A queue with an empty slot for each of `n` grains.
+    pub fn new(n: usize) -> Self {
+        let leaves = n.next_power_of_two().max(1);
+        let mut tree = vec![(EMPTY, 0u32); 2 * leaves];
+        for (i, w) in tree[leaves..].iter_mut().enumerate() {
+            w.1 = i as u32;
+        }
+        for node in (1..leaves).rev() {
+            tree[node] = tree[2 * node];
+        }
+        Self {
+            leaves,
+            what: vec![(0, 0); leaves],
+            tree,
+            taken: None,
+        }
     }
-    pub fn peek_time(&self) -> Option<f64> {
-        self.heap.peek().map(|e| e.t())
+
+    /// Give grain `i` the key `key` and replay the matches above its leaf, up to the first
+    /// node whose winner (grain and key) does not change: nothing above it changes either.
+    #[inline(always)]
+    fn update(&mut self, i: u32, key: u64) {
+        let mut node = self.leaves + i as usize;
+        self.tree[node].0 = key;
+        while node > 1 {
+            let l = self.tree[node & !1];
+            let r = self.tree[node | 1];
+            node >>= 1;
+            let w = if r.0 < l.0 { r } else { l };
+            if self.tree[node] == w {
+                break;
+            }
+            self.tree[node] = w;
+        }
     }
-    pub fn pop(&mut self) -> Option<Event> {
-        self.heap.pop()
+
+    /// Make `(t, kind, partner_ver)` grain `i`'s event, replacing the one it had.
+    #[inline]
+    pub fn set(&mut self, i: u32, t: f64, kind: u32, partner_ver: u32) {
+        if self.taken == Some(i) {
+            self.taken = None;
+        }
+        self.what[i as usize] = (kind, partner_ver);
+        self.update(i, key_of(t));
     }
+
+    /// Leave grain `i` without an event.
+    pub fn clear(&mut self, i: u32) {
+        if self.taken == Some(i) {
+            self.taken = None;
+        }
+        self.update(i, EMPTY);
+    }
+
+    /// Time of grain `i`'s event (∞ if it has none).
+    #[inline]
+    pub fn time(&self, i: u32) -> f64 {
+        let k = self.tree[self.leaves + i as usize].0;
+        if k == EMPTY || self.taken == Some(i) {
+            f64::INFINITY
+        } else {
+            time_of(k)
+        }
+    }
+
+    /// The earliest event if its time is at most `t_end`, taken out of the queue.
+    #[inline]
+    pub fn pop_until(&mut self, t_end: f64) -> Option<Event> {
+        if let Some(i) = self.taken.take() {
+            self.update(i, EMPTY);
+        }
+        let (k, i) = self.tree[1];
+        if k == EMPTY {
+            return None;
+        }
+        let t = time_of(k);
+        if t > t_end {
+            return None;
+        }
+        self.taken = Some(i);
+        let (kind, partner_ver) = self.what[i as usize];
+        Some(Event {
+            t,
+            i,
+            kind,
+            partner_ver,
+        })
+    }
+
+    /// Number of grains with an event.
     pub fn len(&self) -> usize {
-        self.heap.len()
+        (0..self.leaves as u32)
+            .filter(|&i| self.time(i) < f64::INFINITY)
+            .count()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     #[test]
     fn keys_preserve_order_and_round_trip() {
@@ -143,6 +205,57 @@ mod tests {
         }
         for t in ts {
             assert_eq!(time_of(key_of(t)).to_bits(), t.to_bits());
+            assert!(key_of(t) < EMPTY);
+        }
+    }
+
+    /// Against a plain list of per-grain events under random sets, clears and pops.
+    #[test]
+    fn always_hands_out_the_earliest_event_lowest_grain_first() {
+        for n in [1usize, 2, 3, 7, 8, 9, 100] {
+            let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+            let mut q = EventQueue::new(n);
+            let mut model: Vec<Option<(f64, u32)>> = vec![None; n];
+            let mut now = 0.0f64;
+            for step in 0..5000 {
+                let i = rng.random_range(0..n);
+                match rng.random_range(0..4) {
+                    0 | 1 => {
+                        // Coarse times so that ties happen.
+                        let t = now + rng.random_range(0..20) as f64 * 0.25;
+                        q.set(i as u32, t, step, 7);
+                        model[i] = Some((t, step));
+                    }
+                    2 => {
+                        q.clear(i as u32);
+                        model[i] = None;
+                    }
+                    _ => {
+                        let t_end = now + rng.random_range(0..8) as f64 * 0.25;
+                        let want = model
+                            .iter()
+                            .enumerate()
+                            .filter_map(|(g, e)| e.map(|(t, k)| (t, g, k)))
+                            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+                            .filter(|e| e.0 <= t_end);
+                        let got = q.pop_until(t_end);
+                        assert_eq!(
+                            got.map(|e| (e.t, e.i as usize, e.kind)),
+                            want,
+                            "n = {n}, step {step}"
+                        );
+                        if let Some(e) = got {
+                            model[e.i as usize] = None;
+                            now = e.t;
+                            assert_eq!(q.time(e.i), f64::INFINITY);
+                            assert_eq!(e.partner_ver, 7);
+                        }
+                    }
+                }
+                for (g, e) in model.iter().enumerate() {
+                    assert_eq!(q.time(g as u32), e.map_or(f64::INFINITY, |e| e.0));
+                }
+            }
         }
     }
 }

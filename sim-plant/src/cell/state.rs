@@ -36,8 +36,6 @@ pub(crate) struct Grains {
     pub stuck: Vec<Stuck>,
     /// Flat cell index.
     pub cell: Vec<u32>,
-    /// Bumped whenever the grain gets a new own event.
-    pub own_ver: Vec<u32>,
     /// Bumped whenever the grain's trajectory changes.
     pub traj_ver: Vec<u32>,
     /// Pressing impulse the plate gave a stuck grain since it stuck, m√(gσ) (signed, up +).
@@ -53,7 +51,6 @@ impl Grains {
             w: Vec::with_capacity(n),
             stuck: Vec::with_capacity(n),
             cell: Vec::with_capacity(n),
-            own_ver: Vec::with_capacity(n),
             traj_ver: Vec::with_capacity(n),
             stuck_impulse: Vec::with_capacity(n),
         }

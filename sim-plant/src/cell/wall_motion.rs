@@ -13,6 +13,20 @@ pub(crate) enum WallMotion {
     External { start: f64, piece: WallPiece },
 }
 
+/// sin x, out of line. `f64::sin` is an LLVM intrinsic that may be speculated: inlined into
+/// a `match` on the drive, it was evaluated for every grain prediction of external and
+/// bi-parabolic drives too, where its result is thrown away (6 % of a plant run's time).
+#[inline(never)]
+fn sin(x: f64) -> f64 {
+    x.sin()
+}
+
+/// cos x, out of line (see [`sin`]).
+#[inline(never)]
+fn cos(x: f64) -> f64 {
+    x.cos()
+}
+
 impl WallMotion {
     /// The parabolic piece containing `t`: `(start, end, piece)`, or `None` for the sinusoid.
     #[inline]
@@ -22,7 +36,9 @@ impl WallMotion {
                 let h = 0.5 * period;
                 // Start and end from the same products, so that `piece_at(end)` is the next
                 // piece whatever the rounding of t / h.
-                let mut k = (t / h).floor();
+                // Truncation (an instruction, where `floor` is a libm call on baseline
+                // x86-64), off by at most one for negative t: the tests below correct it.
+                let mut k = (t / h) as i64 as f64;
                 if t >= (k + 1.0) * h {
                     k += 1.0;
                 } else if t < k * h {
@@ -59,7 +75,7 @@ impl WallMotion {
     #[inline]
     pub fn z(&self, t: f64) -> f64 {
         match *self {
-            WallMotion::Sinusoid { amplitude, omega } => amplitude * (omega * t).sin(),
+            WallMotion::Sinusoid { amplitude, omega } => amplitude * sin(omega * t),
             _ => match self.piece_at(t) {
                 Some((s, _, p)) => p.position(t - s),
                 None => 0.0,
@@ -71,7 +87,7 @@ impl WallMotion {
     #[inline]
     pub fn u(&self, t: f64) -> f64 {
         match *self {
-            WallMotion::Sinusoid { amplitude, omega } => amplitude * omega * (omega * t).cos(),
+            WallMotion::Sinusoid { amplitude, omega } => amplitude * omega * cos(omega * t),
             _ => match self.piece_at(t) {
                 Some((s, _, p)) => p.velocity(t - s),
                 None => 0.0,
@@ -84,7 +100,7 @@ impl WallMotion {
     pub fn acc(&self, t: f64) -> f64 {
         match *self {
             WallMotion::Sinusoid { amplitude, omega } => {
-                -amplitude * omega * omega * (omega * t).sin()
+                -amplitude * omega * omega * sin(omega * t)
             }
             _ => match self.piece_at(t) {
                 Some((_, _, p)) => p.a,
