@@ -44,11 +44,11 @@ impl Cell {
     pub(super) fn advance(&mut self, i: usize) {
         let t = self.now;
         let (r, v) = self.g.at(i, t, &self.wall, self.params.lz);
-        match self.g.stuck[i] {
+        match self.g.k[i].stuck {
             Stuck::Free => {}
             st => {
                 // Impulse of the plate on the grain over the interval: m(Δu + g Δt).
-                let p = (v.z - self.g.v[i].z) + (t - self.g.t[i]);
+                let p = (v.z - self.g.k[i].v.z) + (t - self.g.k[i].t);
                 self.g.stuck_impulse[i] += p;
                 if st == Stuck::Bottom {
                     self.impulse.bottom -= p;
@@ -57,15 +57,15 @@ impl Cell {
                 }
             }
         }
-        self.g.r[i] = r;
-        self.g.v[i] = v;
-        self.g.t[i] = t;
+        self.g.k[i].r = r;
+        self.g.k[i].v = v;
+        self.g.k[i].t = t;
     }
 
     /// Advance every stuck grain to now (books their impulses).
     pub(super) fn flush_stuck(&mut self) {
         for i in 0..self.g.len() {
-            if self.g.stuck[i] != Stuck::Free {
+            if self.g.k[i].stuck != Stuck::Free {
                 self.advance(i);
             }
         }
@@ -105,9 +105,10 @@ impl Cell {
     }
 
     fn finite(&self, i: usize) -> Result<(), CellError> {
-        let ok = self.g.r[i]
+        let ok = self.g.k[i]
+            .r
             .iter()
-            .chain(self.g.v[i].iter())
+            .chain(self.g.k[i].v.iter())
             .chain(self.g.w[i].iter())
             .all(|x| x.is_finite());
         if ok {
@@ -120,7 +121,7 @@ impl Cell {
     fn pair(&mut self, i: usize, j: usize) -> Result<(), CellError> {
         self.advance(i);
         self.advance(j);
-        let d = self.min_image(self.g.r[i] - self.g.r[j]);
+        let d = self.min_image(self.g.k[i].r - self.g.k[j].r);
         let d2 = d.norm_squared();
         if d2 > 1.0 + CONTACT_TOL {
             self.counters.rechecks += 1;
@@ -128,7 +129,7 @@ impl Cell {
             return Ok(());
         }
         let n = d / d2.sqrt();
-        let approaching = (self.g.v[i] - self.g.v[j]).dot(&n) < 0.0;
+        let approaching = (self.g.k[i].v - self.g.k[j].v).dot(&n) < 0.0;
         if approaching {
             self.unstick(i);
             self.unstick(j);
@@ -146,7 +147,7 @@ impl Cell {
             self.last_pair[i] = self.now;
             self.last_pair[j] = self.now;
             let (mut vi, mut wi, mut vj, mut wj) =
-                (self.g.v[i], self.g.w[i], self.g.v[j], self.g.w[j]);
+                (self.g.k[i].v, self.g.w[i], self.g.k[j].v, self.g.w[j]);
             collide_grains(&mut vi, &mut wi, &mut vj, &mut wj, &n, &c);
             // Floor on the separation speed: grains touching with (numerically) zero
             // approach, as in a synchronized patch, would otherwise trade 1e-16 velocities
@@ -157,9 +158,9 @@ impl Cell {
                 vi += dv;
                 vj -= dv;
             }
-            self.g.v[i] = vi;
+            self.g.k[i].v = vi;
             self.g.w[i] = wi;
-            self.g.v[j] = vj;
+            self.g.k[j].v = vj;
             self.g.w[j] = wj;
             self.counters.pair_collisions += 1;
         }
@@ -182,9 +183,9 @@ impl Cell {
             (zw + 0.5, Vec3::z())
         };
         let gap = if lid {
-            contact_z - self.g.r[i].z
+            contact_z - self.g.k[i].r.z
         } else {
-            self.g.r[i].z - contact_z
+            self.g.k[i].r.z - contact_z
         };
         if gap > CONTACT_TOL {
             self.counters.rechecks += 1;
@@ -192,14 +193,14 @@ impl Cell {
             self.schedule(i);
             return Ok(());
         }
-        self.g.r[i].z = contact_z;
+        self.g.k[i].r.z = contact_z;
         let u = self.wall.u(self.now);
         let uw = Vec3::new(0.0, 0.0, u);
         let c = self.params.wall;
-        let (mut v, mut w) = (self.g.v[i], self.g.w[i]);
+        let (mut v, mut w) = (self.g.k[i].v, self.g.w[i]);
         let incoming = (v.z - u).abs();
         if let Some(j) = collide_wall(&mut v, &mut w, &uw, &n, &c) {
-            self.g.v[i] = v;
+            self.g.k[i].v = v;
             self.g.w[i] = w;
             if lid {
                 self.impulse.lid -= j.z;
@@ -229,21 +230,21 @@ impl Cell {
             self.params.ly
         };
         let contact = if n[axis] > 0.0 { 0.5 } else { l - 0.5 };
-        if (self.g.r[i][axis] - contact).abs() > CONTACT_TOL {
+        if (self.g.k[i].r[axis] - contact).abs() > CONTACT_TOL {
             self.counters.rechecks += 1;
             self.schedule(i);
             return Ok(());
         }
-        self.g.r[i][axis] = contact;
-        if self.g.v[i].dot(&n) < 0.0 {
+        self.g.k[i].r[axis] = contact;
+        if self.g.k[i].v.dot(&n) < 0.0 {
             self.unstick(i);
             let uw = Vec3::new(0.0, 0.0, self.wall.u(self.now));
             let c = self.params.wall;
-            let (mut v, mut w) = (self.g.v[i], self.g.w[i]);
+            let (mut v, mut w) = (self.g.k[i].v, self.g.w[i]);
             if let Some(j) = collide_wall(&mut v, &mut w, &uw, &n, &c) {
                 self.impulse.bottom -= j.z;
             }
-            self.g.v[i] = v;
+            self.g.k[i].v = v;
             self.g.w[i] = w;
             self.counters.wall_collisions += 1;
         }
@@ -258,17 +259,17 @@ impl Cell {
         let c = self.g.cell[i] as usize;
         let (nx, ny) = (self.cells.nx, self.cells.ny);
         let (mut cx, mut cy) = (c % nx, c / nx);
-        let v = self.g.v[i][axis];
+        let v = self.g.k[i].v[axis];
         if axis == 0 {
             if v > 0.0 {
                 cx += 1;
                 if cx == nx {
                     cx = 0;
-                    self.g.r[i].x -= self.params.lx;
+                    self.g.k[i].r.x -= self.params.lx;
                 }
             } else if cx == 0 {
                 cx = nx - 1;
-                self.g.r[i].x += self.params.lx;
+                self.g.k[i].r.x += self.params.lx;
             } else {
                 cx -= 1;
             }
@@ -276,11 +277,11 @@ impl Cell {
             cy += 1;
             if cy == ny {
                 cy = 0;
-                self.g.r[i].y -= self.params.ly;
+                self.g.k[i].r.y -= self.params.ly;
             }
         } else if cy == 0 {
             cy = ny - 1;
-            self.g.r[i].y += self.params.ly;
+            self.g.k[i].r.y += self.params.ly;
         } else {
             cy -= 1;
         }
@@ -297,7 +298,7 @@ impl Cell {
     pub(super) fn new_piece_sweep(&mut self) {
         let acc = self.wall.acc(self.now);
         for i in 0..self.g.len() {
-            match self.g.stuck[i] {
+            match self.g.k[i].stuck {
                 Stuck::Free => {
                     let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
                     let pc = self.plate_contact(r.z, v.z);

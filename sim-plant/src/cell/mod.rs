@@ -58,7 +58,7 @@ use crate::wall::{PlateImpulse, WallPiece};
 use cell_list::CellList;
 use math::Vec3;
 use queue::EventQueue;
-use state::Grains;
+use state::{Grains, Kinematics};
 use wall_motion::WallMotion;
 
 pub use observables::Counters;
@@ -289,11 +289,13 @@ impl Cell {
             }
             let (cx, cy) = cells.coords_of(r.x, r.y);
             let c = cy * cells.nx + cx;
-            g.t.push(t0);
-            g.r.push(r);
-            g.v.push(v);
+            g.k.push(Kinematics {
+                r,
+                v,
+                t: t0,
+                stuck: Stuck::Free,
+            });
             g.w.push(w);
-            g.stuck.push(Stuck::Free);
             g.cell.push(c as u32);
             g.traj_ver.push(0);
             g.stuck_impulse.push(0.0);

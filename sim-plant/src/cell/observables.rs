@@ -44,7 +44,7 @@ impl Cell {
         if n == 0 {
             return 0.0;
         }
-        let s: f64 = self.g.v.iter().map(|v| v.x * v.x + v.y * v.y).sum();
+        let s: f64 = self.g.k.iter().map(|k| k.v.x * k.v.x + k.v.y * k.v.y).sum();
         0.5 * s / n as f64
     }
 
@@ -60,7 +60,10 @@ impl Cell {
 
     /// Horizontal kinetic energy of each grain, m g σ.
     pub fn grain_horizontal_energies(&self) -> impl Iterator<Item = f64> + '_ {
-        self.g.v.iter().map(|v| 0.5 * (v.x * v.x + v.y * v.y))
+        self.g
+            .k
+            .iter()
+            .map(|k| 0.5 * (k.v.x * k.v.x + k.v.y * k.v.y))
     }
 
     /// Total kinetic energy (translation and rotation, all directions), m g σ.
@@ -95,7 +98,7 @@ impl Cell {
 
     /// Plate contact state of each grain.
     pub fn stuck_states(&self) -> impl Iterator<Item = Stuck> + '_ {
-        self.g.stuck.iter().copied()
+        self.g.k.iter().map(|k| k.stuck)
     }
 
     /// Check the invariants for grain `i` against its neighbours: finite, inside the gap

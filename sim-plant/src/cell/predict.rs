@@ -21,7 +21,7 @@ impl Cell {
     /// the new neighbour cells are scanned if the kept candidate is still valid.
     pub(super) fn schedule_crossed(&mut self, i: usize, axis: usize, dir: isize) {
         let c = self.pair_cand[i];
-        let valid = self.g.stuck[i] == Stuck::Free
+        let valid = self.g.k[i].stuck == Stuck::Free
             && c.own_traj == self.g.traj_ver[i]
             && c.t >= self.now
             && (c.kind >= kind::FIRST_SPECIAL || self.g.traj_ver[c.kind as usize] == c.partner_ver);
@@ -29,7 +29,7 @@ impl Cell {
     }
 
     fn schedule_with(&mut self, i: usize, crossed: Option<(usize, isize)>) {
-        if self.g.stuck[i] == Stuck::Free {
+        if self.g.k[i].stuck == Stuck::Free {
             self.refresh_plate_cache(i);
         }
         let (best, rest) = self.predict(i, crossed);
@@ -199,7 +199,7 @@ impl Cell {
         let now = self.now;
         let lz = self.params.lz;
         let (ri, vi) = self.g.at(i, now, &self.wall, lz);
-        let si = self.g.stuck[i];
+        let si = self.g.k[i].stuck;
         let take = |t: f64, k: u32, best: &mut (f64, u32)| {
             if t < best.0 {
                 *best = (t, k);
@@ -379,7 +379,7 @@ impl Cell {
         let (rj, vj) = self.g.at(j, now, &self.wall, lz);
         let dr = self.min_image(rj - ri);
         let dv = vj - vi;
-        let sj = self.g.stuck[j];
+        let sj = self.g.k[j].stuck;
         if si == Stuck::Free && sj == Stuck::Free {
             let b = dr.dot(&dv);
             if b >= 0.0 {

@@ -25,15 +25,23 @@ pub struct GrainState {
     pub w: [f64; 3],
 }
 
-/// All grains, structure of arrays.
+/// What a prediction reads of a grain, packed in one cache line: position and velocity at
+/// the grain's own last-update time, that time, and its contact state with the plates.
+#[derive(Debug, Clone, Copy)]
+#[repr(align(64))]
+pub(crate) struct Kinematics {
+    pub r: Vec3,
+    pub v: Vec3,
+    /// Time of the stored state, √(σ/g).
+    pub t: f64,
+    pub stuck: Stuck,
+}
+
+/// All grains: the kinematics each prediction scans, then arrays of the rest.
 #[derive(Debug, Clone)]
 pub(crate) struct Grains {
-    /// Time of each grain's stored state, √(σ/g).
-    pub t: Vec<f64>,
-    pub r: Vec<Vec3>,
-    pub v: Vec<Vec3>,
+    pub k: Vec<Kinematics>,
     pub w: Vec<Vec3>,
-    pub stuck: Vec<Stuck>,
     /// Flat cell index.
     pub cell: Vec<u32>,
     /// Bumped whenever the grain's trajectory changes.
@@ -45,11 +53,8 @@ pub(crate) struct Grains {
 impl Grains {
     pub fn with_capacity(n: usize) -> Self {
         Self {
-            t: Vec::with_capacity(n),
-            r: Vec::with_capacity(n),
-            v: Vec::with_capacity(n),
+            k: Vec::with_capacity(n),
             w: Vec::with_capacity(n),
-            stuck: Vec::with_capacity(n),
             cell: Vec::with_capacity(n),
             traj_ver: Vec::with_capacity(n),
             stuck_impulse: Vec::with_capacity(n),
@@ -57,16 +62,15 @@ impl Grains {
     }
 
     pub fn len(&self) -> usize {
-        self.t.len()
+        self.k.len()
     }
 
     /// Position and velocity of grain `i` at time `t` without changing the stored state.
     #[inline(always)]
     pub fn at(&self, i: usize, t: f64, wall: &WallMotion, lz: f64) -> (Vec3, Vec3) {
-        let dt = t - self.t[i];
-        let r = self.r[i];
-        let v = self.v[i];
-        match self.stuck[i] {
+        let Kinematics { r, v, t: ti, stuck } = self.k[i];
+        let dt = t - ti;
+        match stuck {
             Stuck::Free => (
                 Vec3::new(r.x + v.x * dt, r.y + v.y * dt, r.z + dt * (v.z - 0.5 * dt)),
                 Vec3::new(v.x, v.y, v.z - dt),

@@ -24,15 +24,15 @@ impl Cell {
     /// After a plate collision of grain `i` (plate velocity `u`): stick if slow and pressed.
     pub(super) fn maybe_stick(&mut self, i: usize, lid: bool, u: f64) {
         let acc = self.wall.acc(self.now);
-        let w = self.g.v[i].z - u;
+        let w = self.g.k[i].v.z - u;
         let (stick, st) = if lid {
             (-w < self.params.stick_speed && acc < -1.0, Stuck::Lid)
         } else {
             (w < self.params.stick_speed && acc > -1.0, Stuck::Bottom)
         };
         if stick {
-            self.g.v[i].z = u;
-            self.g.stuck[i] = st;
+            self.g.k[i].v.z = u;
+            self.g.k[i].stuck = st;
             self.g.stuck_impulse[i] = 0.0;
             self.counters.sticks += 1;
         }
@@ -40,10 +40,10 @@ impl Cell {
 
     /// Free a stuck grain, giving it the tilt kick of its pressing impulse.
     pub(super) fn unstick(&mut self, i: usize) {
-        if self.g.stuck[i] == Stuck::Free {
+        if self.g.k[i].stuck == Stuck::Free {
             return;
         }
-        self.g.stuck[i] = Stuck::Free;
+        self.g.k[i].stuck = Stuck::Free;
         let p = self.g.stuck_impulse[i].abs();
         self.g.stuck_impulse[i] = 0.0;
         if self.params.plate_tilt > 0.0 {
@@ -54,11 +54,11 @@ impl Cell {
     /// Horizontal impulse θ·`jn` towards the cell centre.
     fn tilt_kick(&mut self, i: usize, jn: f64) {
         let c = Vec3::new(0.5 * self.params.lx, 0.5 * self.params.ly, 0.0);
-        let mut d = c - self.g.r[i];
+        let mut d = c - self.g.k[i].r;
         d.z = 0.0;
         let dn = d.norm();
         if dn > 1e-9 {
-            self.g.v[i] += d * (self.params.plate_tilt * jn / dn);
+            self.g.k[i].v += d * (self.params.plate_tilt * jn / dn);
         }
     }
 
@@ -72,8 +72,8 @@ impl Cell {
             let s = k * std::f64::consts::FRAC_1_SQRT_2;
             let ax: f64 = StandardNormal.sample(&mut self.rng);
             let ay: f64 = StandardNormal.sample(&mut self.rng);
-            self.g.v[i].x += s * ax;
-            self.g.v[i].y += s * ay;
+            self.g.k[i].v.x += s * ax;
+            self.g.k[i].v.y += s * ay;
         }
     }
 
@@ -81,7 +81,7 @@ impl Cell {
     pub(super) fn release(&mut self, i: usize) {
         self.advance(i);
         let acc = self.wall.acc(self.now);
-        let st = self.g.stuck[i];
+        let st = self.g.k[i].stuck;
         let release = match self.wall {
             WallMotion::Sinusoid { .. } => true,
             _ => plate_lets_go(st, acc),
