@@ -6,6 +6,7 @@ use super::queue::{kind, Event};
 use super::state::Stuck;
 use super::sticking::plate_lets_go;
 use super::{Cell, CellError};
+use crate::wall::WallPiece;
 
 /// Gap below which an event counts as a contact (σ, or σ² for pairs); larger gaps at an
 /// event mean a conservative re-check from the safeguarded solver.
@@ -294,15 +295,27 @@ impl Cell {
     }
 
     /// At the start of an external piece: stuck grains are released or re-predicted, free
-    /// grains get the plate contacts the new piece brings.
-    pub(super) fn new_piece_sweep(&mut self) {
+    /// grains get the plate contacts the new piece brings (those that cannot reach a plate
+    /// in the [`PlateBand`](super::plate_band::PlateBand) before the piece ends keep their
+    /// "none").
+    pub(super) fn new_piece_sweep(&mut self, piece: &WallPiece) {
         let acc = self.wall.acc(self.now);
+        self.band.admit(piece);
+        let end = self.now + piece.duration;
         for i in 0..self.g.len() {
             match self.g.k[i].stuck {
                 Stuck::Free => {
+                    let c = self.plate_cache[i];
+                    if c.traj == self.g.traj_ver[i]
+                        && c.band == self.band.epoch
+                        && c.reach > end
+                        && c.t == f64::INFINITY
+                    {
+                        continue;
+                    }
                     let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
                     let pc = self.plate_contact(r.z, v.z);
-                    self.set_plate_cache(i, pc);
+                    self.set_plate_cache(i, r.z, v.z, pc);
                     // External pieces never give RECHECK: a contact or none in the piece.
                     if let Some((t, k)) = pc {
                         self.improve(i, t, k);

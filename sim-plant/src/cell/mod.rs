@@ -44,6 +44,7 @@ pub mod init;
 pub mod math;
 pub mod observables;
 pub mod params;
+mod plate_band;
 mod predict;
 pub mod protocols;
 mod queue;
@@ -57,6 +58,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::wall::{PlateImpulse, WallPiece};
 use cell_list::CellList;
 use math::Vec3;
+use plate_band::PlateBand;
 use queue::EventQueue;
 use state::{Grains, Kinematics};
 use wall_motion::WallMotion;
@@ -129,6 +131,10 @@ struct PlateCache {
     traj: u32,
     t: f64,
     kind: u32,
+    /// With an external drive: the earliest time the trajectory can touch a plate inside
+    /// the plate band of epoch `band` ([`PlateBand::reach`]).
+    reach: f64,
+    band: u32,
 }
 
 impl PlateCache {
@@ -136,6 +142,8 @@ impl PlateCache {
         traj: u32::MAX,
         t: f64::NAN,
         kind: 0,
+        reach: f64::NEG_INFINITY,
+        band: 0,
     };
 }
 
@@ -168,6 +176,9 @@ pub struct Cell {
     /// Each free grain's plate prediction, reused while its trajectory and the wall piece
     /// are unchanged (cell crossings and stale partners do not change either).
     plate_cache: Vec<PlateCache>,
+    /// Heights the bottom plate keeps to (external drive), so that a new piece only
+    /// re-solves the plate contacts of grains that can reach it.
+    band: PlateBand,
     /// Each grain's best event other than plate contacts and crossings, from its last
     /// prediction.
     pair_cand: Vec<PairCand>,
@@ -309,6 +320,7 @@ impl Cell {
             cells,
             queue: EventQueue::new(n),
             plate_cache: vec![PlateCache::INVALID; n],
+            band: PlateBand::new(),
             last_pair: vec![f64::NEG_INFINITY; n],
             pair_cand: vec![PairCand::INVALID; n],
             now: t0,
@@ -423,7 +435,7 @@ impl Cell {
             start: self.now,
             piece: *piece,
         };
-        self.new_piece_sweep();
+        self.new_piece_sweep(piece);
         let end = self.now + piece.duration;
         self.run_until(end)?;
         self.flush_stuck();

@@ -69,17 +69,25 @@ impl Cell {
         let valid = c.traj == self.g.traj_ver[i] && (c.kind != kind::RECHECK || c.t > self.now);
         if !valid {
             let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
-            self.set_plate_cache(i, self.plate_contact(r.z, v.z));
+            self.set_plate_cache(i, r.z, v.z, self.plate_contact(r.z, v.z));
         }
     }
 
-    /// Store a plate prediction for grain `i`'s current trajectory.
-    pub(super) fn set_plate_cache(&mut self, i: usize, p: Option<(f64, u32)>) {
+    /// Store a plate prediction for free grain `i`'s current trajectory (height `z` and
+    /// vertical velocity `vz` now).
+    pub(super) fn set_plate_cache(&mut self, i: usize, z: f64, vz: f64, p: Option<(f64, u32)>) {
         let (t, kind) = p.unwrap_or((f64::INFINITY, kind::RECHECK));
+        let reach = if self.wall.is_external() {
+            self.band.reach(self.now, z, vz, self.params.lz)
+        } else {
+            f64::NEG_INFINITY
+        };
         self.plate_cache[i] = PlateCache {
             traj: self.g.traj_ver[i],
             t,
             kind,
+            reach,
+            band: self.band.epoch,
         };
     }
 
