@@ -123,6 +123,33 @@ impl ReconnectConfig {
         (self.initial_backoff_s * self.backoff_factor.powi(exp)).min(self.max_backoff_s)
     }
 
+    /// After failed attempt `attempt` (1-based) to reopen `device`, `elapsed` into the
+    /// outage: the wait before the next attempt, in s, or (`Err`) the message giving up,
+    /// when `max_attempts` are made or the next attempt would come after
+    /// `give_up_after_s`. The one schedule of the DAQ's and the generator's reconnections.
+    pub fn after_failure(
+        &self,
+        device: &str,
+        attempt: u32,
+        elapsed: std::time::Duration,
+    ) -> Result<f64, String> {
+        let next = self.backoff_s(attempt + 1);
+        let elapsed = elapsed.as_secs_f64();
+        let why = if self.max_attempts > 0 && attempt >= self.max_attempts {
+            format!("{attempt} attempts made (devices.reconnect.max_attempts)")
+        } else if elapsed + next > self.give_up_after_s {
+            format!(
+                "the next attempt would come {:.3} s after the loss, past \
+                 devices.reconnect.give_up_after_s = {} s",
+                elapsed + next,
+                self.give_up_after_s
+            )
+        } else {
+            return Ok(next);
+        };
+        Err(format!("{device} not reopened after {elapsed:.3} s: {why}"))
+    }
+
     /// The plan in words, for the log: "reopening `device` after …".
     pub fn plan(&self, device: &str) -> String {
         format!(
@@ -1168,6 +1195,38 @@ path = "/dev/ttyACM1"
         .unwrap_err();
         assert!(
             e.to_string().contains("load_setting") || e.to_string().contains("75-ohm"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn reconnect_gives_up_at_the_attempt_limit_or_the_time_limit() {
+        use std::time::Duration;
+        let r = ReconnectConfig {
+            enabled: true,
+            initial_backoff_s: 1.0,
+            backoff_factor: 2.0,
+            max_backoff_s: 4.0,
+            max_attempts: 0,
+            give_up_after_s: 10.0,
+        };
+        // Attempts at 1, 3, 7 s: after the third fails the next would come at 11 s > 10 s.
+        assert_eq!(r.after_failure("daq", 1, Duration::from_secs(1)), Ok(2.0));
+        assert_eq!(r.after_failure("daq", 2, Duration::from_secs(3)), Ok(4.0));
+        let e = r
+            .after_failure("daq", 3, Duration::from_secs(7))
+            .unwrap_err();
+        assert!(e.starts_with("daq not reopened after 7.000 s"), "{e}");
+        assert!(e.contains("give_up_after_s = 10 s"), "{e}");
+        let r = ReconnectConfig {
+            max_attempts: 2,
+            give_up_after_s: 1e9,
+            ..r
+        };
+        assert_eq!(r.after_failure("gen", 1, Duration::ZERO), Ok(2.0));
+        let e = r.after_failure("gen", 2, Duration::ZERO).unwrap_err();
+        assert!(
+            e.contains("2 attempts made (devices.reconnect.max_attempts)"),
             "{e}"
         );
     }

@@ -425,7 +425,6 @@ where
                                 continue;
                             };
                             let t0 = Instant::now();
-                            let give_up = Duration::from_secs_f64(r.cfg.give_up_after_s);
                             let mut attempt = 0u32;
                             loop {
                                 attempt += 1;
@@ -439,27 +438,16 @@ where
                                         Some(ReconnectReport::Reconnected { attempt })
                                     }
                                     Err(error) => {
-                                        let next = r.cfg.backoff_s(attempt + 1);
-                                        let elapsed = t0.elapsed();
-                                        let no_attempts =
-                                            r.cfg.max_attempts > 0 && attempt >= r.cfg.max_attempts;
-                                        let no_time =
-                                            elapsed + Duration::from_secs_f64(next) > give_up;
-                                        let last = no_attempts || no_time;
+                                        let next =
+                                            r.cfg.after_failure(&r.device, attempt, t0.elapsed());
                                         let mut m = sh.lock();
                                         m.reports.push_back(ReconnectReport::AttemptFailed {
                                             attempt,
                                             error,
-                                            next_wait_s: (!last).then_some(next),
+                                            next_wait_s: next.as_ref().ok().copied(),
                                         });
-                                        last.then(|| ReconnectReport::GaveUp {
-                                            message: format!(
-                                                "{} not reopened after {:.3} s and {attempt} \
-                                                 attempts (devices.reconnect)",
-                                                r.device,
-                                                elapsed.as_secs_f64()
-                                            ),
-                                        })
+                                        next.err()
+                                            .map(|message| ReconnectReport::GaveUp { message })
                                     }
                                 };
                                 if let Some(report) = report {

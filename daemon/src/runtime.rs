@@ -898,7 +898,6 @@ fn reopen<S>(
     // The control thread sets `abandon` only before it makes the drive safe: a request
     // still pending concerns the old source, not the one about to be opened.
     abandon.store(false, Ordering::Release);
-    let give_up = Duration::from_secs_f64(r.cfg.give_up_after_s);
     let mut attempt = 0u32;
     loop {
         attempt += 1;
@@ -914,36 +913,17 @@ fn reopen<S>(
                 return Some(s);
             }
             Err(error) => {
-                let next = r.cfg.backoff_s(attempt + 1);
-                let elapsed = lost_at.elapsed();
-                let no_attempts = r.cfg.max_attempts > 0 && attempt >= r.cfg.max_attempts;
-                let no_time = elapsed + Duration::from_secs_f64(next) > give_up;
-                let last = no_attempts || no_time;
+                let next = r.cfg.after_failure(&r.device, attempt, lost_at.elapsed());
                 push_message(
                     out,
                     Incoming::AttemptFailed {
                         attempt,
                         error,
-                        next_wait_s: (!last).then_some(next),
+                        next_wait_s: next.as_ref().ok().copied(),
                     },
                     stop,
                 );
-                if last {
-                    let why = if no_attempts {
-                        format!("{attempt} attempts made (devices.reconnect.max_attempts)")
-                    } else {
-                        format!(
-                            "the next attempt would come {:.3} s after the loss, past \
-                             devices.reconnect.give_up_after_s = {} s",
-                            (elapsed.as_secs_f64() + next),
-                            r.cfg.give_up_after_s
-                        )
-                    };
-                    let message = format!(
-                        "{} not reopened after {:.3} s: {why}",
-                        r.device,
-                        elapsed.as_secs_f64()
-                    );
+                if let Err(message) = next {
                     push_message(out, Incoming::GaveUp { message }, stop);
                     control.unpark();
                     return None;
