@@ -148,7 +148,7 @@ pub struct ServeStats {
     pub generator_commands: u64,
     /// Trigger reports sent.
     pub trigger_reports: u64,
-    /// Bytes written to the DAQ port.
+    /// Bytes written to the DAQ ports (all of them, across unplugs).
     pub daq_bytes: u64,
 }
 
@@ -166,6 +166,8 @@ pub struct InstrumentServer<B> {
     next_index: u64,
     /// The DAQ's origin (its index 0 on the source's clock), kept while it is unplugged.
     daq_origin: u64,
+    /// Bytes written to DAQ ports since unplugged.
+    daq_bytes_unplugged: u64,
     stats: ServeStats,
 }
 
@@ -187,6 +189,7 @@ where
             batch: SampleBatch::default(),
             next_index: 0,
             daq_origin: 0,
+            daq_bytes_unplugged: 0,
             stats: ServeStats::default(),
         }
     }
@@ -207,7 +210,13 @@ where
     /// handle on the same device, e.g. the pty pair, for the client to see the hang-up).
     /// The plant and the other instruments run on. Returns whether a DAQ was plugged in.
     pub fn unplug_daq(&mut self) -> bool {
-        self.daq.take().is_some()
+        match self.daq.take() {
+            Some((_, port)) => {
+                self.daq_bytes_unplugged += port.written;
+                true
+            }
+            None => false,
+        }
     }
 
     /// Plug a DAQ in on `io`: a device fresh from power-up (stopped, default range and
@@ -291,17 +300,19 @@ where
             busy |= port.write_out()?;
         }
 
-        let origin = self
-            .daq
-            .as_ref()
-            .map_or(self.daq_origin, |(d, _)| d.origin());
-        self.daq_origin = origin;
         if let Some((device, port)) = &mut self.daq {
             busy |= port.read_lines(&mut lines)?;
             for line in lines.drain(..) {
                 device.handle(&line, self.next_index, &mut port.out);
             }
         }
+        // After the DAQ's commands: a `START` and an `ARM` in the same turn count the
+        // pattern from the new origin.
+        let origin = self
+            .daq
+            .as_ref()
+            .map_or(self.daq_origin, |(d, _)| d.origin());
+        self.daq_origin = origin;
         if let Some((device, port)) = &mut self.trigger {
             busy |= port.read_lines(&mut lines)?;
             for line in lines.drain(..) {
@@ -338,7 +349,7 @@ where
         }
         if let Some((_, port)) = &mut self.daq {
             busy |= port.write_out()?;
-            self.stats.daq_bytes = port.written;
+            self.stats.daq_bytes = self.daq_bytes_unplugged + port.written;
         }
         Ok((busy, alive))
     }
@@ -373,5 +384,94 @@ where
             }
         }
         Ok(self.stats)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::instruments::tone::Tone;
+    use std::collections::VecDeque;
+    use std::sync::{Arc, Mutex};
+
+    /// One end of an in-memory serial line: what the test writes is read by the server,
+    /// what the server writes the test reads.
+    #[derive(Clone, Default)]
+    struct Line(Arc<Mutex<(VecDeque<u8>, Vec<u8>)>>);
+
+    impl Line {
+        fn send(&self, text: &str) {
+            self.0.lock().unwrap().0.extend(text.bytes());
+        }
+        fn received(&self) -> String {
+            String::from_utf8_lossy(&self.0.lock().unwrap().1).into_owned()
+        }
+        fn received_bytes(&self) -> u64 {
+            self.0.lock().unwrap().1.len() as u64
+        }
+    }
+
+    impl Read for Line {
+        fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+            let mut g = self.0.lock().unwrap();
+            if g.0.is_empty() {
+                return Err(io::ErrorKind::WouldBlock.into());
+            }
+            let n = buf.len().min(g.0.len());
+            for (b, v) in buf.iter_mut().zip(g.0.drain(..n)) {
+                *b = v;
+            }
+            Ok(n)
+        }
+    }
+
+    impl Write for Line {
+        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+            self.0.lock().unwrap().1.extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_pattern_armed_with_the_daq_start_counts_from_the_new_origin() {
+        let rate = 10240.0;
+        let (daq, trigger) = (Line::default(), Line::default());
+        let mut server = InstrumentServer::new(Tone::new(rate, 2, 70.0, 512), 70.0)
+            .with_daq(Box::new(daq.clone()))
+            .with_trigger_box(Box::new(trigger.clone()));
+        // The plant runs 2048 frames before the DAQ is started.
+        server.turn(2048).unwrap();
+        daq.send("START\n");
+        trigger.send("ARM 100 10 1000 1\n");
+        server.turn(2048).unwrap();
+        for k in 1..=4 {
+            server.turn(2048 + 512 * k).unwrap();
+        }
+        let replies = trigger.received();
+        assert!(replies.starts_with("OK\n"), "{replies:?}");
+        // Pulse 0 at DAQ tick 100 (source index 2148), pulse 1 ten ticks later.
+        assert!(replies.contains("FIRED 0 100\n"), "{replies:?}");
+        assert!(replies.contains("FIRED 1 110\n"), "{replies:?}");
+    }
+
+    #[test]
+    fn daq_bytes_count_every_port_across_a_replug() {
+        let (first, second) = (Line::default(), Line::default());
+        let mut server = InstrumentServer::new(Tone::new(10240.0, 2, 70.0, 512), 70.0)
+            .with_daq(Box::new(first.clone()));
+        first.send("*IDN?\n");
+        server.turn(512).unwrap();
+        let before = first.received_bytes();
+        assert!(before > 0);
+        assert!(server.unplug_daq());
+        server.plug_daq(Box::new(second.clone()));
+        second.send("*IDN?\n");
+        server.turn(1024).unwrap();
+        let after = second.received_bytes();
+        assert!(after > 0);
+        assert_eq!(server.stats().daq_bytes, before + after);
     }
 }
