@@ -201,14 +201,11 @@ enum Incoming {
     GaveUp { message: String },
 }
 
-/// How the source thread reopens a lost sample source (`[devices.reconnect]`).
+/// How the source thread reopens a lost sample source (`[devices.reconnect]`): as the drive
+/// thread reopens the generator ([`Reopen`]: `open` sets the source up and starts it from
+/// its index 0), and what becomes of the lost one.
 pub(crate) struct Reopener<S> {
-    /// Backoff and limits.
-    cfg: crate::config::ReconnectConfig,
-    /// The device, for the log.
-    device: String,
-    /// Open the source afresh, set up and streaming from its index 0.
-    open: Box<dyn FnMut() -> std::result::Result<S, String> + Send>,
+    reopen: Reopen<S>,
     /// Take a lost source's counters before it is dropped (which closes its port).
     retire: Box<dyn FnMut(S) + Send>,
 }
@@ -537,11 +534,13 @@ where
     let reopener = dev.reconnect.enabled.then(|| {
         let (path, baud, retired) = (daq_path.clone(), q.baud, retired.clone());
         Reopener {
-            cfg: dev.reconnect.clone(),
-            device: daq_path.clone(),
-            open: Box::new(move || {
-                DaqStream::open_serial(&path, baud, daq_cfg.clone()).map_err(|e| e.to_string())
-            }) as Box<dyn FnMut() -> std::result::Result<_, String> + Send>,
+            reopen: Reopen {
+                cfg: dev.reconnect.clone(),
+                device: daq_path.clone(),
+                open: Box::new(move || {
+                    DaqStream::open_serial(&path, baud, daq_cfg.clone()).map_err(|e| e.to_string())
+                }),
+            },
             retire: Box::new(move |old: DaqStream<_>| {
                 let mut r = retired.lock().unwrap_or_else(|e| e.into_inner());
                 *r = add_stats(*r, old.stats());
@@ -901,11 +900,11 @@ fn reopen<S>(
     let mut attempt = 0u32;
     loop {
         attempt += 1;
-        let wait = Duration::from_secs_f64(r.cfg.backoff_s(attempt));
+        let wait = Duration::from_secs_f64(r.reopen.cfg.backoff_s(attempt));
         if !sleep_until(Instant::now() + wait, stop) {
             return None;
         }
-        match (r.open)() {
+        match (r.reopen.open)() {
             Ok(s) => {
                 let started = Instant::now();
                 push_message(out, Incoming::Reconnected { attempt, started }, stop);
@@ -913,7 +912,10 @@ fn reopen<S>(
                 return Some(s);
             }
             Err(error) => {
-                let next = r.cfg.after_failure(&r.device, attempt, lost_at.elapsed());
+                let next = r
+                    .reopen
+                    .cfg
+                    .after_failure(&r.reopen.device, attempt, lost_at.elapsed());
                 push_message(
                     out,
                     Incoming::AttemptFailed {
@@ -954,7 +956,9 @@ fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     let abandon = Arc::new(AtomicBool::new(false));
     // Control → source: the drive is safe, reopen the source.
     let safe = Arc::new(AtomicBool::new(false));
-    let plan = reopener.as_ref().map(|r| r.cfg.plan(&r.device));
+    let plan = reopener
+        .as_ref()
+        .map(|r| r.reopen.cfg.plan(&r.reopen.device));
     let control_thread = std::thread::current();
     let (src_stop, src_overflow) = (stop.clone(), overflow.clone());
     let (src_abandon, src_safe) = (abandon.clone(), safe.clone());
