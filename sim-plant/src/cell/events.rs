@@ -1,4 +1,4 @@
-//! Phase 3, processing: pop events in time order, drop stale ones, apply the rule.
+//! Phase 3, processing: take events in time order, predict again for stale ones, apply the rule.
 
 use super::collision::{collide_grains, collide_wall};
 use super::math::Vec3;
