@@ -233,23 +233,7 @@ impl SineTable {
         let dt = h / n_sub as f64;
         let mut y = [0.0; N];
         y[0] = 1.0;
-        let axpy = |y: &[f64; N], k: &[f64; N], f: f64| {
-            let mut o = *y;
-            for j in 0..N {
-                o[j] += f * k[j];
-            }
-            o
-        };
-        for step in 0..n_sub {
-            let t0 = step as f64 * dt;
-            let k1 = deriv(t0, &y);
-            let k2 = deriv(t0 + 0.5 * dt, &axpy(&y, &k1, 0.5 * dt));
-            let k3 = deriv(t0 + 0.5 * dt, &axpy(&y, &k2, 0.5 * dt));
-            let k4 = deriv(t0 + dt, &axpy(&y, &k3, dt));
-            for j in 0..N {
-                y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
-            }
-        }
+        rk4(&mut y, dt, n_sub, deriv);
         let four = |at: usize| [y[at], y[at + 1], y[at + 2], y[at + 3]];
         let mut sq = [[0.0; 4]; 4];
         for (m, &(k, l)) in pairs.iter().enumerate() {
@@ -369,16 +353,7 @@ impl Shaker {
         };
         let mut y: Integrals = [0.0; 11];
         y[0] = s.i_a;
-        for k in 0..n_sub {
-            let t0 = k as f64 * d;
-            let k1 = deriv(t0, &y);
-            let k2 = deriv(t0 + 0.5 * d, &add(&y, &k1, 0.5 * d));
-            let k3 = deriv(t0 + 0.5 * d, &add(&y, &k2, 0.5 * d));
-            let k4 = deriv(t0 + d, &add(&y, &k3, d));
-            for j in 0..y.len() {
-                y[j] += d / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
-            }
-        }
+        rk4(&mut y, d, n_sub, deriv);
         self.finish(h, &y, load_force_n)
     }
 
@@ -454,10 +429,29 @@ impl Shaker {
     }
 }
 
-fn add(y: &Integrals, k: &Integrals, f: f64) -> Integrals {
-    let mut out = *y;
-    for j in 0..out.len() {
-        out[j] += f * k[j];
+/// `n` classical Runge–Kutta steps of `dt` of `y' = f(τ, y)` from τ = 0 (the sub-steps
+/// of [`Shaker::step`] and of its steady-sine table).
+fn rk4<const N: usize>(
+    y: &mut [f64; N],
+    dt: f64,
+    n: usize,
+    f: impl Fn(f64, &[f64; N]) -> [f64; N],
+) {
+    let axpy = |y: &[f64; N], k: &[f64; N], c: f64| {
+        let mut o = *y;
+        for (o, k) in o.iter_mut().zip(k) {
+            *o += c * k;
+        }
+        o
+    };
+    for step in 0..n {
+        let t0 = step as f64 * dt;
+        let k1 = f(t0, y);
+        let k2 = f(t0 + 0.5 * dt, &axpy(y, &k1, 0.5 * dt));
+        let k3 = f(t0 + 0.5 * dt, &axpy(y, &k2, 0.5 * dt));
+        let k4 = f(t0 + dt, &axpy(y, &k3, dt));
+        for j in 0..N {
+            y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+        }
     }
-    out
 }
