@@ -613,6 +613,39 @@ fn reconnect_enabled(give_up_after_s: f64) -> impl FnOnce(&mut toml::Table) {
 
 /// Wait until the run's log (flushed every second) records an event of `kind`, for at most
 /// `limit`; returns whether it did.
+/// Index of the first event `kind` at or after `from` in the logged event kinds.
+fn event_after(kinds: &[&str], kind: &str, from: usize) -> usize {
+    kinds[from..]
+        .iter()
+        .position(|x| *x == kind)
+        .map(|p| p + from)
+        .unwrap_or_else(|| panic!("no {kind} after #{from}: {kinds:?}"))
+}
+
+/// Γ/setpoint over the `running` cycles logged in `/control` after `t_s` (the run's
+/// recovery from an outage): more than 100 of them, within 2 % of 1 on average.
+fn assert_gamma_held_after(control: &[serde_json::Value], t_s: f64, label: &str) {
+    let ratio: Vec<f64> = control
+        .iter()
+        .filter(|c| c["t_s"].as_f64().unwrap() > t_s && c["phase"] == "running")
+        .map(|c| c["gamma"].as_f64().unwrap() / c["setpoint"].as_f64().unwrap())
+        .collect();
+    assert!(
+        ratio.len() > 100,
+        "{label}: {} running cycles after the recovery",
+        ratio.len()
+    );
+    let mean = ratio.iter().sum::<f64>() / ratio.len() as f64;
+    println!(
+        "{label}: Γ/setpoint {mean:.4} over {} cycles after the recovery",
+        ratio.len()
+    );
+    assert!(
+        (mean - 1.0).abs() < 0.02,
+        "{label}: Γ/setpoint {mean} after the recovery"
+    );
+}
+
 fn wait_for_event(hil: &Hil, kind: &str, limit: Duration) -> bool {
     let runs = hil.dir.join("runs");
     let t0 = Instant::now();
@@ -693,13 +726,7 @@ fn daq_unplugged_and_back_is_reconnected_and_the_run_recovers() {
     let msgs = util::read_mcap(&mcap_file(&s), false);
     let logged = util::json(&msgs, "/events");
     let kinds: Vec<&str> = logged.iter().map(|e| e["kind"].as_str().unwrap()).collect();
-    let pos = |k: &str, from: usize| {
-        kinds[from..]
-            .iter()
-            .position(|x| *x == k)
-            .map(|p| p + from)
-            .unwrap_or_else(|| panic!("no {k} after #{from}: {kinds:?}"))
-    };
+    let pos = |k: &str, from: usize| event_after(&kinds, k, from);
     let first_running = pos("running", 0);
     let lost = pos("sensor_lost", first_running);
     let safe = pos("safe", lost);
@@ -760,26 +787,7 @@ fn daq_unplugged_and_back_is_reconnected_and_the_run_recovers() {
 
     // Γ held again after the recovery.
     let t_running = logged[running]["t_s"].as_f64().unwrap();
-    let control = util::json(&msgs, "/control");
-    let after: Vec<f64> = control
-        .iter()
-        .filter(|c| c["t_s"].as_f64().unwrap() > t_running && c["phase"] == "running")
-        .map(|c| c["gamma"].as_f64().unwrap() / c["setpoint"].as_f64().unwrap())
-        .collect();
-    assert!(
-        after.len() > 100,
-        "{} running cycles after the recovery",
-        after.len()
-    );
-    let mean = after.iter().sum::<f64>() / after.len() as f64;
-    println!(
-        "hil reconnect: Γ/setpoint {mean:.4} over {} cycles after the recovery",
-        after.len()
-    );
-    assert!(
-        (mean - 1.0).abs() < 0.02,
-        "Γ/setpoint {mean} after the recovery"
-    );
+    assert_gamma_held_after(&util::json(&msgs, "/control"), t_running, "hil reconnect");
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
 
@@ -989,13 +997,7 @@ fn generator_link_cut_and_back_is_reconnected() {
         "hil generator reconnect: events {kinds:?}, outages {}, reconnects {}, dropped {}, instruments saw {state}",
         s["outages"], s["reconnects"], s["dropped_samples"]
     );
-    let pos = |k: &str, from: usize| {
-        kinds[from..]
-            .iter()
-            .position(|x| *x == k)
-            .map(|p| p + from)
-            .unwrap_or_else(|| panic!("no {k} after #{from}: {kinds:?}"))
-    };
+    let pos = |k: &str, from: usize| event_after(&kinds, k, from);
     let running = pos("running", 0);
     let lost = pos("drive_error", running);
     let waiting = pos("reconnecting", lost);
@@ -1058,21 +1060,6 @@ fn generator_link_cut_and_back_is_reconnected() {
         t_back - t_lost
     );
     // Γ held again after the recovery.
-    let ratio: Vec<f64> = control
-        .iter()
-        .filter(|c| c["t_s"].as_f64().unwrap() > t_again && c["phase"] == "running")
-        .map(|c| c["gamma"].as_f64().unwrap() / c["setpoint"].as_f64().unwrap())
-        .collect();
-    assert!(
-        ratio.len() > 100,
-        "{} running cycles after the recovery",
-        ratio.len()
-    );
-    let mean = ratio.iter().sum::<f64>() / ratio.len() as f64;
-    println!(
-        "hil generator reconnect: Γ/setpoint {mean:.4} over {} cycles after the recovery",
-        ratio.len()
-    );
-    assert!((mean - 1.0).abs() < 0.02, "Γ/setpoint {mean}");
+    assert_gamma_held_after(&control, t_again, "hil generator reconnect");
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
