@@ -17,6 +17,9 @@
 //! - [`csv_input`]: a column of a CSV file as a series.
 //! - [`analyze`](mod@analyze): the configuration, the whole pipeline and the [`Report`].
 //! - [`plots`]: the paper's figures as PNG and SVG.
+//! - [`sweep`]: statistics and fits of MD sweeps (Sec. III): censored transition times,
+//!   ⟨τ⟩(N), λ(R).
+//! - [`sweep_plots`]: the figures of MD sweeps, one series per model variant.
 //! - [`error`]: the crate's error type, [`AnalysisError`].
 //!
 //! ```
@@ -53,6 +56,8 @@ pub mod savgol;
 pub mod series;
 pub mod stages;
 pub mod stats;
+pub mod sweep;
+pub mod sweep_plots;
 
 pub use analyze::{
     analyze, analyze_with_traces, Analysis, AnalysisConfig, Report, RunReport, SmoothingConfig,
@@ -67,3 +72,7 @@ pub use savgol::SavGol;
 pub use series::{Gamma, Run, UniformSeries};
 pub use stages::{Censoring, Stage};
 pub use stats::WindowStats;
+pub use sweep::{
+    censored_times, fit_tanh, fit_tau_of_n, CensoredTimes, Interval, NoTransition, SweepError,
+    TanhFit, TanhLaw, TanhPoint, TauOfNFit, TauOfNLaw, TauOfNPoint,
+};

@@ -81,17 +81,17 @@ impl PlotFormat {
 /// Figure size, pixels.
 pub const FIGURE_SIZE: (u32, u32) = (1000, 600);
 
-type Res = Result<(), String>;
+pub(crate) type Res = Result<(), String>;
 
-trait Figure {
+pub(crate) trait Figure {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Res;
 }
 
-fn err<E: std::fmt::Display>(e: E) -> String {
+pub(crate) fn err<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
 }
 
-fn register_font() -> Result<(), PlotError> {
+pub(crate) fn register_font() -> Result<(), PlotError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED.get_or_init(|| {
         plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular())
@@ -104,7 +104,7 @@ fn register_font() -> Result<(), PlotError> {
     }
 }
 
-fn save(
+pub(crate) fn save(
     fig: &impl Figure,
     dir: &Path,
     stem: &str,
@@ -232,14 +232,14 @@ fn thin(t0: f64, dt: f64, y: &[f64], target: usize) -> Vec<(f64, f64)> {
     out
 }
 
-fn min_max(v: impl Iterator<Item = f64>) -> (f64, f64) {
+pub(crate) fn min_max(v: impl Iterator<Item = f64>) -> (f64, f64) {
     v.filter(|x| x.is_finite())
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
             (a.min(x), b.max(x))
         })
 }
 
-fn padded(lo: f64, hi: f64) -> (f64, f64) {
+pub(crate) fn padded(lo: f64, hi: f64) -> (f64, f64) {
     if !(hi > lo) {
         return (lo - 1.0, hi + 1.0);
     }
@@ -599,7 +599,7 @@ impl Figure for TauFig<'_> {
     }
 }
 
-fn padded_range((lo, hi): (f64, f64)) -> (f64, f64) {
+pub(crate) fn padded_range((lo, hi): (f64, f64)) -> (f64, f64) {
     if hi > lo {
         padded(lo, hi)
     } else {

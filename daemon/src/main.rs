@@ -53,6 +53,9 @@ enum Cmd {
     CheckConfig {
         /// The file.
         file: PathBuf,
+        /// Print the whole config as the daemon reads it (every default filled in), as TOML.
+        #[arg(long)]
+        resolved: bool,
     },
     /// Rewrite every complete chunk of a cut MCAP file (killed writer) into a valid file.
     Recover {
@@ -181,7 +184,11 @@ fn real_main() -> Result<ExitCode> {
                 ExitCode::from(3)
             })
         }
-        Cmd::CheckConfig { file } => match Config::load(&file) {
+        Cmd::CheckConfig { file, resolved } => match Config::load(&file) {
+            Ok(cfg) if resolved => {
+                print!("{}", toml::to_string(&cfg)?);
+                Ok(ExitCode::SUCCESS)
+            }
             Ok(_) => {
                 println!("{}: ok", file.display());
                 Ok(ExitCode::SUCCESS)

@@ -5,8 +5,10 @@
 //! plate is at `z0 + v0·t + ½·a·t²` for `t ∈ [0, duration]` (the lid `Lz` above it); the
 //! next piece starts where this one ends in position and velocity.
 
+use serde::{Deserialize, Serialize};
+
 /// One parabolic piece of the plate trajectory.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WallPiece {
     /// Length of the piece, in √(σ/g). Must be positive and finite.
     pub duration: f64,
@@ -45,7 +47,7 @@ impl WallPiece {
 ///
 /// Divided by the interval it is the mean force of the grains on the cell, their weight
 /// included on average.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct PlateImpulse {
     /// Vertical impulse on the bottom plate.
     pub bottom: f64,

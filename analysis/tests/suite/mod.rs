@@ -5,5 +5,7 @@ mod lifetime;
 mod plots;
 mod report;
 mod savgol;
+mod sweep;
+mod sweep_plots;
 mod telegraph;
 mod util;

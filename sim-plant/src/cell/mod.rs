@@ -33,11 +33,17 @@
 //! instead of hanging. Debug builds check the invariants (no overlap, inside the cell)
 //! after every event; [`Cell::check_invariants`] does it on demand.
 //!
+//! **Checkpoints.** [`Cell::to_bytes`] saves the whole state (event queue and caches
+//! included) and [`Cell::from_bytes`] restores it after checking it (`checkpoint.rs`): the
+//! restored cell continues bit for bit. [`protocols::AbsorbingRun`] does the same for a
+//! whole protocol run.
+//!
 //! [`protocols`] holds the paper's protocols (fixed point, homogeneous runs, seeded nucleus)
 //! and the benchmark; [`init`] the initial states.
 #![forbid(unsafe_code)]
 
 mod cell_list;
+mod checkpoint;
 pub mod collision;
 mod events;
 pub mod init;
@@ -54,6 +60,7 @@ mod wall_motion;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use crate::wall::{PlateImpulse, WallPiece};
 use cell_list::CellList;
@@ -123,10 +130,14 @@ pub enum CellError {
     /// The call does not fit the cell's drive (e.g. `advance_piece` on a bi-parabolic cell).
     #[error("wrong drive: {0}")]
     WrongDrive(&'static str),
+    /// A checkpoint could not be restored (truncated, corrupted, from another format, or
+    /// decoding to an inconsistent state).
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
 }
 
 /// A cached plate prediction (`t = ∞` for none).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 struct PlateCache {
     traj: u32,
     t: f64,
@@ -148,7 +159,7 @@ impl PlateCache {
 }
 
 /// A grain's best predicted event other than plate contacts and crossings.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 struct PairCand {
     t: f64,
     kind: u32,
@@ -166,7 +177,13 @@ impl PairCand {
 }
 
 /// The simulated cell.
-#[derive(Debug, Clone)]
+///
+/// It serializes whole with serde, and [`Cell::to_bytes`] frames it as a checkpoint: a
+/// restored cell continues bit for bit. Deserializing checks the state (see
+/// [`Cell::from_bytes`]), so a cell from bytes is as safe to run as a built one. A serde
+/// format other than postcard must keep every f64 bit, NaN and ∞ included (not JSON).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(try_from = "checkpoint::CellRepr")]
 pub struct Cell {
     params: Parameters,
     wall: WallMotion,

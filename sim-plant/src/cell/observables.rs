@@ -1,12 +1,12 @@
 //! Phase 4, observation: kinetic energies, snapshots, the absorbing-state test, invariants.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::state::{GrainState, Stuck};
 use super::{Boundary, Cell, CellError};
 
 /// Event counts since a cell was built.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Counters {
     /// Live events processed (all kinds).
     pub events: u64,

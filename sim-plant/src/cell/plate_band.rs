@@ -11,6 +11,8 @@
 //! it is narrowed again, in a new epoch, when it has become much wider than the plate's
 //! recent excursion.
 
+use serde::{Deserialize, Serialize};
+
 use crate::wall::WallPiece;
 
 /// Margin added around the observed plate heights, σ.
@@ -18,7 +20,7 @@ const MARGIN: f64 = 0.02;
 /// Pieces over which the recent excursion is measured.
 const WINDOW: u32 = 128;
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct PlateBand {
     lo: f64,
     hi: f64,

@@ -1,15 +1,20 @@
 //! The paper's MD protocols (Sec. III): the fixed point, homogeneous runs, seeded nuclei, and
 //! the benchmark. Times in the results are in drive periods T unless a name says otherwise.
+//!
+//! Homogeneous and nucleus runs are [`AbsorbingRun`]s: stepped a period at a time, saved
+//! and resumed bit for bit (long runs on a batch cluster); [`homogeneous_run`],
+//! [`nucleus_run`] and [`run_to_absorbing`] run one straight through.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
+use super::checkpoint::{self, CellRepr};
 use super::state::GrainState;
 use super::{Boundary, Cell, CellError, DriveKind, Parameters};
 
 /// The periodic in-phase bouncing of a lone grain.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FixedPoint {
     /// Period of the stroboscopic orbit, in drive periods (1: in phase with the box).
     pub period: usize,
@@ -130,7 +135,7 @@ pub fn fixed_point(
 }
 
 /// Result of one run that ends in the absorbing state or at its time limit.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunOutcome {
     /// Seed of the run.
     pub seed: u64,
@@ -148,43 +153,264 @@ pub struct RunOutcome {
     pub trace: Vec<(f64, f64)>,
 }
 
+/// A run to the absorbing state (or a time limit) in whole periods, that can stop after any
+/// period and go on later: [`AbsorbingRun::to_bytes`] saves all of it (the cell with its
+/// event queue, caches and random stream, the period count, the trace) and
+/// [`AbsorbingRun::from_bytes`] restores it, so that a run saved and resumed any number of
+/// times ends in the same state, bit for bit, as one never stopped.
+///
+/// ```no_run
+/// # use sim_plant::cell::{protocols::AbsorbingRun, Parameters};
+/// # fn main() -> Result<(), sim_plant::cell::CellError> {
+/// let mut run = AbsorbingRun::homogeneous(&Parameters::paper_md(), 7, 3000.0, false)?;
+/// while !run.is_finished() {
+///     run.step()?;
+///     if run.periods_done() % 100 == 0 {
+///         std::fs::write("run.ckpt", run.to_bytes()).expect("write");
+///     }
+/// }
+/// println!("{:?}", run.outcome().tau);
+/// # Ok(()) }
+/// ```
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(try_from = "AbsorbingRunRepr")]
+pub struct AbsorbingRun {
+    cell: Cell,
+    seed: u64,
+    t_max: f64,
+    keep_trace: bool,
+    nucleus_grains: usize,
+    /// Periods done.
+    k: u64,
+    trace: Vec<(f64, f64)>,
+    tau: Option<f64>,
+}
+
+/// An [`AbsorbingRun`] as decoded, before any check (same fields, same order).
+#[derive(Deserialize)]
+struct AbsorbingRunRepr {
+    cell: CellRepr,
+    seed: u64,
+    t_max: f64,
+    keep_trace: bool,
+    nucleus_grains: usize,
+    k: u64,
+    trace: Vec<(f64, f64)>,
+    tau: Option<f64>,
+}
+
+impl TryFrom<AbsorbingRunRepr> for AbsorbingRun {
+    type Error = CellError;
+
+    fn try_from(r: AbsorbingRunRepr) -> Result<Self, CellError> {
+        let run = AbsorbingRun {
+            cell: Cell::try_from(r.cell)?,
+            seed: r.seed,
+            t_max: r.t_max,
+            keep_trace: r.keep_trace,
+            nucleus_grains: r.nucleus_grains,
+            k: r.k,
+            trace: r.trace,
+            tau: r.tau,
+        };
+        run.check().map_err(CellError::Checkpoint)?;
+        Ok(run)
+    }
+}
+
+impl AbsorbingRun {
+    /// A run of `cell` from its current state, up to `t_max` periods (of `cell`'s drive);
+    /// `seed` and `nucleus_grains` are reported in the outcome, `keep_trace` keeps K_n once
+    /// a period.
+    pub fn new(cell: Cell, seed: u64, t_max: f64, keep_trace: bool, nucleus_grains: usize) -> Self {
+        AbsorbingRun {
+            cell,
+            seed,
+            t_max,
+            keep_trace,
+            nucleus_grains,
+            k: 0,
+            trace: Vec::new(),
+            tau: None,
+        }
+    }
+
+    /// A homogeneous run (Sec. III.B), as [`homogeneous_run`] starts it: a random
+    /// homogeneous state from `seed`, up to `t_max` periods.
+    pub fn homogeneous(
+        params: &Parameters,
+        seed: u64,
+        t_max: f64,
+        keep_trace: bool,
+    ) -> Result<Self, CellError> {
+        let cell = Cell::new(params.clone(), seed)?;
+        Ok(Self::new(cell, seed, t_max, keep_trace, 0))
+    }
+
+    /// A seeded-nucleus run (Sec. III.C), as [`nucleus_run`] starts it: the grains inside a
+    /// disc of radius `radius` (σ) at a random centre in the fixed point `fp`, the rest
+    /// fluid; up to `t_nucl` periods.
+    pub fn nucleus(
+        params: &Parameters,
+        fp: &FixedPoint,
+        seed: u64,
+        radius: f64,
+        t_nucl: f64,
+        keep_trace: bool,
+    ) -> Result<Self, CellError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (states, inside) =
+            super::init::with_nucleus(params, 0.0, radius, fp.height, fp.vz, &mut rng)?;
+        let cell = Cell::from_states(params.clone(), &states, 0.0, seed ^ 0x9e37_79b9_7f4a_7c15)?;
+        Ok(Self::new(cell, seed, t_nucl, keep_trace, inside))
+    }
+
+    /// Run one more period (nothing if the run is finished): advance the cell to the end
+    /// of period k + 1, record K_n, and stop at the absorbing state. After an error the
+    /// cell is left inside the period and the run should be given up.
+    pub fn step(&mut self) -> Result<(), CellError> {
+        if self.is_finished() {
+            return Ok(());
+        }
+        let k = self.k + 1;
+        self.cell
+            .advance_to(k as f64 * self.cell.params().period())?;
+        self.k = k;
+        let kn = self.cell.normalised_kinetic_energy();
+        if self.keep_trace {
+            self.trace.push((k as f64, kn));
+        }
+        if kn < self.cell.params().absorbing_threshold {
+            self.tau = Some(k as f64);
+        }
+        Ok(())
+    }
+
+    /// Whether the run reached the absorbing state or its time limit.
+    pub fn is_finished(&self) -> bool {
+        self.tau.is_some() || !below_limit(self.k, self.t_max)
+    }
+
+    /// Periods run so far.
+    pub fn periods_done(&self) -> u64 {
+        self.k
+    }
+
+    /// The cell, at the end of the last period run.
+    pub fn cell(&self) -> &Cell {
+        &self.cell
+    }
+
+    /// The outcome so far (final once [`AbsorbingRun::is_finished`]).
+    pub fn outcome(&self) -> RunOutcome {
+        self.outcome_with(self.trace.clone())
+    }
+
+    /// The outcome, keeping the trace without a copy.
+    pub fn into_outcome(mut self) -> RunOutcome {
+        let trace = std::mem::take(&mut self.trace);
+        self.outcome_with(trace)
+    }
+
+    fn outcome_with(&self, trace: Vec<(f64, f64)>) -> RunOutcome {
+        let c = self.cell.counters();
+        RunOutcome {
+            seed: self.seed,
+            tau: self.tau,
+            t_end: self.cell.time() / self.cell.params().period(),
+            nucleus_grains: self.nucleus_grains,
+            events: c.events,
+            collisions: c.collisions(),
+            trace,
+        }
+    }
+
+    /// The whole run as a checkpoint (the framing of [`Cell::to_bytes`], magic
+    /// `shkmdrun`), to resume with [`AbsorbingRun::from_bytes`].
+    pub fn to_bytes(&self) -> Vec<u8> {
+        checkpoint::encode(&checkpoint::RUN_MAGIC, self)
+    }
+
+    /// A run from a checkpoint of [`AbsorbingRun::to_bytes`]. Truncated, corrupted or
+    /// inconsistent bytes give [`CellError::Checkpoint`] with the reason, never a panic.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, CellError> {
+        let repr: AbsorbingRunRepr = checkpoint::decode(&checkpoint::RUN_MAGIC, "run", bytes)?;
+        AbsorbingRun::try_from(repr)
+    }
+
+    /// The bookkeeping must be what [`AbsorbingRun::step`] leaves: a trace entry per period
+    /// if kept, none beyond the time limit, and τ set exactly when the last K_n was below
+    /// the threshold.
+    fn check(&self) -> Result<(), String> {
+        let k = self.k;
+        if k > 0 && !below_limit(k - 1, self.t_max) {
+            return Err(format!(
+                "{k} periods done, past the limit of {}",
+                self.t_max
+            ));
+        }
+        let want = if self.keep_trace { k } else { 0 };
+        if self.trace.len() as u64 != want {
+            return Err(format!(
+                "trace of {} entries after {k} periods",
+                self.trace.len()
+            ));
+        }
+        if let Some(j) = (0..self.trace.len()).find(|&j| self.trace[j].0 != (j + 1) as f64) {
+            return Err(format!("trace entry {j} is not at period {}", j + 1));
+        }
+        if k == 0 {
+            return match self.tau {
+                None => Ok(()),
+                Some(_) => Err("τ set before any period".into()),
+            };
+        }
+        let kn = self.cell.normalised_kinetic_energy();
+        if let Some(&(_, last)) = self.trace.last() {
+            if last.to_bits() != kn.to_bits() {
+                return Err("last trace entry differs from the cell's K_n".into());
+            }
+        }
+        let absorbed = kn < self.cell.params().absorbing_threshold;
+        match self.tau {
+            Some(t) if !absorbed || t != k as f64 => Err(format!(
+                "τ = {t} but the cell is not absorbed at period {k}"
+            )),
+            None if absorbed => Err(format!("the cell is absorbed at period {k} but τ is unset")),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Whether a run that has done `k` periods may run another one under the limit `t_max`
+/// (never for a NaN limit): the protocol's loop condition.
+fn below_limit(k: u64, t_max: f64) -> bool {
+    (k as f64) < t_max
+}
+
 /// Run `cell` in whole periods until K_n falls below the absorbing threshold or
 /// `t_max` periods; `tick` is called once a period.
 pub fn run_to_absorbing(
-    mut cell: Cell,
+    cell: Cell,
     seed: u64,
     t_max: f64,
     keep_trace: bool,
     nucleus_grains: usize,
     tick: &(dyn Fn() + Sync),
 ) -> Result<RunOutcome, CellError> {
-    let period = cell.params().period();
-    let mut trace = Vec::new();
-    let mut tau = None;
-    let mut k = 0u64;
-    while (k as f64) < t_max {
-        k += 1;
-        cell.advance_to(k as f64 * period)?;
-        let kn = cell.normalised_kinetic_energy();
-        if keep_trace {
-            trace.push((k as f64, kn));
-        }
+    finish(
+        AbsorbingRun::new(cell, seed, t_max, keep_trace, nucleus_grains),
+        tick,
+    )
+}
+
+/// Step `run` to its end, calling `tick` once a period.
+fn finish(mut run: AbsorbingRun, tick: &(dyn Fn() + Sync)) -> Result<RunOutcome, CellError> {
+    while !run.is_finished() {
+        run.step()?;
         tick();
-        if kn < cell.params().absorbing_threshold {
-            tau = Some(k as f64);
-            break;
-        }
     }
-    let c = *cell.counters();
-    Ok(RunOutcome {
-        seed,
-        tau,
-        t_end: cell.time() / period,
-        nucleus_grains,
-        events: c.events,
-        collisions: c.collisions(),
-        trace,
-    })
+    Ok(run.into_outcome())
 }
 
 /// One homogeneous run (Sec. III.B): a random homogeneous state from `seed`, run until
@@ -196,8 +422,10 @@ pub fn homogeneous_run(
     keep_trace: bool,
     tick: &(dyn Fn() + Sync),
 ) -> Result<RunOutcome, CellError> {
-    let cell = Cell::new(params.clone(), seed)?;
-    run_to_absorbing(cell, seed, t_max, keep_trace, 0, tick)
+    finish(
+        AbsorbingRun::homogeneous(params, seed, t_max, keep_trace)?,
+        tick,
+    )
 }
 
 /// One seeded-nucleus run (Sec. III.C): the grains inside a disc of radius `radius` (σ) at a
@@ -211,11 +439,10 @@ pub fn nucleus_run(
     keep_trace: bool,
     tick: &(dyn Fn() + Sync),
 ) -> Result<RunOutcome, CellError> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (states, inside) =
-        super::init::with_nucleus(params, 0.0, radius, fp.height, fp.vz, &mut rng)?;
-    let cell = Cell::from_states(params.clone(), &states, 0.0, seed ^ 0x9e37_79b9_7f4a_7c15)?;
-    run_to_absorbing(cell, seed, t_nucl, keep_trace, inside, tick)
+    finish(
+        AbsorbingRun::nucleus(params, fp, seed, radius, t_nucl, keep_trace)?,
+        tick,
+    )
 }
 
 /// Mean, standard deviation and standard error of a sample.

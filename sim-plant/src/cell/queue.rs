@@ -8,6 +8,8 @@
 //! are re-predicted. A pair event is stale when the partner's trajectory changed since it
 //! was predicted (`partner_ver` no longer matches); the owner then predicts again.
 
+use serde::{Deserialize, Serialize};
+
 /// Event kinds above every grain index; a kind below them is the partner grain's index.
 pub(crate) mod kind {
     /// Contact with the bottom plate.
@@ -54,7 +56,7 @@ fn time_of(k: u64) -> f64 {
 const EMPTY: u64 = u64::MAX;
 
 /// One scheduled event.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub(crate) struct Event {
     /// Event time, √(σ/g).
     pub t: f64,
@@ -69,7 +71,7 @@ pub(crate) struct Event {
 /// The queue. Times are kept as order-preserving integer keys, so the tournament's
 /// comparisons are plain integer compares; ties go to the lower grain index, which makes
 /// the order deterministic.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct EventQueue {
     /// Leaves: a power of two ≥ the number of grains.
     leaves: usize,
@@ -171,6 +173,72 @@ impl EventQueue {
             kind,
             partner_ver,
         })
+    }
+
+    /// Check a decoded queue for `n` grains: its size, every leaf holding its own grain,
+    /// no event beyond the grains, partners that exist, and every node the earlier of its
+    /// children (the invariant [`EventQueue::update`] keeps), so that nothing it hands out
+    /// indexes out of bounds or comes out of order.
+    pub fn check(&self, n: usize) -> Result<(), String> {
+        let leaves = n.next_power_of_two().max(1);
+        if self.leaves != leaves || self.what.len() != leaves || self.tree.len() != 2 * leaves {
+            return Err(format!(
+                "event queue of {} leaves, {} kinds and {} nodes for {n} grains",
+                self.leaves,
+                self.what.len(),
+                self.tree.len()
+            ));
+        }
+        for (i, &(key, g)) in self.tree[leaves..].iter().enumerate() {
+            if g as usize != i {
+                return Err(format!("event queue leaf {i} holds grain {g}"));
+            }
+            if key == EMPTY {
+                continue;
+            }
+            if i >= n {
+                return Err(format!(
+                    "event queue slot {i} beyond the {n} grains is taken"
+                ));
+            }
+            if time_of(key).is_nan() {
+                return Err(format!("grain {i}'s event time is NaN"));
+            }
+            let k = self.what[i].0;
+            if k >= n as u32 && k < kind::FIRST_SPECIAL {
+                return Err(format!("grain {i}'s event names a missing partner {k}"));
+            }
+        }
+        for node in (1..leaves).rev() {
+            let (l, r) = (self.tree[2 * node], self.tree[2 * node + 1]);
+            let w = if r.0 < l.0 { r } else { l };
+            if self.tree[node] != w {
+                return Err(format!(
+                    "event queue node {node} is not the earlier of its children"
+                ));
+            }
+        }
+        match self.taken {
+            Some(i) if i as usize >= n => Err(format!("event queue hands out missing grain {i}")),
+            _ => Ok(()),
+        }
+    }
+
+    /// Give grain `i`'s event the partner `k` without any other change (tests of
+    /// [`EventQueue::check`]).
+    #[cfg(test)]
+    pub fn spoil_partner(&mut self, i: u32, k: u32) {
+        self.what[i as usize].0 = k;
+        if self.tree[self.leaves + i as usize].0 == EMPTY {
+            self.set(i, 1.0, k, 0);
+        }
+    }
+
+    /// Change grain `i`'s leaf key without replaying the matches above it (tests of
+    /// [`EventQueue::check`]).
+    #[cfg(test)]
+    pub fn spoil_key(&mut self, i: u32) {
+        self.tree[self.leaves + i as usize].0 = key_of(-1.0);
     }
 
     /// Number of grains with an event.

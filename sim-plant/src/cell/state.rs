@@ -1,10 +1,12 @@
 //! Grain state in flat arrays, each grain at its own last-update time (lazy advance).
 
+use serde::{Deserialize, Serialize};
+
 use super::math::Vec3;
 use super::wall_motion::WallMotion;
 
 /// Contact state of a grain with the plates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Stuck {
     /// Free flight on a parabola.
     Free,
@@ -27,7 +29,7 @@ pub struct GrainState {
 
 /// What a prediction reads of a grain, packed in one cache line: position and velocity at
 /// the grain's own last-update time, that time, and its contact state with the plates.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 #[repr(align(64))]
 pub(crate) struct Kinematics {
     pub r: Vec3,
@@ -38,7 +40,7 @@ pub(crate) struct Kinematics {
 }
 
 /// All grains: the kinematics each prediction scans, then arrays of the rest.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct Grains {
     pub k: Vec<Kinematics>,
     pub w: Vec<Vec3>,

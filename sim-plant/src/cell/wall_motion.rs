@@ -1,9 +1,11 @@
 //! Plate motion z_w(t): bi-parabolic, sinusoidal, or one externally supplied parabolic piece.
 
+use serde::{Deserialize, Serialize};
+
 use crate::wall::WallPiece;
 
 /// The bottom plate's trajectory (the lid is `lz` above it), MD units.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub(crate) enum WallMotion {
     /// physics.md §2: z_w = A[1 − (1 − 4τ/T)²] on the first half period, −A[…] on the second.
     Biparabolic { amplitude: f64, period: f64 },

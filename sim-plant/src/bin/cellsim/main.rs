@@ -2,8 +2,10 @@
 //!
 //! One file per command group: `md.rs` (the MD protocols, shared flags in `common.rs`),
 //! `gl.rs` (the continuous model), `plant.rs` (the simulated rig in open loop), `serve.rs`
-//! (the rig behind virtual instruments).
+//! (the rig behind virtual instruments), `campaigns.rs` (sweeps of them through the campaign
+//! engine, locally or on Slurm).
 
+mod campaigns;
 mod common;
 mod gl;
 mod md;
@@ -38,6 +40,8 @@ enum Command {
     Plant(plant::PlantArgs),
     /// The simulated rig behind virtual instruments on pseudo-terminals, for HIL runs.
     Serve(serve::ServeArgs),
+    /// Sweeps of these protocols: plan, run (locally or as Slurm job arrays), status, collect.
+    Campaign(campaign::cli::CampaignArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +54,15 @@ fn main() -> ExitCode {
         Command::Gl(a) => gl::main(a),
         Command::Plant(a) => plant::plant(a),
         Command::Serve(a) => serve::serve(a),
+        Command::Campaign(a) => {
+            return match campaign::cli::main(a, &campaigns::Cellsim) {
+                Ok(code) => ExitCode::from(code),
+                Err(e) => {
+                    eprintln!("cellsim campaign: {e}");
+                    ExitCode::FAILURE
+                }
+            };
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

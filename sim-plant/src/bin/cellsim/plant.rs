@@ -17,7 +17,7 @@ use sim_plant::cell::Counters;
 use sim_plant::plant::stages::stages;
 use sim_plant::plant::{CellState, GroundTruth, Plant, PlantConfig};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Arguments of `cellsim plant`.
@@ -60,9 +60,6 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
     if !args.open_loop {
         bail!("only --open-loop is implemented in cellsim; the closed loop runs in shakerd");
     }
-    if !(args.duration.is_finite() && args.duration > 0.0) {
-        bail!("--duration must be a positive number of seconds");
-    }
     let cfg = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -71,11 +68,112 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
         }
         None => PlantConfig::embedded_default()?,
     };
-    let mut plant = Plant::from_config(&cfg, args.seed)?;
+    let opts = OpenLoopOptions {
+        duration: args.duration,
+        amplitude: args.amplitude,
+        seed: args.seed,
+        window: args.window,
+        settle: args.settle,
+        warmup: args.warmup,
+    };
+    let report = open_loop_report(&cfg, &opts, args.trace.as_deref())?;
+    // Write errors (a closed pipe) are errors, not panics.
+    let mut out = std::io::stdout().lock();
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
+    } else {
+        let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+        let (gf, ga) = (&report["gamma_fluid"], &report["gamma_absorbing"]);
+        let (res, flu) = (&report["residence"], &report["fluid"]);
+        writeln!(
+            out,
+            "{:.1} s simulated in {:.1} s ({:.1}× real time), {} grains",
+            f(&report["simulated_s"]),
+            f(&report["wall_s"]),
+            f(&report["real_time_factor"]),
+            report["grains"]
+        )?;
+        writeln!(
+            out,
+            "Γ fluid {:.4} ± {:.4} ({} periods), absorbing {:.4} ± {:.4} ({} periods)",
+            f(&gf["mean"]),
+            f(&gf["sd"]),
+            gf["n"],
+            f(&ga["mean"]),
+            f(&ga["sd"]),
+            ga["n"]
+        )?;
+        writeln!(
+            out,
+            "{} transitions to absorbing, {} refluidizations, mean drop {:.2} %",
+            report["transitions_to_absorbing"],
+            report["refluidizations"],
+            f(&report["mean_drop_percent"])
+        )?;
+        writeln!(
+            out,
+            "absorbing residences: median {:.0}, mean {:.0} periods ({}); fluid stages: median \
+             {:.0}, mean {:.0} periods ({})",
+            f(&res["median"]),
+            f(&res["mean"]),
+            res["n"],
+            f(&flu["median"]),
+            f(&flu["mean"]),
+            flu["n"]
+        )?;
+    }
+    Ok(())
+}
+
+/// How to run the open-loop plant (the flags of `cellsim plant`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OpenLoopOptions {
+    /// Simulated duration, s.
+    pub duration: f64,
+    /// Drive amplitude V_s, V peak (`None`: the config's).
+    pub amplitude: Option<f64>,
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Smoothing window of the stage detection, drive periods.
+    pub window: usize,
+    /// Periods skipped at the start of each stage before Γ is averaged.
+    pub settle: usize,
+    /// Periods discarded at the start of the run.
+    pub warmup: usize,
+}
+
+impl Default for OpenLoopOptions {
+    /// The defaults of `cellsim plant`.
+    fn default() -> Self {
+        Self {
+            duration: 60.0,
+            amplitude: None,
+            seed: 1,
+            window: 35,
+            settle: 105,
+            warmup: 140,
+        }
+    }
+}
+
+/// Run the plant at constant drive and return the `cellsim plant --json` report; `trace`
+/// gets one CSV row per drive period.
+pub fn open_loop_report(
+    cfg: &PlantConfig,
+    args: &OpenLoopOptions,
+    trace: Option<&Path>,
+) -> anyhow::Result<serde_json::Value> {
+    if !(args.duration.is_finite() && args.duration > 0.0) {
+        bail!(
+            "the duration must be a positive number of seconds, got {}",
+            args.duration
+        );
+    }
+    let mut plant = Plant::from_config(cfg, args.seed)?;
     if let Some(v) = args.amplitude {
         plant.set_amplitude(v)?;
     }
-    let mut trace = match &args.trace {
+    let mut trace = match trace {
         Some(path) => {
             let f = std::fs::File::create(path)
                 .with_context(|| format!("creating {}", path.display()))?;
@@ -206,45 +304,7 @@ pub fn plant(args: PlantArgs) -> anyhow::Result<()> {
             "gamma": s.gamma.mean,
         })).collect::<Vec<_>>(),
     });
-    // Write errors (a closed pipe) are errors, not panics.
-    let mut out = std::io::stdout().lock();
-    if args.json {
-        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
-    } else {
-        writeln!(
-            out,
-            "{simulated:.1} s simulated in {wall:.1} s ({:.1}× real time), {} grains",
-            simulated / wall,
-            plant.load().grains()
-        )?;
-        writeln!(
-            out,
-            "Γ fluid {:.4} ± {:.4} ({} periods), absorbing {:.4} ± {:.4} ({} periods)",
-            summary.gamma_fluid.mean,
-            summary.gamma_fluid.sd,
-            summary.gamma_fluid.n,
-            summary.gamma_absorbing.mean,
-            summary.gamma_absorbing.sd,
-            summary.gamma_absorbing.n
-        )?;
-        writeln!(
-            out,
-            "{} transitions to absorbing, {} refluidizations, mean drop {:.2} %",
-            summary.transitions_to_absorbing, summary.refluidizations, summary.mean_drop_percent
-        )?;
-        writeln!(
-            out,
-            "absorbing residences: median {:.0}, mean {:.0} periods ({}); fluid stages: median \
-             {:.0}, mean {:.0} periods ({})",
-            summary.residence.median,
-            summary.residence.mean,
-            summary.residence.n,
-            summary.fluid.median,
-            summary.fluid.mean,
-            summary.fluid.n
-        )?;
-    }
-    Ok(())
+    Ok(report)
 }
 
 /// CPU, wall time and MD events spent in one state.
