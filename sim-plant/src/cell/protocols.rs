@@ -480,58 +480,9 @@ pub fn paper_tau(n: usize) -> f64 {
     (6.13 + (0.0394 * (n as f64 - 5127.0)).exp()).exp()
 }
 
-/// Least-squares fit of λ(R) = ½[tanh((R − R_c)/Δ) + 1] to `(R, λ)` points: `(R_c, Δ)` in σ.
-/// A coarse-to-fine grid search (two parameters, a handful of points).
-pub fn fit_tanh(points: &[(f64, f64)]) -> Option<(f64, f64)> {
-    if points.len() < 2 {
-        return None;
-    }
-    let rmax = points.iter().map(|p| p.0).fold(0.0, f64::max).max(1.0);
-    let cost = |rc: f64, d: f64| -> f64 {
-        points
-            .iter()
-            .map(|&(r, l)| (0.5 * (((r - rc) / d).tanh() + 1.0) - l).powi(2))
-            .sum()
-    };
-    let (mut rc, mut ld) = (0.5 * rmax, (rmax * 0.1).ln());
-    let (mut wr, mut wd) = (rmax, 4.0);
-    for _ in 0..30 {
-        let mut best = (f64::INFINITY, rc, ld);
-        for a in 0..=20 {
-            for b in 0..=20 {
-                let r = rc + wr * (a as f64 / 10.0 - 1.0);
-                let d = ld + wd * (b as f64 / 10.0 - 1.0);
-                let c = cost(r, d.exp().max(1e-6));
-                if c < best.0 {
-                    best = (c, r, d);
-                }
-            }
-        }
-        rc = best.1;
-        ld = best.2;
-        wr *= 0.5;
-        wd *= 0.5;
-    }
-    Some((rc, ld.exp()))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tanh_fit_recovers_its_parameters() {
-        let (rc, d) = (42.0, 5.0);
-        let pts: Vec<(f64, f64)> = (0..12)
-            .map(|k| 20.0 + 4.0 * k as f64)
-            .map(|r| (r, 0.5 * (((r - rc) / d).tanh() + 1.0)))
-            .collect();
-        let (frc, fd) = fit_tanh(&pts).expect("fit");
-        assert!(
-            (frc - rc).abs() < 0.05 && (fd - d).abs() < 0.05,
-            "{frc} {fd}"
-        );
-    }
 
     #[test]
     fn paper_fit_matches_the_quoted_value() {

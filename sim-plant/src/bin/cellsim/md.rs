@@ -257,8 +257,16 @@ pub fn nucleus(a: NucleusArgs) -> anyhow::Result<()> {
             traces.iter().map(|(n, t)| (n.clone(), &t[..])).collect();
         write_trace(path, &rows)?;
     }
-    let pts: Vec<(f64, f64)> = per_radius.iter().map(|(r, l, _)| (*r, *l)).collect();
-    let fit = protocols::fit_tanh(&pts);
+    let pts: Vec<analysis::sweep::TanhPoint> = per_radius
+        .iter()
+        .map(|(r, _, s)| analysis::sweep::TanhPoint {
+            radius: *r,
+            absorbed: s["absorbed"].as_u64().unwrap_or(0) as usize,
+            runs: s["runs"].as_u64().unwrap_or(0) as usize,
+        })
+        .collect();
+    // Refused, with the reason, when the radii bracket no transition.
+    let fit = analysis::sweep::fit_tanh(&pts);
     let wall = t0.elapsed().as_secs_f64();
     if a.common.json {
         let rows: Vec<_> = per_radius
@@ -268,10 +276,20 @@ pub fn nucleus(a: NucleusArgs) -> anyhow::Result<()> {
         println!(
             "{}",
             json!({"command": "nucleus", "params": a.common.params, "n": p.n, "t_nucl": a.t_nucl, "fixed_point": fp,
-                   "lambda": rows, "fit": fit.map(|(rc, d)| json!({"r_c": rc, "delta": d})), "wall_seconds": wall})
+                   "lambda": rows, "fit": fit.as_ref().ok(),
+                   "no_fit": fit.as_ref().err().map(|e| e.to_string()), "wall_seconds": wall})
         );
-    } else if let Some((rc, d)) = fit {
-        println!("tanh fit: R_c = {rc:.2} σ, Δ = {d:.2} σ ({wall:.1} s)");
+    } else {
+        match &fit {
+            Ok(f) => println!(
+                "tanh fit: R_c = {:.2} ± {} σ, Δ = {:.2} ± {} σ ({wall:.1} s)",
+                f.r_c.value,
+                f.r_c.sigma.map_or("?".into(), |s| format!("{s:.2}")),
+                f.delta.value,
+                f.delta.sigma.map_or("?".into(), |s| format!("{s:.2}")),
+            ),
+            Err(e) => println!("no tanh fit: {e} ({wall:.1} s)"),
+        }
     }
     Ok(())
 }

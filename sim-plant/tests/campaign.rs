@@ -1,0 +1,261 @@
+//! `cellsim campaign` as a user runs it, on this machine: plan, run, status, collect; the
+//! results equal those of the single-run commands; bad input is an error that names the
+//! file, key or task; a task stopped by SIGUSR1 resumes from its checkpoint and ends with
+//! the same bits as one never stopped.
+//!
+//! The Slurm executor is tested against a real one-node cluster in `campaign_slurm.rs`.
+
+mod campaign_util;
+
+use std::time::Duration;
+
+use campaign_util::*;
+use serde_json::Value;
+
+/// Four quick homogeneous tasks: 150 and 170 grains in a 20σ box (absorbed within ~200 T).
+const QUICK: &str = r#"
+name = "quick"
+protocol = "homogeneous"
+params = "box.toml"
+realizations = 2
+seed = 1
+[settings]
+t_max = 400
+[grid]
+n = [150, 170]
+"#;
+
+/// The base parameters of the campaigns here: paper-md in a 20σ box.
+const BOX: &str = "lx = 20.0\nly = 20.0\n";
+
+#[test]
+fn a_local_campaign_plans_runs_and_collects_what_the_single_runs_give() {
+    let t = Scratch::new();
+    t.write("box.toml", BOX);
+    let file = t.write("quick.toml", QUICK);
+    let dir = t.path("quick");
+    let out = cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(&dir)]);
+    assert!(out.contains("planned 4 tasks"), "{out}");
+    let again = cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(&dir)]);
+    assert!(again.contains("nothing changed"), "{again}");
+
+    let out = cellsim_ok(&[
+        "campaign",
+        "run",
+        s(&dir),
+        "--executor",
+        "local",
+        "--jobs",
+        "2",
+    ]);
+    assert!(out.contains("4 done now"), "{out}");
+    let status: Value = json(&cellsim_ok(&["campaign", "status", s(&dir), "--json"]));
+    assert_eq!(status["done"], 4, "{status}");
+
+    // Each realization's τ is what `cellsim homogeneous` gives for that seed.
+    let c: Value = json(&cellsim_ok(&["campaign", "collect", s(&dir), "--json"]));
+    assert_eq!(c["results"], 4);
+    let points = c["tables"]["points"].as_array().expect("points");
+    assert_eq!(points.len(), 2);
+    for p in points {
+        let n = p["n"].as_f64().unwrap() as usize;
+        let direct: Value = json(&cellsim_ok(&[
+            "homogeneous",
+            "--params",
+            s(&t.path("box.toml")),
+            "--n",
+            &n.to_string(),
+            "--runs",
+            "2",
+            "--t-max",
+            "400",
+            "--seed",
+            "1",
+            "--json",
+        ]));
+        let taus: Vec<Value> = direct["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| !r["tau"].is_null())
+            .map(|r| r["tau"].clone())
+            .collect();
+        assert_eq!(p["taus"].as_array().unwrap(), &taus, "N = {n}");
+        assert!(!taus.is_empty(), "N = {n}: nothing absorbed within 400 T");
+        let mean = direct["summary"]["tau_mean"].as_f64().unwrap();
+        assert_eq!(p["stats"]["mean_absorbed"].as_f64().unwrap(), mean);
+    }
+    // Two N per variant are too few for the three-parameter ⟨τ⟩(N) fit: said, not faked.
+    let note = c["tables"]["variants"][0]["note"].as_str().unwrap_or("");
+    assert!(note.contains("at least 4"), "{c}");
+
+    let r = result(&dir, 0);
+    assert_eq!(r["provenance"]["program"], "cellsim");
+    assert!(r["provenance"]["wall_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(r["task"]["params"]["lx"], 20.0);
+
+    let plots = t.path("plots");
+    cellsim_ok(&["campaign", "collect", s(&dir), "--plots", s(&plots)]);
+    for f in ["quick-tau-vs-n.png", "quick-sigma-vs-tau.png"] {
+        let bytes = std::fs::read(plots.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{f} is not a PNG");
+    }
+    let svg = std::fs::read_to_string(plots.join("quick-tau-vs-n.svg")).unwrap();
+    assert!(svg.starts_with("<svg"), "not an SVG");
+
+    // Running again runs nothing and changes no result.
+    let before = std::fs::read(dir.join("results/task-000003.json")).unwrap();
+    let out = cellsim_ok(&["campaign", "run", s(&dir)]);
+    assert!(out.contains("0 done now, 4 done before"), "{out}");
+    assert_eq!(
+        std::fs::read(dir.join("results/task-000003.json")).unwrap(),
+        before
+    );
+}
+
+#[test]
+fn bad_input_names_the_file_the_key_or_the_task() {
+    let t = Scratch::new();
+    t.write("box.toml", BOX);
+    let base = "name = \"bad\"\nprotocol = \"homogeneous\"\nparams = \"box.toml\"\n";
+    let cases = [
+        (
+            "unknown.toml",
+            format!("{base}colour = 3\n[grid]\nn = [10]\n"),
+            "unknown field `colour`",
+        ),
+        (
+            "key.toml",
+            format!("{base}[grid]\n\"grain.alpah_t\" = [0.3]\n"),
+            "no key `alpah_t`",
+        ),
+        ("empty.toml", format!("{base}[grid]\n"), "the grid is empty"),
+        (
+            "list.toml",
+            format!("{base}[grid]\nn = []\n"),
+            "grid.n: the list is empty",
+        ),
+        (
+            "range.toml",
+            format!("{base}[grid]\nn = \"10:5:1\"\n"),
+            "bad range",
+        ),
+        (
+            "value.toml",
+            format!("{base}[grid]\nlz = [2.5]\n"),
+            "lz must lie in (1, 2)",
+        ),
+        ("type.toml", format!("{base}[grid]\nn = [1.5]\n"), "integer"),
+    ];
+    for (name, text, want) in &cases {
+        let file = t.write(name, text);
+        let e = cellsim_err(&["campaign", "plan", s(&file), "--dir", s(&t.path("d"))]);
+        assert!(e.contains(want) && e.contains(name), "{name}: {e}");
+        assert!(
+            !t.path("d").exists(),
+            "{name}: a refused plan wrote a directory"
+        );
+    }
+
+    let file = t.write("quick.toml", QUICK);
+    let dir = t.path("quick");
+    cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(&dir)]);
+    let other = t.write("other.toml", &QUICK.replace("t_max = 400", "t_max = 300"));
+    let e = cellsim_err(&["campaign", "plan", s(&other), "--dir", s(&dir)]);
+    assert!(e.contains("holds campaign \"quick\""), "{e}");
+    let e = cellsim_err(&["campaign", "task", s(&dir), "99"]);
+    assert!(e.contains("no task 99") && e.contains("0 to 3"), "{e}");
+    let e = cellsim_err(&["campaign", "status", s(&t.path("nowhere"))]);
+    assert!(e.contains("not a campaign directory"), "{e}");
+
+    // A result cut short is named, and neither used nor replaced.
+    cellsim_ok(&["campaign", "task", s(&dir), "0"]);
+    let r0 = dir.join("results/task-000000.json");
+    let full = std::fs::read(&r0).unwrap();
+    std::fs::write(&r0, &full[..full.len() / 2]).unwrap();
+    let e = cellsim_err(&["campaign", "collect", s(&dir)]);
+    assert!(
+        e.contains("task-000000.json") && e.contains("not a complete result"),
+        "{e}"
+    );
+    let e = cellsim_err(&["campaign", "task", s(&dir), "0"]);
+    assert!(e.contains("not a complete result"), "{e}");
+    assert_eq!(std::fs::read(&r0).unwrap(), &full[..full.len() / 2]);
+    std::fs::write(&r0, &full).unwrap();
+
+    // Another campaign's result under this campaign's name is refused.
+    let other_dir = t.path("other");
+    cellsim_ok(&["campaign", "plan", s(&other), "--dir", s(&other_dir)]);
+    std::fs::copy(&r0, other_dir.join("results/task-000000.json")).unwrap();
+    let e = cellsim_err(&["campaign", "collect", s(&other_dir)]);
+    assert!(e.contains("belongs to another campaign"), "{e}");
+
+    // No Slurm here: the executor says so instead of failing obscurely.
+    let e = cellsim_err_env(
+        &["campaign", "run", s(&dir), "--executor", "slurm"],
+        &[("PATH", s(&t.path("empty-path")))],
+    );
+    assert!(e.contains("`sbatch` not found"), "{e}");
+}
+
+#[test]
+fn a_task_stopped_by_sigusr1_resumes_from_its_checkpoint_to_the_same_bits() {
+    let t = Scratch::new();
+    t.write("box.toml", BOX);
+    // 260 grains in a 20σ box stay fluid: the realization runs its whole t_max.
+    let file = t.write(
+        "long.toml",
+        "name = \"long\"\nprotocol = \"homogeneous\"\nparams = \"box.toml\"\n\
+         [settings]\nt_max = 800\n[grid]\nn = [260]\n[resources]\ncheckpoint_every = 20\n",
+    );
+    let (stopped, straight) = (t.path("stopped"), t.path("straight"));
+    for d in [&stopped, &straight] {
+        cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(d)]);
+    }
+    let reference = spawn_cellsim(&["campaign", "task", s(&straight), "0"]);
+
+    let ckpt = stopped.join("checkpoints/task-000000.ckpt");
+    let mut progress = Vec::new();
+    for _ in 0..2 {
+        let child = spawn_cellsim(&["campaign", "task", s(&stopped), "0"]);
+        let since = std::fs::metadata(&ckpt).and_then(|m| m.modified()).ok();
+        wait_for(Duration::from_secs(120), "a new checkpoint", || {
+            std::fs::metadata(&ckpt)
+                .and_then(|m| m.modified())
+                .ok()
+                .is_some_and(|m| Some(m) != since)
+        });
+        signal(&child, "USR1");
+        let out = child.wait_with_output().unwrap();
+        assert_eq!(
+            out.status.code(),
+            Some(75),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let st: Value = json(&cellsim_ok(&["campaign", "status", s(&stopped), "--json"]));
+        let p = st["not_done"]["0"]["checkpoint"]
+            .as_u64()
+            .expect("checkpoint progress");
+        assert!(p > 0 && p < 800, "{st}");
+        progress.push(p);
+    }
+    assert!(progress[1] > progress[0], "{progress:?}");
+    cellsim_ok(&["campaign", "task", s(&stopped), "0"]);
+    assert!(!ckpt.exists(), "the checkpoint outlived the result");
+    let out = reference.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let (a, b) = (result(&stopped, 0), result(&straight, 0));
+    assert_eq!(
+        a["output"], b["output"],
+        "resumed and uninterrupted runs differ"
+    );
+    assert_eq!(a["output"]["t_end"], 800.0);
+    assert_eq!(a["provenance"]["resumed_from"].as_u64(), Some(progress[1]));
+    assert!(b["provenance"]["resumed_from"].is_null());
+}
