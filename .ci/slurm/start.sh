@@ -91,6 +91,9 @@ if ((${#missing[@]})); then
   t0=$SECONDS
   # policy-rc.d (if any) and the lack of an init system keep postinst from starting daemons;
   # any it did start would use the default /etc/slurm config, not ours.
+  # A fresh machine's package lists may be empty or old: update them first.
+  apt-get update >"$scratch/log/apt-update.log" 2>&1 ||
+    { tail -n 40 "$scratch/log/apt-update.log" >&2; die "apt-get update failed"; }
   DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
     slurmctld slurmd slurm-client munge >"$scratch/log/apt.log" 2>&1 ||
     { tail -n 40 "$scratch/log/apt.log" >&2; die "apt-get install failed"; }

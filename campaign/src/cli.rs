@@ -187,10 +187,17 @@ pub fn main(args: CampaignArgs, runner: &dyn Runner) -> Result<u8, CampaignError
                         println!("wrote {} (not submitted: --dry-run)", p.display());
                     }
                 }
-                println!(
-                    "{} tasks: {} done, {} queued or running already, {} submitted now",
-                    meta.tasks, s.done, s.active, s.submitted
-                );
+                if a.dry_run {
+                    println!(
+                        "{} tasks: {} done, {} queued or running already, {} to submit (--dry-run: nothing submitted)",
+                        meta.tasks, s.done, s.active, s.submitted
+                    );
+                } else {
+                    println!(
+                        "{} tasks: {} done, {} queued or running already, {} submitted now",
+                        meta.tasks, s.done, s.active, s.submitted
+                    );
+                }
                 Ok(0)
             }
         },

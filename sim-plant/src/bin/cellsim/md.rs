@@ -148,8 +148,10 @@ pub fn homogeneous(a: HomogeneousArgs) -> anyhow::Result<()> {
     }
     let summary = summarise(&outs);
     // The paper's fit belongs to its bi-parabolic MD set only.
+    // The paper's fit belongs to its bi-parabolic MD set in its 100σ × 100σ box only.
     let paper =
-        (p.drive == sim_plant::cell::DriveKind::Biparabolic).then(|| protocols::paper_tau(p.n));
+        (p.drive == sim_plant::cell::DriveKind::Biparabolic && p.lx == 100.0 && p.ly == 100.0)
+            .then(|| protocols::paper_tau(p.n));
     if a.common.json {
         let runs: Vec<_> = outs
             .iter()
