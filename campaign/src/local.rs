@@ -10,7 +10,7 @@ use std::sync::Mutex;
 use rayon::prelude::*;
 
 use crate::store::{Meta, Store};
-use crate::task::{execute, Outcome, Runner};
+use crate::task::{execute_task, Outcome, Runner};
 use crate::CampaignError;
 
 /// What one local run did.
@@ -39,7 +39,19 @@ pub fn run_local(
     progress: &(dyn Fn(usize, &Outcome) + Sync),
 ) -> Result<LocalReport, CampaignError> {
     let done: std::collections::BTreeSet<usize> = store.done_ids()?.into_iter().collect();
-    let pending: Vec<usize> = (0..meta.tasks).filter(|id| !done.contains(id)).collect();
+    let all = store.tasks()?;
+    if all.len() != meta.tasks {
+        return Err(CampaignError::store(
+            &store.tasks_path(),
+            format!(
+                "holds {} tasks, campaign.json says {}: truncated?",
+                all.len(),
+                meta.tasks
+            ),
+        ));
+    }
+    let pending: Vec<crate::task::Task> =
+        all.into_iter().filter(|t| !done.contains(&t.id)).collect();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs.unwrap_or(0))
         .thread_name(|i| format!("campaign-{i}"))
@@ -50,12 +62,13 @@ pub fn run_local(
         ..LocalReport::default()
     });
     pool.install(|| {
-        pending.par_iter().with_max_len(1).for_each(|&id| {
+        pending.into_par_iter().with_max_len(1).for_each(|task| {
+            let id = task.id;
             if stop.load(Ordering::Relaxed) {
                 report.lock().map(|mut r| r.not_started += 1).ok();
                 return;
             }
-            match execute(store, meta, id, runner, stop) {
+            match execute_task(store, meta, task, runner, stop) {
                 Ok(outcome) => {
                     progress(id, &outcome);
                     if let Ok(mut r) = report.lock() {

@@ -71,8 +71,11 @@ pub struct Provenance {
     pub host: String,
     /// Wall time of this attempt, s.
     pub wall_s: f64,
-    /// CPU time of this attempt (the thread that ran it, children included where reported), s.
+    /// CPU time of this attempt (the thread that ran it), s.
     pub cpu_s: f64,
+    /// Wall time spent in the protocol itself (the runner), s: `wall_s` minus this is the
+    /// engine's overhead (reading the table, checkpoints, writing the result).
+    pub protocol_s: f64,
     /// Start of this attempt, s since the Unix epoch.
     pub started_unix: f64,
     /// Progress (periods) of the checkpoint this attempt resumed from, if any.

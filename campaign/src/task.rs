@@ -201,12 +201,26 @@ pub fn execute(
     stop: &AtomicBool,
 ) -> Result<Outcome, CampaignError> {
     let task = store.task(meta, id)?;
+    execute_task(store, meta, task, runner, stop)
+}
+
+/// [`execute`] for a task already read from the table (the local executor reads the
+/// table once for all its tasks).
+pub fn execute_task(
+    store: &Store,
+    meta: &Meta,
+    task: Task,
+    runner: &dyn Runner,
+    stop: &AtomicBool,
+) -> Result<Outcome, CampaignError> {
+    let id = task.id;
     if store.result(meta, id)?.is_some() {
         return Ok(Outcome::AlreadyDone);
     }
     let started = Instant::now();
     let cpu0 = thread_cpu_s();
     let started_unix = unix_now();
+    let protocol_s = std::cell::Cell::new(0.0);
     let provenance = |resumed_from: Option<u64>| Provenance {
         program: runner.program().to_string(),
         version: crate::VERSION.to_string(),
@@ -214,6 +228,7 @@ pub fn execute(
         host: host_name(),
         wall_s: started.elapsed().as_secs_f64(),
         cpu_s: (thread_cpu_s() - cpu0).max(0.0),
+        protocol_s: protocol_s.get(),
         started_unix,
         resumed_from,
         slurm_job: slurm_job(),
@@ -242,7 +257,9 @@ pub fn execute(
         resume,
         saved: std::cell::Cell::new(None),
     };
+    let t_run = Instant::now();
     let ran = catch_unwind(AssertUnwindSafe(|| runner.run(&task, &ctx)));
+    protocol_s.set(t_run.elapsed().as_secs_f64());
     match ran {
         Ok(Ok(output)) => {
             let result = TaskResult {

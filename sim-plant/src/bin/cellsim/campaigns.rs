@@ -332,6 +332,16 @@ fn absorbing(
     }))
 }
 
+/// Events after which shakerd made the drive safe and stopped controlling.
+const UNSAFE_ENDINGS: [&str; 6] = [
+    "watchdog_tripped",
+    "abort_gamma",
+    "drive_error",
+    "operator_abort",
+    "sensor_implausible",
+    "reconnect_gave_up",
+];
+
 /// `shakerd run` on the task's config, in the task's run folder.
 fn closed_loop(task: &Task, ctx: &TaskContext<'_>) -> Result<serde_json::Value, TaskError> {
     let dir = ctx.run_dir()?;
@@ -370,7 +380,23 @@ fn closed_loop(task: &Task, ctx: &TaskContext<'_>) -> Result<serde_json::Value, 
     std::fs::write(attempt.join("stderr.txt"), &out.stderr)?;
     let summary: Result<serde_json::Value, _> = serde_json::from_slice(&out.stdout);
     match (out.status.success(), summary) {
-        (true, Ok(s)) => Ok(s),
+        (true, Ok(s)) => {
+            std::fs::write(attempt.join("summary.json"), &out.stdout)?;
+            // A run the daemon cut short is no data point: the drive was made safe.
+            let ended_by = s["events"].as_array().and_then(|ev| {
+                ev.iter()
+                    .filter_map(|e| e.as_str())
+                    .find(|k| UNSAFE_ENDINGS.contains(k) || k.contains("abort"))
+            });
+            match ended_by {
+                Some(kind) => Err(TaskError::Failed(format!(
+                    "shakerd's run ended with `{kind}` after {} s of device time (summary in {})",
+                    s["device_s"],
+                    attempt.join("summary.json").display()
+                ))),
+                None => Ok(s),
+            }
+        }
         (ok, s) => Err(TaskError::Failed(format!(
             "shakerd run {} ({}){}: {}",
             if ok {
