@@ -259,3 +259,23 @@ fn a_task_stopped_by_sigusr1_resumes_from_its_checkpoint_to_the_same_bits() {
     assert_eq!(a["provenance"]["resumed_from"].as_u64(), Some(progress[1]));
     assert!(b["provenance"]["resumed_from"].is_null());
 }
+
+#[test]
+fn the_committed_campaign_files_plan() {
+    let t = Scratch::new();
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/campaigns");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        // Closed-loop files are checked by shakerd itself, which this test does not build.
+        if text.contains("protocol = \"closed-loop\"") {
+            continue;
+        }
+        let d = t.path(&format!("d{seen}"));
+        let out = cellsim_ok(&["campaign", "plan", s(&path), "--dir", s(&d)]);
+        assert!(out.contains("planned"), "{}: {out}", path.display());
+        seen += 1;
+    }
+    assert!(seen >= 5, "only {seen} campaign files");
+}
