@@ -279,3 +279,36 @@ fn the_committed_campaign_files_plan() {
     }
     assert!(seen >= 5, "only {seen} campaign files");
 }
+
+#[test]
+fn a_nucleus_campaign_reports_lambda_and_refuses_a_fit_without_a_transition() {
+    let t = Scratch::new();
+    t.write("box.toml", BOX);
+    let file = t.write(
+        "nuc.toml",
+        "name = \"nuc\"\nprotocol = \"nucleus\"\nparams = \"box.toml\"\nrealizations = 2\n\
+         [settings]\nt_max = 150\n[grid]\nn = [260]\nradius = [0, 4, 9]\n",
+    );
+    let dir = t.path("nuc");
+    cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(&dir)]);
+    cellsim_ok(&["campaign", "run", s(&dir)]);
+    let c: Value = json(&cellsim_ok(&["campaign", "collect", s(&dir), "--json"]));
+    let points = c["tables"]["points"].as_array().expect("points");
+    assert_eq!(points.len(), 3);
+    for p in points {
+        let absorbed = p["absorbed"].as_u64().unwrap();
+        assert_eq!(p["lambda"].as_f64().unwrap(), absorbed as f64 / 2.0, "{p}");
+        let r = p["radius"].as_f64().unwrap();
+        let area = std::f64::consts::PI * r * r / 400.0;
+        assert!(
+            (p["area_fraction"].as_f64().unwrap() - area).abs() < 1e-12,
+            "{p}"
+        );
+    }
+    // 260 grains in a 20σ box refluidize every nucleus up to 9σ within 150 T here: the
+    // data bracket no transition, and the fit says so instead of inventing an R_c.
+    assert!(points.iter().all(|p| p["absorbed"] == 0), "{c}");
+    let v = &c["tables"]["variants"][0];
+    assert!(v["fit"].is_null(), "{v}");
+    assert!(v["note"].as_str().unwrap().contains("no transition"), "{v}");
+}
