@@ -684,3 +684,29 @@ fn tanh_start(r: &[f64], y: &[f64], s: &[f64]) -> [f64; 2] {
     }
     best.1
 }
+
+/// The fraction of a periodic `lx` × `ly` box within distance `radius` of a point (the
+/// area a nucleus of that radius covers, its periodic images included): πR²/(L_x L_y) while
+/// the disc fits, then the disc clipped by the box centred on it, 1 once R reaches the
+/// half-diagonal. Lengths in any one unit.
+pub fn covered_area_fraction(radius: f64, lx: f64, ly: f64) -> f64 {
+    let r = radius.max(0.0);
+    let (a, b) = (0.5 * lx, 0.5 * ly);
+    if !(a > 0.0 && b > 0.0) {
+        return f64::NAN;
+    }
+    if r * r >= a * a + b * b {
+        return 1.0;
+    }
+    // The circular segment beyond a side at distance d from the centre (none if d ≥ r);
+    // below the half-diagonal the segments beyond two adjacent sides do not overlap.
+    let segment = |d: f64| {
+        if r > d {
+            r * r * (d / r).acos() - d * (r * r - d * d).sqrt()
+        } else {
+            0.0
+        }
+    };
+    let area = std::f64::consts::PI * r * r - 2.0 * segment(a) - 2.0 * segment(b);
+    (area / (lx * ly)).clamp(0.0, 1.0)
+}

@@ -77,7 +77,12 @@ pub struct NucleusPoint {
     pub lambda: f64,
     /// Mean number of grains seeded in the nucleus.
     pub nucleus_grains: f64,
-    /// Fraction of the box's area the nucleus covers, πR²/(L_x L_y).
+    /// Box side along x, σ.
+    pub lx: f64,
+    /// Box side along y, σ.
+    pub ly: f64,
+    /// Fraction of the (periodic) box's area the nucleus covers: πR²/(L_x L_y) while the
+    /// disc fits, the disc clipped by the box beyond.
     pub area_fraction: f64,
 }
 
@@ -92,7 +97,7 @@ pub struct LambdaOfR {
     pub points: Vec<usize>,
     /// The fit of λ(R) = ½[tanh((R − R_c)/Δ) + 1], if the data bracket a transition.
     pub fit: Option<analysis::sweep::TanhFit>,
-    /// Area fraction the critical nucleus covers, πR_c²/(L_x L_y).
+    /// Area fraction the critical nucleus covers (the paper: 90 % at N = 6000).
     pub critical_area_fraction: Option<f64>,
     /// Why there is no fit.
     pub note: Option<String>,
@@ -355,7 +360,9 @@ fn nucleus(results: &[TaskResult]) -> Result<Tables, CampaignError> {
             absorbed,
             lambda: absorbed as f64 / runs as f64,
             nucleus_grains: grains / runs as f64,
-            area_fraction: std::f64::consts::PI * radius * radius / (lx * ly),
+            lx,
+            ly,
+            area_fraction: analysis::sweep::covered_area_fraction(radius, lx, ly),
         });
     }
     let refs: Vec<&Point> = points.iter().map(|p| &p.point).collect();
@@ -375,10 +382,10 @@ fn nucleus(results: &[TaskResult]) -> Result<Tables, CampaignError> {
             Err(e) => (None, Some(e.to_string())),
         };
         let p0 = &points[ix[0]];
-        let box_area = std::f64::consts::PI * p0.radius * p0.radius / p0.area_fraction;
+        let (lx, ly) = (p0.lx, p0.ly);
         let critical_area_fraction = fit
             .as_ref()
-            .map(|f| std::f64::consts::PI * f.r_c.value * f.r_c.value / box_area);
+            .map(|f| analysis::sweep::covered_area_fraction(f.r_c.value, lx, ly));
         lambdas.push(LambdaOfR {
             variant,
             n: p0.n,

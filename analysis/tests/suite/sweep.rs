@@ -404,3 +404,26 @@ fn refusals_serialize_for_the_campaign_record() {
     assert_eq!(json, r#"{"all_fluidized":{"r_max":60.0}}"#);
     assert_eq!(serde_json::from_str::<NoTransition>(&json).unwrap(), why);
 }
+
+#[test]
+fn covered_area_is_the_disc_then_the_clipped_disc_then_the_box() {
+    use analysis::sweep::covered_area_fraction as f;
+    let pi = std::f64::consts::PI;
+    assert_eq!(f(0.0, 100.0, 100.0), 0.0);
+    assert!((f(40.0, 100.0, 100.0) - pi * 0.16).abs() < 1e-12);
+    // Continuous where the disc reaches the sides, monotone, full at the half-diagonal.
+    assert!((f(50.0, 100.0, 100.0) - pi / 4.0).abs() < 1e-12);
+    let mut last = 0.0;
+    for k in 0..=80 {
+        let a = f(k as f64, 100.0, 100.0);
+        assert!(a >= last && a <= 1.0, "R = {k}: {a}");
+        last = a;
+    }
+    assert_eq!(f(50.0 * 2f64.sqrt(), 100.0, 100.0), 1.0);
+    // Between: πR² less the four segments beyond the sides (R = 60σ in a 100σ box).
+    let seg = 3600.0 * (50.0f64 / 60.0).acos() - 50.0 * (3600.0f64 - 2500.0).sqrt();
+    assert!((f(60.0, 100.0, 100.0) - (pi * 3600.0 - 4.0 * seg) / 1e4).abs() < 1e-12);
+    // A 100σ × 50σ box: clipped by the long sides (at 25σ) first.
+    let seg = 900.0 * (25.0f64 / 30.0).acos() - 25.0 * (900.0f64 - 625.0).sqrt();
+    assert!((f(30.0, 100.0, 50.0) - (pi * 900.0 - 2.0 * seg) / 5e3).abs() < 1e-12);
+}

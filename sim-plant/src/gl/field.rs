@@ -90,13 +90,5 @@ impl Field {
 /// The fraction of the unit periodic square within distance `radius` of a point: π R² up to
 /// R = 1/2, then the disc clipped by the square, 1 from R = √2/2 on.
 pub fn covered_area_fraction(radius: f64) -> f64 {
-    let r = radius.max(0.0);
-    if r <= 0.5 {
-        std::f64::consts::PI * r * r
-    } else if r >= std::f64::consts::FRAC_1_SQRT_2 {
-        1.0
-    } else {
-        let segment = r * r * (0.5 / r).acos() - 0.5 * (r * r - 0.25).sqrt();
-        std::f64::consts::PI * r * r - 4.0 * segment
-    }
+    analysis::sweep::covered_area_fraction(radius, 1.0, 1.0)
 }
