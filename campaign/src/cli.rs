@@ -2,7 +2,6 @@
 //! that links the engine with its [`Runner`].
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 
 use clap::{Args, Subcommand, ValueEnum};
 
@@ -263,7 +262,6 @@ fn run_local(a: &RunArgs, runner: &dyn Runner) -> Result<u8, CampaignError> {
         Outcome::AlreadyDone => {}
     };
     let r = crate::local::run_local(&store, &meta, runner, a.jobs, &stop, &progress)?;
-    let stopped: &AtomicBool = &stop;
     println!(
         "{} tasks: {} done now, {} done before, {} failed, {} stopped with a checkpoint, {} not started",
         meta.tasks,
@@ -276,7 +274,7 @@ fn run_local(a: &RunArgs, runner: &dyn Runner) -> Result<u8, CampaignError> {
     for (id, m) in &r.failed {
         println!("  task {id} failed: {m}");
     }
-    if stopped.load(std::sync::atomic::Ordering::Relaxed) {
+    if stop.load(std::sync::atomic::Ordering::Relaxed) {
         return Ok(75);
     }
     Ok(if r.failed.is_empty() { 0 } else { 1 })

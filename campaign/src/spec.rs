@@ -82,17 +82,6 @@ const fn setting(name: &'static str, doc: &'static str, default: Option<f64>) ->
 }
 
 impl Protocol {
-    /// Every protocol, in the order the docs list them.
-    pub const ALL: [Protocol; 7] = [
-        Protocol::Homogeneous,
-        Protocol::Nucleus,
-        Protocol::FixedPoint,
-        Protocol::OpenLoop,
-        Protocol::ClosedLoop,
-        Protocol::GlRun,
-        Protocol::GlNucleus,
-    ];
-
     /// The name used in campaign files.
     pub fn name(self) -> &'static str {
         match self {
@@ -160,11 +149,6 @@ impl Protocol {
             Protocol::GlRun => GL_RUN,
             Protocol::GlNucleus => GL_NUCLEUS,
         }
-    }
-
-    /// Whether long realizations of this protocol save checkpoints.
-    pub fn checkpoints(self) -> bool {
-        matches!(self, Protocol::Homogeneous | Protocol::Nucleus)
     }
 }
 

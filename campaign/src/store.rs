@@ -309,11 +309,6 @@ impl Store {
         Ok(t)
     }
 
-    /// Whether task `id` has a result file (valid or not).
-    pub fn has_result(&self, id: usize) -> bool {
-        self.result_path(id).exists()
-    }
-
     /// Task `id`'s result, checked against the campaign; `Ok(None)` if there is none.
     pub fn result(&self, meta: &Meta, id: usize) -> Result<Option<TaskResult>, CampaignError> {
         let path = self.result_path(id);
