@@ -16,7 +16,7 @@ use std::path::Path;
 
 use sha2::{Digest, Sha256};
 
-use crate::spec::{as_number, Campaign, Default};
+use crate::spec::{as_number, Campaign, SettingDefault};
 use crate::store::{short, write_atomic, Meta, Store, FORMAT};
 use crate::task::{Runner, Task};
 use crate::CampaignError;
@@ -111,7 +111,7 @@ pub fn expand(campaign: &Campaign, runner: &dyn Runner) -> Result<Vec<Task>, Cam
     let setting_names: Vec<&str> = protocol.settings().iter().map(|s| s.name).collect();
     let mut base_settings = BTreeMap::new();
     for s in protocol.settings() {
-        if let Default::Value(v) = s.default {
+        if let SettingDefault::Value(v) = s.default {
             base_settings.insert(s.name.to_string(), v);
         }
     }

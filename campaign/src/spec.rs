@@ -59,12 +59,12 @@ pub struct Setting {
     /// What it is and its unit.
     pub doc: &'static str,
     /// What happens when the campaign does not give it.
-    pub default: Default,
+    pub default: SettingDefault,
 }
 
 /// The default of a [`Setting`].
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Default {
+pub enum SettingDefault {
     /// The campaign must give it.
     Required,
     /// This value.
@@ -75,8 +75,8 @@ pub enum Default {
 
 const fn setting(name: &'static str, doc: &'static str, default: Option<f64>) -> Setting {
     let default = match default {
-        Some(v) => Default::Value(v),
-        None => Default::Required,
+        Some(v) => SettingDefault::Value(v),
+        None => SettingDefault::Required,
     };
     Setting { name, doc, default }
 }
@@ -119,7 +119,7 @@ impl Protocol {
             Setting {
                 name: "amplitude",
                 doc: "drive amplitude V_s, V peak (default: the config's)",
-                default: Default::Unset,
+                default: SettingDefault::Unset,
             },
         ];
         const CLOSED_LOOP: &[Setting] = &[setting("duration", "device time, s", Some(60.0))];
@@ -287,7 +287,7 @@ impl Campaign {
             axes.push((k.clone(), values));
         }
         for s in file.protocol.settings() {
-            if s.default == Default::Required
+            if s.default == SettingDefault::Required
                 && !file.settings.contains_key(s.name)
                 && !file.grid.contains_key(s.name)
             {
