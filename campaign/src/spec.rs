@@ -111,8 +111,17 @@ impl Protocol {
             setting("radius", "radius of the seeded nucleus, σ", None),
         ];
         const FIXED_POINT: &[Setting] = &[
-            setting("max_periods", "period budget of the search", Some(5000.0)),
+            setting(
+                "max_periods",
+                "period budget of the search, per start",
+                Some(5000.0),
+            ),
             setting("tol", "convergence tolerance on (height, v_z)", Some(1e-10)),
+            setting(
+                "starts",
+                "initial states (one at rest mid-gap, the rest random from the seed)",
+                Some(16.0),
+            ),
         ];
         const OPEN_LOOP: &[Setting] = &[
             setting("duration", "device time, s", Some(60.0)),

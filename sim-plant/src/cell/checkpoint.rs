@@ -117,7 +117,7 @@ pub struct CellRepr {
     counters: Counters,
     stall_mark: (u64, f64),
     periodic: bool,
-    impact_log: Option<Vec<(f64, f64)>>,
+    impact_log: Option<Vec<super::PlateImpact>>,
 }
 
 impl TryFrom<CellRepr> for Cell {
@@ -233,7 +233,7 @@ impl Cell {
         let same = |a: f64, b: f64| a.to_bits() == b.to_bits();
         let ok = match (p.drive, self.wall) {
             (DriveKind::Biparabolic, WallMotion::Biparabolic { amplitude, period }) => {
-                same(amplitude, p.amplitude) && same(period, p.period())
+                same(amplitude, p.plate_amplitude()) && same(period, p.period())
             }
             (DriveKind::Sinusoid, WallMotion::Sinusoid { amplitude, omega }) => {
                 same(amplitude, p.amplitude) && same(omega, p.omega)

@@ -80,6 +80,32 @@ pub fn collide_wall(v: &mut Vec3, w: &mut Vec3, uw: &Vec3, n: &Vec3, c: &Contact
     Some(j)
 }
 
+/// Friction on a grain coming to rest on a plate moving with velocity `uw` (unit normal `n`
+/// into the box) that will press it with impulse `jn`: the tangential impulse that stops
+/// its contact point's slip, capped by Coulomb at μ_d·`jn`. Returns the impulse.
+#[inline]
+pub fn resting_friction(
+    v: &mut Vec3,
+    w: &mut Vec3,
+    uw: &Vec3,
+    n: &Vec3,
+    jn: f64,
+    mu_d: f64,
+) -> Vec3 {
+    let g = *v - uw - 0.5 * w.cross(n);
+    let gt = g - g.dot(n) * n;
+    // g_t′ = 0 for a solid sphere on an immovable plate: J_t = −(2/7) m g_t.
+    let mut jt = gt * (-2.0 / 7.0);
+    let cap = mu_d * jn.max(0.0);
+    let norm = jt.norm();
+    if norm > cap {
+        jt *= cap / norm;
+    }
+    *v += jt;
+    *w += -5.0 * n.cross(&jt);
+    jt
+}
+
 /// Kinetic energy of one grain, translational plus rotational, m g σ.
 #[inline]
 pub fn kinetic_energy(v: &Vec3, w: &Vec3) -> f64 {

@@ -5,7 +5,7 @@ use super::math::Vec3;
 use super::queue::{kind, Event};
 use super::state::Stuck;
 use super::sticking::plate_lets_go;
-use super::{Cell, CellError};
+use super::{Cell, CellError, PlateImpact};
 use crate::wall::WallPiece;
 
 /// Gap below which an event counts as a contact (σ, or σ² for pairs); larger gaps at an
@@ -207,9 +207,13 @@ impl Cell {
                 self.impulse.lid -= j.z;
             } else {
                 self.impulse.bottom -= j.z;
-                if let Some(log) = self.impact_log.as_mut() {
-                    log.push((self.now, incoming));
-                }
+            }
+            if let Some(log) = self.impact_log.as_mut() {
+                log.push(PlateImpact {
+                    t: self.now,
+                    speed: incoming,
+                    lid,
+                });
             }
             self.plate_kicks(i, j.z.abs());
             self.counters.plate_collisions += 1;

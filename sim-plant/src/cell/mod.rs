@@ -46,6 +46,7 @@ mod cell_list;
 mod checkpoint;
 pub mod collision;
 mod events;
+pub mod fixed_point;
 pub mod init;
 pub mod math;
 pub mod observables;
@@ -70,8 +71,8 @@ use queue::EventQueue;
 use state::{Grains, Kinematics};
 use wall_motion::WallMotion;
 
-pub use observables::Counters;
-pub use params::{Boundary, Contact, DriveKind, Parameters};
+pub use observables::{Counters, PlateImpact};
+pub use params::{AmplitudeConvention, Boundary, Contact, DriveKind, Parameters};
 pub use state::{GrainState, Stuck};
 
 /// What went wrong in a cell, and where.
@@ -207,8 +208,8 @@ pub struct Cell {
     counters: Counters,
     stall_mark: (u64, f64),
     periodic: bool,
-    /// Log of bottom-plate impacts (time, incoming relative normal speed), when enabled.
-    impact_log: Option<Vec<(f64, f64)>>,
+    /// Log of plate impacts (bottom and lid), when enabled.
+    impact_log: Option<Vec<PlateImpact>>,
 }
 
 impl Cell {
@@ -270,7 +271,7 @@ impl Cell {
         }
         let wall = match (params.drive, piece) {
             (DriveKind::Biparabolic, _) => WallMotion::Biparabolic {
-                amplitude: params.amplitude,
+                amplitude: params.plate_amplitude(),
                 period: params.period(),
             },
             (DriveKind::Sinusoid, _) => WallMotion::Sinusoid {
@@ -467,13 +468,20 @@ impl Cell {
         })
     }
 
-    /// Turn the bottom-plate impact log on (clears it) or off.
+    /// Turn the plate impact log (bottom and lid) on (clears it) or off.
     pub fn log_impacts(&mut self, on: bool) {
         self.impact_log = on.then(Vec::new);
     }
 
-    /// Logged bottom-plate impacts: (MD time, incoming relative normal speed √(gσ)).
-    pub fn impacts(&self) -> &[(f64, f64)] {
+    /// Forget logged impacts before MD time `t` (a long search keeps only its last orbits).
+    pub fn trim_impacts(&mut self, t: f64) {
+        if let Some(log) = self.impact_log.as_mut() {
+            log.retain(|i| i.t >= t);
+        }
+    }
+
+    /// Logged plate impacts, in time order.
+    pub fn impacts(&self) -> &[PlateImpact] {
         self.impact_log.as_deref().unwrap_or(&[])
     }
 }

@@ -30,6 +30,17 @@ pub struct Counters {
     pub releases: u64,
 }
 
+/// One grain–plate impact, as logged by [`Cell::log_impacts`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlateImpact {
+    /// MD time of the impact, √(σ/g).
+    pub t: f64,
+    /// Incoming relative normal speed, √(gσ).
+    pub speed: f64,
+    /// Whether the plate was the lid (else the bottom).
+    pub lid: bool,
+}
+
 impl Counters {
     /// Grain–grain plus grain–plate plus side-wall collisions.
     pub fn collisions(&self) -> u64 {

@@ -35,6 +35,23 @@ pub enum DriveKind {
     External,
 }
 
+/// What [`Parameters::amplitude`] means for the bi-parabolic drive. The paper gives
+/// A = 0.064σ and ω but not which property of a sine the bi-parabola shares; the readings
+/// differ by up to 57 % in the plate's displacement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AmplitudeConvention {
+    /// A is the bi-parabola's peak displacement (physics.md §2). Γ = 32A/T².
+    #[default]
+    Displacement,
+    /// A is the amplitude of the sine with the same peak acceleration Aω²: the bi-parabola's
+    /// displacement is Aω²T²/32 = (π²/8) A.
+    PeakAcceleration,
+    /// A is the amplitude of the sine with the same peak velocity Aω: the bi-parabola's
+    /// displacement is AωT/8 = (π/4) A.
+    PeakVelocity,
+}
+
 /// Coefficients of the frictional inelastic collision rule (physics.md §3). Dimensionless.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -79,6 +96,9 @@ pub struct Parameters {
     pub drive: DriveKind,
     /// Drive amplitude A, σ. Default 0.064 (paper).
     pub amplitude: f64,
+    /// How `amplitude` is read for the bi-parabolic drive. Default: peak displacement
+    /// (physics.md §2). Ignored by the other drives.
+    pub amplitude_convention: AmplitudeConvention,
     /// Drive angular frequency ω, √(g/σ). Default 8.56 (paper); T = 2π/ω ≈ 0.734.
     pub omega: f64,
     /// Grain–grain collision coefficients. Default: the paper's.
@@ -108,6 +128,12 @@ pub struct Parameters {
     /// K_n ~ 1e-2…1e-1, and in the absorbing state K decays exponentially (friction at every
     /// plate bounce), so τ depends on this choice only logarithmically (a few periods).
     pub absorbing_threshold: f64,
+    /// Coulomb friction on grains at rest on a plate. A stuck grain's slip (its contact
+    /// point's horizontal velocity relative to the plate) is removed, as far as μ_d times
+    /// the plate's pressing impulse m(g ± a)·Δt over the rest of the press allows, at the
+    /// moment it comes to rest (a real grain loses it within ~0.1 T). Off (default): a
+    /// resting grain keeps its slip, the collapse limit of physics.md §4.
+    pub resting_friction: bool,
     /// Rms velocity component of the random initial state, √(gσ). Default 0.5 (≈ Aω).
     pub initial_speed: f64,
     /// Rms spin component of the random initial state, √(g/σ). Default 1.
@@ -128,6 +154,7 @@ impl Default for Parameters {
             boundary: Boundary::Periodic,
             drive: DriveKind::Biparabolic,
             amplitude: 0.064,
+            amplitude_convention: AmplitudeConvention::Displacement,
             omega: 8.56,
             grain: Contact::default(),
             wall: Contact::default(),
@@ -136,6 +163,7 @@ impl Default for Parameters {
             plate_tilt: 0.0,
             roughness_kick: 0.0,
             absorbing_threshold: 1e-6,
+            resting_friction: false,
             initial_speed: 0.5,
             initial_spin: 1.0,
             max_event_rate: 1e5,
@@ -183,15 +211,34 @@ impl Parameters {
         std::f64::consts::TAU / self.omega
     }
 
-    /// Dimensionless peak acceleration of the drive: Aω² (sinusoid) or 32A/T² (bi-parabolic).
+    /// The plate's peak displacement, σ: `amplitude` read by `amplitude_convention` for the
+    /// bi-parabolic drive, `amplitude` itself for the others.
+    pub fn plate_amplitude(&self) -> f64 {
+        let t = self.period();
+        match (self.drive, self.amplitude_convention) {
+            (DriveKind::Biparabolic, AmplitudeConvention::PeakAcceleration) => {
+                self.amplitude * self.omega * self.omega * t * t / 32.0
+            }
+            (DriveKind::Biparabolic, AmplitudeConvention::PeakVelocity) => {
+                self.amplitude * self.omega * t / 8.0
+            }
+            _ => self.amplitude,
+        }
+    }
+
+    /// Dimensionless peak acceleration of the drive: Aω² (sinusoid) or 32A_p/T² (bi-parabolic,
+    /// A_p the plate's peak displacement, [`Parameters::plate_amplitude`]).
     pub fn gamma(&self) -> f64 {
         match self.drive {
-            DriveKind::Biparabolic => 32.0 * self.amplitude / (self.period() * self.period()),
+            DriveKind::Biparabolic => {
+                32.0 * self.plate_amplitude() / (self.period() * self.period())
+            }
             _ => self.amplitude * self.omega * self.omega,
         }
     }
 
-    /// Energy scale of K_n: m A² ω², m g σ.
+    /// Energy scale of K_n: m A² ω², m g σ, with the nominal A (the paper's definition,
+    /// whatever the amplitude convention).
     pub fn k_scale(&self) -> f64 {
         (self.amplitude * self.omega).powi(2)
     }
@@ -218,6 +265,9 @@ impl Parameters {
         }
         if !(fin(self.amplitude) && self.amplitude >= 0.0 && self.amplitude < 0.5) {
             return bad("amplitude must lie in [0, 0.5) σ");
+        }
+        if self.plate_amplitude() >= 0.5 {
+            return bad("the plate's displacement (amplitude read by amplitude_convention) must be below 0.5 σ");
         }
         if !(fin(self.omega) && self.omega > 0.0) {
             return bad("omega must be positive");

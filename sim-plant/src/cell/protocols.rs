@@ -1,5 +1,6 @@
-//! The paper's MD protocols (Sec. III): the fixed point, homogeneous runs, seeded nuclei, and
-//! the benchmark. Times in the results are in drive periods T unless a name says otherwise.
+//! The paper's MD protocols (Sec. III): the fixed point (from `fixed_point`, re-exported),
+//! homogeneous runs, seeded nuclei, and the benchmark. Times in the results are in drive
+//! periods T unless a name says otherwise.
 //!
 //! Homogeneous and nucleus runs are [`AbsorbingRun`]s: stepped a period at a time, saved
 //! and resumed bit for bit (long runs on a batch cluster); [`homogeneous_run`],
@@ -10,129 +11,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{self, CellRepr};
-use super::state::GrainState;
-use super::{Boundary, Cell, CellError, DriveKind, Parameters};
-
-/// The periodic in-phase bouncing of a lone grain.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct FixedPoint {
-    /// Period of the stroboscopic orbit, in drive periods (1: in phase with the box).
-    pub period: usize,
-    /// Phase (t/T mod 1) of the last bottom-plate impact.
-    pub impact_phase: f64,
-    /// Relative normal speed at that impact, √(gσ).
-    pub impact_speed: f64,
-    /// Bottom-plate impacts per orbit.
-    pub impacts_per_orbit: usize,
-    /// Height of the centre above its bottom contact level at phase 0, σ.
-    pub height: f64,
-    /// Vertical velocity at phase 0, √(gσ).
-    pub vz: f64,
-    /// Horizontal speed left at the end, √(gσ).
-    pub horizontal_speed: f64,
-    /// Spin left at the end, √(g/σ).
-    pub spin: f64,
-    /// Periods simulated until convergence (or the budget).
-    pub periods: usize,
-    /// Max-norm change of (height, vz) over one orbit at the end.
-    pub residual: f64,
-    /// Whether the residual fell below the tolerance.
-    pub converged: bool,
-}
-
-/// Find the fixed point: one grain with some horizontal velocity and spin in a small
-/// periodic box with `params`' drive and coefficients, sampled once a period until the
-/// stroboscopic map repeats with period ≤ 4 to `tol`, or `max_periods`.
-pub fn fixed_point(
-    params: &Parameters,
-    max_periods: usize,
-    tol: f64,
-) -> Result<FixedPoint, CellError> {
-    if params.drive == DriveKind::External {
-        return Err(CellError::WrongDrive(
-            "the fixed point needs a periodic drive",
-        ));
-    }
-    let mut p = params.clone();
-    p.n = 1;
-    p.lx = 8.0;
-    p.ly = 8.0;
-    p.boundary = Boundary::Periodic;
-    p.roughness_kick = 0.0;
-    p.plate_tilt = 0.0;
-    let z0 = 0.5 + 0.5 * (p.lz - 1.0);
-    let s = GrainState {
-        r: [4.0, 4.0, z0],
-        v: [0.1, 0.05, 0.0],
-        w: [0.3, -0.2, 0.0],
-    };
-    let mut cell = Cell::from_states(p.clone(), &[s], 0.0, 0)?;
-    cell.log_impacts(true);
-    let period = p.period();
-    let mut hist: Vec<(f64, f64)> = Vec::new();
-    let mut out = None;
-    for k in 1..=max_periods {
-        cell.advance_to(k as f64 * period)?;
-        let st = cell.snapshot()[0];
-        let zw = cell.plate_position();
-        hist.push((st.r[2] - zw - 0.5, st.v[2]));
-        let m = hist.len();
-        for q in 1..=4usize {
-            if m > 2 * q {
-                let res = (0..q)
-                    .map(|d| {
-                        let (a, b) = (hist[m - 1 - d], hist[m - 1 - d - q]);
-                        (a.0 - b.0).abs().max((a.1 - b.1).abs())
-                    })
-                    .fold(0.0, f64::max);
-                if res < tol {
-                    out = Some((q, res, k));
-                    break;
-                }
-            }
-        }
-        if out.is_some() {
-            break;
-        }
-    }
-    let (q, residual, periods, converged) = match out {
-        Some((q, r, k)) => (q, r, k, true),
-        None => {
-            let m = hist.len();
-            let r = if m >= 2 {
-                (hist[m - 1].0 - hist[m - 2].0)
-                    .abs()
-                    .max((hist[m - 1].1 - hist[m - 2].1).abs())
-            } else {
-                f64::NAN
-            };
-            (1, r, max_periods, false)
-        }
-    };
-    let st = cell.snapshot()[0];
-    let zw = cell.plate_position();
-    let t_end = cell.time();
-    let impacts: Vec<(f64, f64)> = cell
-        .impacts()
-        .iter()
-        .copied()
-        .filter(|(t, _)| *t > t_end - q as f64 * period)
-        .collect();
-    let (ti, vi) = impacts.last().copied().unwrap_or((f64::NAN, f64::NAN));
-    Ok(FixedPoint {
-        period: q,
-        impact_phase: (ti / period).rem_euclid(1.0),
-        impact_speed: vi,
-        impacts_per_orbit: impacts.len(),
-        height: st.r[2] - zw - 0.5,
-        vz: st.v[2],
-        horizontal_speed: st.v[0].hypot(st.v[1]),
-        spin: (st.w[0] * st.w[0] + st.w[1] * st.w[1] + st.w[2] * st.w[2]).sqrt(),
-        periods,
-        residual,
-        converged,
-    })
-}
+pub use super::fixed_point::{
+    attractors, fixed_point, Attractor, AttractorMap, FixedPoint, Orbit, OrbitImpact, Plate, Search,
+};
+use super::{Cell, CellError, Parameters};
 
 /// Result of one run that ends in the absorbing state or at its time limit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

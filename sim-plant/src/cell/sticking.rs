@@ -5,10 +5,13 @@
 //! limit of the inelastic-collapse sequence, which would otherwise need infinitely many
 //! bounces in finite time. It keeps its horizontal velocity and spin while stuck (no
 //! tangential force acts in the collapse limit once the slip has been removed by the
-//! bounces). It is released when the plate stops pressing, or freed by any collision.
+//! bounces). It is released when the plate stops pressing, or freed by any collision. With
+//! `resting_friction` its slip is instead removed by Coulomb friction under the pressing
+//! load as it comes to rest.
 
 use rand_distr::{Distribution, StandardNormal};
 
+use super::collision::resting_friction;
 use super::math::Vec3;
 use super::state::Stuck;
 use super::wall_motion::WallMotion;
@@ -35,6 +38,15 @@ impl Cell {
             self.g.k[i].stuck = st;
             self.g.stuck_impulse[i] = 0.0;
             self.counters.sticks += 1;
+            if self.params.resting_friction {
+                let jn = self.wall.press_impulse(self.now, lid, self.params.period());
+                let n = if lid { -Vec3::z() } else { Vec3::z() };
+                let uw = Vec3::new(0.0, 0.0, u);
+                let (mut v, mut w) = (self.g.k[i].v, self.g.w[i]);
+                resting_friction(&mut v, &mut w, &uw, &n, jn, self.params.wall.mu_d);
+                self.g.k[i].v = v;
+                self.g.w[i] = w;
+            }
         }
     }
 

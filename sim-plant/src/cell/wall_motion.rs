@@ -125,6 +125,31 @@ impl WallMotion {
         matches!(self, WallMotion::External { .. })
     }
 
+    /// Impulse per unit mass, √(gσ), that the plate presses a grain resting on it with from
+    /// `t` until it lets go: ∫(1 + a) dt on the bottom, ∫(−1 − a) dt on the lid. Known to
+    /// the end of the current piece for parabolic drives (the bi-parabola's press lasts
+    /// exactly one piece; an external drive's next piece is not known yet, so this is a
+    /// lower bound there), to the release for the sinusoid, over one period if it never
+    /// lets go (Γ ≤ 1). Zero where the plate does not press.
+    pub fn press_impulse(&self, t: f64, lid: bool, period: f64) -> f64 {
+        let end = match *self {
+            WallMotion::Sinusoid { omega, .. } => self
+                .sinusoid_release(t, lid)
+                .unwrap_or(t + std::f64::consts::TAU / omega),
+            _ => match self.piece_at(t) {
+                Some((_, end, _)) => end,
+                None => t + period,
+            },
+        };
+        let du = match *self {
+            WallMotion::Sinusoid { .. } => self.u(end) - self.u(t),
+            // The piece's own velocity at its end (piece_at(end) is the next piece).
+            _ => self.acc(t) * (end - t),
+        };
+        let p = (end - t) + du;
+        (if lid { -p } else { p }).max(0.0)
+    }
+
     /// Earliest time `≥ t` at which a grain stuck to the bottom (`lid = false`) or the lid
     /// is released, for the sinusoid (closed form); `None` if never (Γ ≤ 1).
     pub fn sinusoid_release(&self, t: f64, lid: bool) -> Option<f64> {

@@ -234,8 +234,38 @@ impl Runner for Cellsim {
                         "max_periods must be a positive integer, got {max}"
                     )));
                 }
-                let fp = protocols::fixed_point(&p, max as usize, task.setting("tol")?)?;
-                Ok(json!(fp))
+                let starts = task.setting("starts")?;
+                if !(starts >= 1.0 && starts.fract() == 0.0) {
+                    return Err(TaskError::Failed(format!(
+                        "starts must be a positive integer, got {starts}"
+                    )));
+                }
+                let tol = task.setting("tol")?;
+                let fp = protocols::fixed_point(&p, max as usize, tol)?;
+                let map = protocols::attractors(
+                    &p,
+                    &protocols::Search {
+                        starts: starts as usize,
+                        seed: task.seed,
+                        max_periods: max as usize,
+                        tol,
+                        near: None,
+                    },
+                )?;
+                let in_phase = map.in_phase();
+                Ok(json!({
+                    "gamma": map.gamma,
+                    "attractors": map.attractors.len(),
+                    "unconverged": map.unconverged,
+                    "in_phase_basin": in_phase.map_or(0.0, |a| a.basin),
+                    "in_phase": in_phase.map(|a| json!({
+                        "height": a.orbit.height, "vz": a.orbit.vz,
+                        "bottom_impacts": a.orbit.bottom_impacts(),
+                        "lid_impacts": a.orbit.lid_impacts(),
+                    })),
+                    "fixed_point": fp,
+                    "map": map,
+                }))
             }
             Protocol::OpenLoop => {
                 let text = toml::to_string(&task.params)?;

@@ -16,39 +16,135 @@ use crate::common::{peak_rss_kib, progress, write_trace, CommonArgs};
 pub struct FixedPointArgs {
     #[command(flatten)]
     common: CommonArgs,
-    /// Period budget.
+    /// Period budget per start.
     #[arg(long, default_value_t = 5000)]
     max_periods: usize,
     /// Convergence tolerance on the stroboscopic (height, v_z), σ and √(gσ).
     #[arg(long, default_value_t = 1e-10)]
     tol: f64,
+    /// Starts per Γ: the first at rest mid-gap, the others random from --seed (positions
+    /// across the gap, v_z up to three times the plate's peak speed).
+    #[arg(long, default_value_t = 16)]
+    starts: usize,
+    /// Γ values to map (a list 2.1,2.3 or a range 2.0:3.0:0.1); the amplitude is set to give
+    /// each. Default: the parameter set's own Γ.
+    #[arg(long)]
+    gamma: Option<String>,
+}
+
+/// `params` with the amplitude that gives the peak acceleration `gamma`.
+fn at_gamma(params: &Parameters, gamma: f64) -> anyhow::Result<Parameters> {
+    let mut p = params.clone();
+    // Γ is linear in the amplitude for every drive and convention.
+    let g0 = p.gamma();
+    if !(g0 > 0.0) {
+        bail!("the parameter set has Γ = {g0}: cannot scale its amplitude to Γ = {gamma}");
+    }
+    p.amplitude *= gamma / g0;
+    p.validate()
+        .with_context(|| format!("the amplitude for Γ = {gamma}"))?;
+    Ok(p)
 }
 
 pub fn fixed_point(a: FixedPointArgs) -> anyhow::Result<()> {
-    let p = a.common.parameters(None)?;
-    let fp = protocols::fixed_point(&p, a.max_periods, a.tol)?;
+    let base = a.common.parameters(None)?;
+    if a.starts == 0 {
+        bail!("--starts must be at least 1");
+    }
+    let gammas = match &a.gamma {
+        Some(s) => parse_values("--gamma", s)?,
+        None => vec![base.gamma()],
+    };
+    if let Some(g) = gammas.iter().find(|g| !(g.is_finite() && **g > 0.0)) {
+        bail!("--gamma values must be positive, got {g}");
+    }
+    let mut search = protocols::Search {
+        starts: a.starts,
+        seed: a.common.seed,
+        max_periods: a.max_periods,
+        tol: a.tol,
+        near: None,
+    };
+    // From the highest Γ down, each map also starts from the in-phase orbit found at the
+    // Γ above (continuation: the absorbing state as Γ is lowered slowly).
+    let mut order: Vec<usize> = (0..gammas.len()).collect();
+    order.sort_by(|&i, &j| gammas[j].total_cmp(&gammas[i]));
+    let mut maps = vec![None; gammas.len()];
+    for i in order {
+        let g = gammas[i];
+        let p = if a.gamma.is_some() {
+            at_gamma(&base, g)?
+        } else {
+            base.clone()
+        };
+        let map = protocols::attractors(&p, &search)?;
+        search.near = map
+            .in_phase()
+            .map(|at| (at.orbit.height, at.orbit.vz))
+            .or(search.near);
+        maps[i] = Some((p.amplitude, map));
+    }
+    let maps: Vec<(f64, protocols::AttractorMap)> = maps.into_iter().flatten().collect();
     if a.common.json {
+        let rows: Vec<_> = maps
+            .iter()
+            .map(|(amp, m)| json!({"amplitude": amp, "map": m}))
+            .collect();
         println!(
             "{}",
-            json!({ "command": "fixed-point", "params": a.common.params, "fixed_point": fp })
+            json!({ "command": "fixed-point", "params": a.common.params, "seed": a.common.seed,
+                    "starts": a.starts, "max_periods": a.max_periods, "tol": a.tol, "maps": rows })
         );
-    } else {
+        return Ok(());
+    }
+    for (amp, m) in &maps {
         println!(
-            "fixed point ({}): period {} T, bottom impact at phase {:.6} with relative speed {:.6} √(gσ), {} impact(s) per orbit",
-            if fp.converged { "converged" } else { "NOT converged" },
-            fp.period,
-            fp.impact_phase,
-            fp.impact_speed,
-            fp.impacts_per_orbit
+            "Γ = {:.4} (A = {amp:.5} σ): {} starts, {} attractor(s), {} not converged in {} periods",
+            m.gamma,
+            m.starts,
+            m.attractors.len(),
+            m.unconverged,
+            a.max_periods
         );
-        println!(
-            "at phase 0: height above contact {:.6} σ, v_z {:.6} √(gσ); horizontal speed {:.2e}, spin {:.2e}",
-            fp.height, fp.vz, fp.horizontal_speed, fp.spin
-        );
-        println!(
-            "converged after {} periods, residual {:.2e}",
-            fp.periods, fp.residual
-        );
+        for at in &m.attractors {
+            let o = &at.orbit;
+            let impacts: Vec<String> = o
+                .impacts
+                .iter()
+                .map(|i| {
+                    let plate = match i.plate {
+                        protocols::Plate::Bottom => "bottom",
+                        protocols::Plate::Lid => "lid",
+                    };
+                    format!("{plate} at {:.3} T, {:.4} √(gσ)", i.phase, i.speed)
+                })
+                .collect();
+            println!(
+                "  {:>5.1} % period {}{}: {}{}{}",
+                100.0 * at.basin,
+                o.period,
+                if at.in_phase { " (in phase)" } else { "" },
+                if impacts.is_empty() {
+                    "no impact".into()
+                } else {
+                    impacts.join("; ")
+                },
+                if o.collapse_impacts > 0 {
+                    format!("; {} collapse bounces", o.collapse_impacts)
+                } else {
+                    String::new()
+                },
+                if o.sticks > 0 {
+                    format!("; rests {}× per orbit", o.sticks)
+                } else {
+                    String::new()
+                },
+            );
+            println!(
+                "          at phase 0: height {:.6} σ, v_z {:.6} √(gσ); converged after {} periods",
+                o.height, o.vz, o.periods
+            );
+        }
     }
     Ok(())
 }
@@ -199,8 +295,9 @@ pub struct NucleusArgs {
     t_nucl: f64,
 }
 
-fn parse_radii(s: &str) -> anyhow::Result<Vec<f64>> {
-    let bad = || format!("bad --radius {s:?}: want a list 10,20 or a range start:stop:step");
+/// A list `a,b,c` or a range `start:stop:step` given to `flag`.
+fn parse_values(flag: &str, s: &str) -> anyhow::Result<Vec<f64>> {
+    let bad = || format!("bad {flag} {s:?}: want a list 10,20 or a range start:stop:step");
     if s.contains(':') {
         let v: Vec<f64> = s
             .split(':')
@@ -223,7 +320,7 @@ fn parse_radii(s: &str) -> anyhow::Result<Vec<f64>> {
 
 pub fn nucleus(a: NucleusArgs) -> anyhow::Result<()> {
     let p = a.common.parameters(a.n)?;
-    let radii = parse_radii(&a.radius)?;
+    let radii = parse_values("--radius", &a.radius)?;
     if radii.iter().any(|r| !(r.is_finite() && *r >= 0.0)) || a.runs == 0 {
         bail!("radii must be finite and >= 0, --runs positive");
     }
