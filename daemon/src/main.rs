@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 use daemon::api::{self, Request};
 use daemon::config::{Config, EMBEDDED_DEFAULT, EMBEDDED_NAME};
 use daemon::runtime::{self, RunOptions, Summary};
+use sim_plant::plant::stages::MeanSd;
 
 #[derive(Parser)]
 #[command(
@@ -110,14 +111,27 @@ fn print_summary(s: &Summary) {
     println!("largest |error|      {:.4}", s.max_abs_error);
     println!("transitions seen     {}", s.transitions);
     if let Some(st) = &s.stages {
-        println!(
-            "  Γ fluid / absorbing {:.4} / {:.4}; V_s {:.4} / {:.4} V ({:+.2} %)",
-            st.gamma_fluid.mean,
-            st.gamma_absorbing.mean,
-            st.drive_fluid_v.mean,
-            st.drive_absorbing_v.mean,
-            st.drive_rise_percent
-        );
+        let state = |name: &str, g: &MeanSd, v: &MeanSd| {
+            if g.n == 0 || v.n == 0 {
+                println!(
+                    "  {name:<10} no settled period (every stage shorter than its first {} periods)",
+                    runtime::STAGE_SETTLE
+                );
+            } else {
+                println!(
+                    "  {name:<10} Γ {:.4}, V_s {:.4} V over {} settled periods",
+                    g.mean, v.mean, v.n
+                );
+            }
+        };
+        state("fluid", &st.gamma_fluid, &st.drive_fluid_v);
+        state("absorbing", &st.gamma_absorbing, &st.drive_absorbing_v);
+        if let Some(r) = st.drive_rise_percent {
+            println!(
+                "  V_s absorbing / fluid {r:+.2} % ({:.1} % of the time absorbing)",
+                100.0 * st.absorbing_fraction
+            );
+        }
     }
     println!("dropped samples      {}", s.dropped_samples);
     println!("dropped records      {}", s.dropped_records);

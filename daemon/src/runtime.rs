@@ -1163,16 +1163,18 @@ pub struct StageReport {
     /// Drive amplitude V_s over settled absorbing periods, in V.
     pub drive_absorbing_v: MeanSd,
     /// `drive_absorbing_v / drive_fluid_v − 1`, in %: the PID's answer to the grains'
-    /// extra dissipation (the paper's `fig.voltagePID`).
-    pub drive_rise_percent: f64,
+    /// extra dissipation (the paper's `fig.voltagePID`). `None` unless both states have
+    /// settled periods.
+    pub drive_rise_percent: Option<f64>,
     /// Fraction of periods in absorbing stages.
     pub absorbing_fraction: f64,
 }
 
-/// Smoothing window and settling of the stage detection, in drive periods (as `cellsim
-/// plant`'s defaults).
+/// Smoothing window of the stage detection, in drive periods (as `cellsim plant`'s default).
 const STAGE_WINDOW: usize = 35;
-const STAGE_SETTLE: usize = 105;
+/// Periods at the start of each stage left out of the per-state statistics (as `cellsim
+/// plant`'s default).
+pub const STAGE_SETTLE: usize = 105;
 
 fn stage_report(
     history: &[sim_plant::plant::GroundTruth],
@@ -1202,11 +1204,8 @@ fn stage_report(
         refluidizations: sum.refluidizations,
         gamma_fluid: sum.gamma_fluid,
         gamma_absorbing: sum.gamma_absorbing,
-        drive_rise_percent: if df.n > 0 && da.n > 0 && df.mean > 0.0 {
-            100.0 * (da.mean / df.mean - 1.0)
-        } else {
-            0.0
-        },
+        drive_rise_percent: (df.n > 0 && da.n > 0 && df.mean > 0.0)
+            .then(|| 100.0 * (da.mean / df.mean - 1.0)),
         drive_fluid_v: df,
         drive_absorbing_v: da,
         absorbing_fraction: sum.absorbing_fraction,

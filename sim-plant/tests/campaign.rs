@@ -264,9 +264,23 @@ fn a_task_stopped_by_sigusr1_resumes_from_its_checkpoint_to_the_same_bits() {
 fn the_committed_campaign_files_plan() {
     let t = Scratch::new();
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/campaigns");
-    let mut seen = 0;
+    // The files, and those one folder down (configs/campaigns/identification/).
+    let mut files = Vec::new();
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();
+        if path.is_dir() {
+            for e in std::fs::read_dir(&path).unwrap() {
+                files.push(e.unwrap().path());
+            }
+        } else {
+            files.push(path);
+        }
+    }
+    let mut seen = 0;
+    for path in files
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+    {
         let text = std::fs::read_to_string(&path).unwrap();
         // Closed-loop files are checked by shakerd itself, which this test does not build.
         if text.contains("protocol = \"closed-loop\"") {
@@ -277,7 +291,7 @@ fn the_committed_campaign_files_plan() {
         assert!(out.contains("planned"), "{}: {out}", path.display());
         seen += 1;
     }
-    assert!(seen >= 5, "only {seen} campaign files");
+    assert!(seen >= 12, "only {seen} campaign files");
 }
 
 #[test]

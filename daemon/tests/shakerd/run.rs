@@ -156,3 +156,37 @@ fn same_seed_same_run() {
     assert!(!ga.is_empty());
     assert_eq!(ga, gb);
 }
+
+/// The quick start (`shakerd run` on the embedded default, its own duration and video)
+/// shows the phenomenon: the plant's grains go absorbing and settle there at least once,
+/// the drive the plant received is higher while they do (the PID's answer), and the log
+/// holds the camera triggers of the video, as an independent reader counts them.
+#[test]
+fn quick_start_run_shows_a_transition_and_a_video() {
+    let text = daemon::config::EMBEDDED_DEFAULT;
+    let cfg = daemon::config::Config::parse(text, "embedded").unwrap_or_else(|e| panic!("{e}"));
+    let opts = daemon::runtime::RunOptions {
+        out_dir: Some(util::out_dir("quick_start")),
+        name: Some("quick_start".into()),
+        ..daemon::runtime::RunOptions::default()
+    };
+    let s = daemon::runtime::run(&cfg, text, &opts).unwrap_or_else(|e| panic!("{e:#}"));
+    let st = s.stages.as_ref().expect("a plant run reports its stages");
+    assert!(st.transitions_to_absorbing >= 1, "{st:?}");
+    assert!(
+        st.drive_absorbing_v.n > 0 && st.drive_fluid_v.n > 0,
+        "settled periods in both states: {st:?}"
+    );
+    assert!(
+        st.drive_absorbing_v.mean > st.drive_fluid_v.mean,
+        "V_s must rise in the absorbing state: {st:?}"
+    );
+    // Γ held through it: the true Γ of both states within 1 % of the setpoint.
+    for g in [st.gamma_fluid.mean, st.gamma_absorbing.mean] {
+        assert!((g - s.setpoint).abs() < 0.01 * s.setpoint, "{st:?}");
+    }
+    // One 10 s video: 50 pairs of pulses, each logged.
+    assert_eq!(s.videos, 1);
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    assert_eq!(util::json(&msgs, "/triggers").len(), 100);
+}

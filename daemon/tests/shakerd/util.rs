@@ -7,11 +7,23 @@ use daemon::config::{Config, EMBEDDED_DEFAULT};
 use daemon::records::SamplesRecord;
 use daemon::runtime::{self, RunOptions, Summary};
 
-/// The embedded default with `faults` inserted under `[plant.faults]`, `plant_edits`
-/// applied as (from, to) replacements, and `extra` tables appended.
+/// Where the embedded default's quick-start run (its `[run]` and video) begins.
+pub const QUICK_START_MARK: &str = "# ---- The quick start's run";
+
+/// The embedded default without its quick-start run: the plant and the daemon's defaults.
+pub fn plant_default() -> &'static str {
+    let cut = EMBEDDED_DEFAULT
+        .find(QUICK_START_MARK)
+        .expect("configs/sim.toml marks its quick-start run");
+    &EMBEDDED_DEFAULT[..cut]
+}
+
+/// The embedded default without its quick-start run, with `faults` inserted under
+/// `[plant.faults]`, `plant_edits` applied as (from, to) replacements, and `extra` tables
+/// appended.
 pub fn config_text(faults: &str, plant_edits: &[(&str, &str)], extra: &str) -> String {
     let mut text =
-        EMBEDDED_DEFAULT.replace("[plant.faults]", &format!("[plant.faults]\n{faults}\n"));
+        plant_default().replace("[plant.faults]", &format!("[plant.faults]\n{faults}\n"));
     for (from, to) in plant_edits {
         assert!(text.contains(from), "the embedded config has no {from:?}");
         text = text.replace(from, to);
