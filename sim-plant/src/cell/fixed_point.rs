@@ -435,7 +435,7 @@ pub fn attractors(params: &Parameters, search: &Search) -> Result<AttractorMap, 
         a.basin = a.starts as f64 / n;
     }
     // Stable: ties keep the order found (start 0's attractor first).
-    found.sort_by(|a, b| b.starts.cmp(&a.starts));
+    found.sort_by_key(|a| std::cmp::Reverse(a.starts));
     Ok(AttractorMap {
         gamma: p.gamma(),
         starts: search.starts,

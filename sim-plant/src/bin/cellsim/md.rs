@@ -37,7 +37,7 @@ fn at_gamma(params: &Parameters, gamma: f64) -> anyhow::Result<Parameters> {
     let mut p = params.clone();
     // Γ is linear in the amplitude for every drive and convention.
     let g0 = p.gamma();
-    if !(g0 > 0.0) {
+    if g0.is_nan() || g0 <= 0.0 {
         bail!("the parameter set has Γ = {g0}: cannot scale its amplitude to Γ = {gamma}");
     }
     p.amplitude *= gamma / g0;
