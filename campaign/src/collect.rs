@@ -73,8 +73,13 @@ pub struct NucleusPoint {
     pub runs: usize,
     /// Realizations that reached the absorbing state within t_max.
     pub absorbed: usize,
-    /// λ = absorbed / runs.
+    /// λ = absorbed / runs: a run still undecided at t_max counts as failed.
     pub lambda: f64,
+    /// Runs neither absorbed nor dissolved at t_max (the program's `undecided` output, if
+    /// it gives one).
+    pub undecided: usize,
+    /// λ over the decided runs, absorbed / (runs − undecided); `None` if none decided.
+    pub lambda_decided: Option<f64>,
     /// Mean number of grains seeded in the nucleus.
     pub nucleus_grains: f64,
     /// Box side along x, σ.
@@ -101,6 +106,10 @@ pub struct LambdaOfR {
     pub critical_area_fraction: Option<f64>,
     /// Why there is no fit.
     pub note: Option<String>,
+    /// The same fit over the decided runs only (undecided runs left out).
+    pub fit_decided: Option<analysis::sweep::TanhFit>,
+    /// Why there is no fit over the decided runs.
+    pub note_decided: Option<String>,
 }
 
 /// R_c(N) of one variant (grid point without `radius` and `n`).
@@ -341,6 +350,7 @@ fn nucleus(results: &[TaskResult]) -> Result<Tables, CampaignError> {
         let lx = param_number(rs[0], "lx").unwrap_or(f64::NAN);
         let ly = param_number(rs[0], "ly").unwrap_or(f64::NAN);
         let mut absorbed = 0;
+        let mut undecided = 0;
         let mut grains = 0.0;
         for r in &rs {
             if r.output.get("t_end").is_none() {
@@ -348,6 +358,8 @@ fn nucleus(results: &[TaskResult]) -> Result<Tables, CampaignError> {
             }
             if r.output["tau"].as_f64().is_some() {
                 absorbed += 1;
+            } else if r.output["undecided"].as_bool() == Some(true) {
+                undecided += 1;
             }
             grains += r.output["nucleus_grains"].as_f64().unwrap_or(0.0);
         }
@@ -359,6 +371,8 @@ fn nucleus(results: &[TaskResult]) -> Result<Tables, CampaignError> {
             runs,
             absorbed,
             lambda: absorbed as f64 / runs as f64,
+            undecided,
+            lambda_decided: (runs > undecided).then(|| absorbed as f64 / (runs - undecided) as f64),
             nucleus_grains: grains / runs as f64,
             lx,
             ly,
@@ -369,18 +383,23 @@ fn nucleus(results: &[TaskResult]) -> Result<Tables, CampaignError> {
     let mut lambdas = Vec::new();
     for (variant, mut ix) in variants(&refs, "radius") {
         ix.sort_by(|&a, &b| points[a].radius.total_cmp(&points[b].radius));
-        let data: Vec<analysis::sweep::TanhPoint> = ix
-            .iter()
-            .map(|&i| analysis::sweep::TanhPoint {
-                radius: points[i].radius,
-                absorbed: points[i].absorbed,
-                runs: points[i].runs,
-            })
-            .collect();
-        let (fit, note) = match analysis::sweep::fit_tanh(&data) {
-            Ok(f) => (Some(f), None),
-            Err(e) => (None, Some(e.to_string())),
+        let fit_of = |decided_only: bool| {
+            let data: Vec<analysis::sweep::TanhPoint> = ix
+                .iter()
+                .map(|&i| analysis::sweep::TanhPoint {
+                    radius: points[i].radius,
+                    absorbed: points[i].absorbed,
+                    runs: points[i].runs - if decided_only { points[i].undecided } else { 0 },
+                })
+                .filter(|p| p.runs > 0)
+                .collect();
+            match analysis::sweep::fit_tanh(&data) {
+                Ok(f) => (Some(f), None),
+                Err(e) => (None, Some(e.to_string())),
+            }
         };
+        let (fit, note) = fit_of(false);
+        let (fit_decided, note_decided) = fit_of(true);
         let p0 = &points[ix[0]];
         let (lx, ly) = (p0.lx, p0.ly);
         let critical_area_fraction = fit
@@ -393,6 +412,8 @@ fn nucleus(results: &[TaskResult]) -> Result<Tables, CampaignError> {
             fit,
             critical_area_fraction,
             note,
+            fit_decided,
+            note_decided,
         });
     }
     let mut rc: Vec<RcOfN> = Vec::new();
@@ -578,42 +599,59 @@ pub fn text(c: &Collected) -> String {
         } => {
             let _ = writeln!(
                 s,
-                "\n{:<34} {:>8} {:>6} {:>9} {:>7} {:>9}",
-                "point", "R σ", "runs", "absorbed", "λ", "area"
+                "\n{:<34} {:>8} {:>6} {:>9} {:>9} {:>7} {:>9} {:>9}",
+                "point", "R σ", "runs", "absorbed", "undecided", "λ", "λ decided", "area"
             );
             for p in points {
                 let _ = writeln!(
                     s,
-                    "{:<34} {:>8.2} {:>6} {:>9} {:>7.3} {:>9.3}",
+                    "{:<34} {:>8.2} {:>6} {:>9} {:>9} {:>7.3} {:>9} {:>9.3}",
                     label(&p.point),
                     p.radius,
                     p.runs,
                     p.absorbed,
+                    p.undecided,
                     p.lambda,
+                    num(p.lambda_decided, 3),
                     p.area_fraction
                 );
             }
             for v in variants {
-                match (&v.fit, &v.note) {
-                    (Some(f), _) => {
-                        let _ = writeln!(
-                            s,
-                            "λ(R) [{}]: R_c = {} ± {} σ, Δ = {} ± {} σ, area fraction {}",
-                            label(&v.variant),
-                            num(Some(f.r_c.value), 2),
-                            num(f.r_c.sigma, 2),
-                            num(Some(f.delta.value), 2),
-                            num(f.delta.sigma, 2),
-                            num(v.critical_area_fraction, 3)
-                        );
-                    }
-                    (None, note) => {
-                        let _ = writeln!(
-                            s,
-                            "λ(R) [{}]: no fit: {}",
-                            label(&v.variant),
-                            note.as_deref().unwrap_or("?")
-                        );
+                for (what, fit, note) in [
+                    ("λ(R)", &v.fit, &v.note),
+                    ("λ(R), decided runs", &v.fit_decided, &v.note_decided),
+                ] {
+                    match (fit, note) {
+                        (Some(f), _) => {
+                            let _ = writeln!(
+                                s,
+                                "{what} [{}]: R_c = {} ± {} σ, Δ = {} ± {} σ, area fraction {}",
+                                label(&v.variant),
+                                num(Some(f.r_c.value), 2),
+                                num(f.r_c.sigma, 2),
+                                num(Some(f.delta.value), 2),
+                                num(f.delta.sigma, 2),
+                                num(
+                                    v.points.first().map(|&i| {
+                                        let p0 = &points[i];
+                                        analysis::sweep::covered_area_fraction(
+                                            f.r_c.value,
+                                            p0.lx,
+                                            p0.ly,
+                                        )
+                                    }),
+                                    3
+                                )
+                            );
+                        }
+                        (None, note) => {
+                            let _ = writeln!(
+                                s,
+                                "{what} [{}]: no fit: {}",
+                                label(&v.variant),
+                                note.as_deref().unwrap_or("?")
+                            );
+                        }
                     }
                 }
             }

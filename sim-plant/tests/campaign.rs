@@ -312,6 +312,12 @@ fn a_nucleus_campaign_reports_lambda_and_refuses_a_fit_without_a_transition() {
     for p in points {
         let absorbed = p["absorbed"].as_u64().unwrap();
         assert_eq!(p["lambda"].as_f64().unwrap(), absorbed as f64 / 2.0, "{p}");
+        // λ over the decided runs leaves out the undecided ones.
+        let undecided = p["undecided"].as_u64().unwrap();
+        if undecided < 2 {
+            let want = absorbed as f64 / (2 - undecided) as f64;
+            assert_eq!(p["lambda_decided"].as_f64(), Some(want), "{p}");
+        }
         let r = p["radius"].as_f64().unwrap();
         let area = std::f64::consts::PI * r * r / 400.0;
         assert!(
@@ -322,6 +328,9 @@ fn a_nucleus_campaign_reports_lambda_and_refuses_a_fit_without_a_transition() {
     // 260 grains in a 20σ box refluidize every nucleus up to 9σ within 150 T here: the
     // data bracket no transition, and the fit says so instead of inventing an R_c.
     assert!(points.iter().all(|p| p["absorbed"] == 0), "{c}");
+    // … and the 9σ nucleus (≈ 165 grains) is gone, not lingering: decided, as failures.
+    let nine = points.iter().find(|p| p["radius"] == 9.0).expect("R = 9");
+    assert_eq!(nine["undecided"], 0, "{nine}");
     let v = &c["tables"]["variants"][0];
     assert!(v["fit"].is_null(), "{v}");
     assert!(v["note"].as_str().unwrap().contains("no transition"), "{v}");

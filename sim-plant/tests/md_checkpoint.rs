@@ -143,6 +143,8 @@ fn plain_loop(
         tau,
         t_end: cell.time() / period,
         nucleus_grains,
+        in_phase_grains: None,
+        undecided: None,
         events: c.events,
         collisions: c.collisions(),
         trace,
@@ -218,6 +220,9 @@ fn nucleus_run_restarted_many_times_ends_bit_identical() {
     let plain = plain_loop(cell, seed, t_nucl, true, inside);
     assert_eq!(outcome_bits(&wrapped), outcome_bits(&plain));
     assert_eq!(outcome_bits(&wrapped), outcome_bits(&out));
+    // Absorbed: every grain in phase, and decided.
+    assert_eq!(out.in_phase_grains, Some(300), "{out:?}");
+    assert_eq!(out.undecided, Some(false));
 
     // Stopped by the time limit: a denser box that stays fluid, reloaded also once done.
     let p = small(500, 30.0);
@@ -225,6 +230,10 @@ fn nucleus_run_restarted_many_times_ends_bit_identical() {
     let make = || AbsorbingRun::nucleus(&p, &fp, 1, 10.0, 40.0, false).expect("run");
     let out = check_resumes(make, &[5, 39, 40]);
     assert_eq!((out.tau, out.t_end.round()), (None, 40.0), "{out:?}");
+    assert!(
+        out.in_phase_grains.is_some() && out.undecided.is_some(),
+        "{out:?}"
+    );
 }
 
 /// Save, drop and restore a cell.

@@ -87,6 +87,21 @@ impl Cell {
             .sum()
     }
 
+    /// Grains now within `tol_h` (σ) of height `h` above their bottom contact level and
+    /// within `tol_v` (√(gσ)) of vertical velocity `vz`, with horizontal speed below `tol_v`:
+    /// at phase 0 with the fixed point's (h, v_z), the grains bouncing in phase.
+    pub fn in_phase_count(&self, h: f64, vz: f64, tol_h: f64, tol_v: f64) -> usize {
+        let zw = self.wall.z(self.now);
+        (0..self.g.len())
+            .filter(|&i| {
+                let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
+                (r.z - zw - 0.5 - h).abs() < tol_h
+                    && (v.z - vz).abs() < tol_v
+                    && v.x.hypot(v.y) < tol_v
+            })
+            .count()
+    }
+
     /// Whether K_n is below `params.absorbing_threshold` (see [`super::Parameters`]).
     pub fn is_absorbed(&self) -> bool {
         self.normalised_kinetic_energy() < self.params.absorbing_threshold

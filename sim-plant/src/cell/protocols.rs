@@ -16,6 +16,16 @@ pub use super::fixed_point::{
 };
 use super::{Cell, CellError, Parameters};
 
+/// Tolerance on the height above contact (σ) within which a grain at phase 0 counts as in
+/// phase with the fixed point; a fluid grain falls in it by chance ≈ 5 % of the time, and in
+/// the velocity window as well ≈ 0.3 %.
+pub const IN_PHASE_TOL_H: f64 = 0.02;
+/// Tolerance on v_z and on the horizontal speed (√(gσ)) for the same test.
+pub const IN_PHASE_TOL_V: f64 = 0.05;
+/// A nucleus run still holding this fraction of its seeded grains in phase at its time
+/// limit is undecided rather than failed.
+pub const UNDECIDED_FRACTION: f64 = 0.1;
+
 /// Result of one run that ends in the absorbing state or at its time limit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunOutcome {
@@ -27,6 +37,13 @@ pub struct RunOutcome {
     pub t_end: f64,
     /// Grains in the seeded nucleus (0 for homogeneous runs).
     pub nucleus_grains: usize,
+    /// Nucleus runs: grains bouncing in phase at the end ([`IN_PHASE_TOL_H`], at the fixed
+    /// point's height and v_z at phase 0).
+    pub in_phase_grains: Option<usize>,
+    /// Nucleus runs: not absorbed by the time limit, yet at least [`UNDECIDED_FRACTION`] of
+    /// the seeded grains still in phase — the nucleus neither won nor dissolved. Never for
+    /// a run seeded with no grain.
+    pub undecided: Option<bool>,
     /// Events processed.
     pub events: u64,
     /// Collisions (grain–grain, grain–plate, side walls).
@@ -62,6 +79,8 @@ pub struct AbsorbingRun {
     t_max: f64,
     keep_trace: bool,
     nucleus_grains: usize,
+    /// Nucleus runs: the fixed point's (height, v_z) at phase 0, for the in-phase count.
+    in_phase_state: Option<(f64, f64)>,
     /// Periods done.
     k: u64,
     trace: Vec<(f64, f64)>,
@@ -76,6 +95,7 @@ struct AbsorbingRunRepr {
     t_max: f64,
     keep_trace: bool,
     nucleus_grains: usize,
+    in_phase_state: Option<(f64, f64)>,
     k: u64,
     trace: Vec<(f64, f64)>,
     tau: Option<f64>,
@@ -91,6 +111,7 @@ impl TryFrom<AbsorbingRunRepr> for AbsorbingRun {
             t_max: r.t_max,
             keep_trace: r.keep_trace,
             nucleus_grains: r.nucleus_grains,
+            in_phase_state: r.in_phase_state,
             k: r.k,
             trace: r.trace,
             tau: r.tau,
@@ -111,6 +132,7 @@ impl AbsorbingRun {
             t_max,
             keep_trace,
             nucleus_grains,
+            in_phase_state: None,
             k: 0,
             trace: Vec::new(),
             tau: None,
@@ -144,7 +166,9 @@ impl AbsorbingRun {
         let (states, inside) =
             super::init::with_nucleus(params, 0.0, radius, fp.height, fp.vz, &mut rng)?;
         let cell = Cell::from_states(params.clone(), &states, 0.0, seed ^ 0x9e37_79b9_7f4a_7c15)?;
-        Ok(Self::new(cell, seed, t_nucl, keep_trace, inside))
+        let mut run = Self::new(cell, seed, t_nucl, keep_trace, inside);
+        run.in_phase_state = Some((fp.height, fp.vz));
+        Ok(run)
     }
 
     /// Run one more period (nothing if the run is finished): advance the cell to the end
@@ -196,11 +220,22 @@ impl AbsorbingRun {
 
     fn outcome_with(&self, trace: Vec<(f64, f64)>) -> RunOutcome {
         let c = self.cell.counters();
+        let in_phase = self.in_phase_state.map(|(h, vz)| {
+            self.cell
+                .in_phase_count(h, vz, IN_PHASE_TOL_H, IN_PHASE_TOL_V)
+        });
+        let undecided = in_phase.map(|g| {
+            self.tau.is_none()
+                && self.nucleus_grains > 0
+                && g as f64 >= UNDECIDED_FRACTION * self.nucleus_grains as f64
+        });
         RunOutcome {
             seed: self.seed,
             tau: self.tau,
             t_end: self.cell.time() / self.cell.params().period(),
             nucleus_grains: self.nucleus_grains,
+            in_phase_grains: in_phase,
+            undecided,
             events: c.events,
             collisions: c.collisions(),
             trace,

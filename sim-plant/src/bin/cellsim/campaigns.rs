@@ -356,6 +356,8 @@ fn absorbing(
         "tau": o.tau,
         "t_end": o.t_end,
         "nucleus_grains": o.nucleus_grains,
+        "in_phase_grains": o.in_phase_grains,
+        "undecided": o.undecided,
         "events": o.events,
         "collisions": o.collisions,
         "k_n_end": run.cell().normalised_kinetic_energy(),

@@ -168,8 +168,10 @@ pub struct HomogeneousArgs {
 fn summarise(outs: &[RunOutcome]) -> serde_json::Value {
     let taus: Vec<f64> = outs.iter().filter_map(|o| o.tau).collect();
     let st = protocols::stats(&taus);
+    let undecided = outs.iter().filter(|o| o.undecided == Some(true)).count();
     json!({
         "absorbed": taus.len(),
+        "undecided": undecided,
         "runs": outs.len(),
         "absorbed_fraction": taus.len() as f64 / outs.len().max(1) as f64,
         "tau_mean": st.mean, "tau_std": st.std, "tau_stderr": st.stderr,
@@ -342,7 +344,11 @@ pub fn nucleus(a: NucleusArgs) -> anyhow::Result<()> {
         let absorbed = outs.iter().filter(|o| o.tau.is_some()).count();
         let lambda = absorbed as f64 / outs.len() as f64;
         if !a.common.json {
-            println!("R = {r} σ: λ = {lambda:.3} ({absorbed}/{})", outs.len());
+            let undecided = outs.iter().filter(|o| o.undecided == Some(true)).count();
+            println!(
+                "R = {r} σ: λ = {lambda:.3} ({absorbed}/{}; {undecided} undecided at t_nucl, nucleus still in phase)",
+                outs.len()
+            );
         }
         for o in &outs {
             traces.push((format!("R{r}-{}", o.seed), o.trace.clone()));
