@@ -41,6 +41,23 @@ pub struct HomogeneousPoint {
     /// The paper's fit exp[6.13 + exp(0.0394 (N − 5127))] at this N (bi-parabolic drive in
     /// the paper's 100σ × 100σ box only).
     pub paper_tau: Option<f64>,
+    /// The drive's Γ, if the program reports it (`gamma` in its output).
+    pub gamma: Option<f64>,
+}
+
+/// ⟨τ⟩(Γ) of one variant (grid point without `amplitude`), with the experiment's laws
+/// (⟨τ⟩/T = exp[a + exp(c (Γ0 − Γ))] and the single exponential) fitted as `shakerd
+/// analyze` fits a rig's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TauOfGamma {
+    /// The variant.
+    pub variant: Point,
+    /// Indices into the points table, in order of Γ.
+    pub points: Vec<usize>,
+    /// The fits, if at least 4 points have a ⟨τ⟩ and an error (as for ⟨τ⟩(N)).
+    pub fits: Option<analysis::lifetime::LifetimeFits>,
+    /// Why there is no fit.
+    pub note: Option<String>,
 }
 
 /// ⟨τ⟩(N) of one variant.
@@ -153,6 +170,9 @@ pub enum Tables {
         points: Vec<HomogeneousPoint>,
         /// Per variant.
         variants: Vec<TauOfN>,
+        /// ⟨τ⟩(Γ) per variant without `amplitude`, when the grid moves it.
+        #[serde(default)]
+        tau_of_gamma: Vec<TauOfGamma>,
     },
     /// Seeded nuclei: λ per point, λ(R) per variant, R_c(N).
     Nucleus {
@@ -292,6 +312,7 @@ fn homogeneous(results: &[TaskResult]) -> Result<Tables, CampaignError> {
         points.push(HomogeneousPoint {
             stats,
             paper_tau: paper_geometry.then(|| analysis::sweep::TauOfNLaw::PAPER.tau(n)),
+            gamma: rs[0].output["gamma"].as_f64(),
             point,
             n,
             t_max,
@@ -331,10 +352,52 @@ fn homogeneous(results: &[TaskResult]) -> Result<Tables, CampaignError> {
             note,
         });
     }
+    let tau_of_gamma = tau_of_gamma(&points);
     Ok(Tables::Homogeneous {
         points,
         variants: out,
+        tau_of_gamma,
     })
+}
+
+/// ⟨τ⟩(Γ) per variant without `amplitude`, for the variants with at least two Γ.
+fn tau_of_gamma(points: &[HomogeneousPoint]) -> Vec<TauOfGamma> {
+    let refs: Vec<&Point> = points.iter().map(|p| &p.point).collect();
+    let mut out = Vec::new();
+    for (variant, mut ix) in variants(&refs, "amplitude") {
+        if ix.len() < 2 || ix.iter().any(|&i| points[i].gamma.is_none()) {
+            continue;
+        }
+        let g = |i: usize| points[i].gamma.unwrap_or(f64::NAN);
+        ix.sort_by(|&a, &b| g(a).total_cmp(&g(b)));
+        let fitted: Vec<analysis::lifetime::LifetimePoint> = ix
+            .iter()
+            .filter_map(|&i| {
+                let st = &points[i].stats;
+                let err = if st.absorbed == st.runs {
+                    st.std_error_absorbed
+                } else {
+                    st.mle_std_error
+                };
+                Some(analysis::lifetime::LifetimePoint {
+                    gamma: g(i),
+                    mean_tau: st.mle_mean?,
+                    std_error: err?,
+                })
+            })
+            .collect();
+        let (fits, note) = match analysis::lifetime::fit_lifetime(&fitted) {
+            Ok(f) => (Some(f), None),
+            Err(e) => (None, Some(e.to_string())),
+        };
+        out.push(TauOfGamma {
+            variant,
+            points: ix,
+            fits,
+            note,
+        });
+    }
+    out
 }
 
 fn nucleus(results: &[TaskResult]) -> Result<Tables, CampaignError> {
@@ -533,7 +596,11 @@ pub fn text(c: &Collected) -> String {
         );
     }
     match &c.tables {
-        Tables::Homogeneous { points, variants } => {
+        Tables::Homogeneous {
+            points,
+            variants,
+            tau_of_gamma,
+        } => {
             let _ = writeln!(
                 s,
                 "\n{:<34} {:>6} {:>9} {:>9} {:>9} {:>9} {:>10} {:>8} {:>9}",
@@ -581,6 +648,8 @@ pub fn text(c: &Collected) -> String {
                             num(f.n0.sigma, 1)
                         );
                     }
+                    // A variant at a single N has no ⟨τ⟩(N) to speak of.
+                    (None, _) if v.points.len() < 2 => {}
                     (None, note) => {
                         let _ = writeln!(
                             s,
@@ -589,6 +658,45 @@ pub fn text(c: &Collected) -> String {
                             note.as_deref().unwrap_or("?")
                         );
                     }
+                }
+            }
+            for v in tau_of_gamma {
+                let Some(fits) = &v.fits else {
+                    let _ = writeln!(
+                        s,
+                        "⟨τ⟩(Γ) [{}]: no fit: {}",
+                        label(&v.variant),
+                        v.note.as_deref().unwrap_or("?")
+                    );
+                    continue;
+                };
+                for (name, fit) in [
+                    ("exp[a + exp(c(Γ0 − Γ))]", &fits.double_exponential),
+                    ("a + exp(c(Γ0 − Γ))", &fits.single_exponential),
+                ] {
+                    let Some(f) = fit else { continue };
+                    let ps: Vec<String> = f
+                        .params
+                        .iter()
+                        .map(|p| {
+                            format!(
+                                "{} = {} ± {}",
+                                p.name,
+                                num(Some(p.value), 3),
+                                num(p.sigma, 3)
+                            )
+                        })
+                        .collect();
+                    let _ = writeln!(
+                        s,
+                        "⟨τ⟩(Γ) [{}] {name}: {}, χ²/ν = {}",
+                        label(&v.variant),
+                        ps.join(", "),
+                        num(f.reduced_chi2, 2)
+                    );
+                }
+                for n in &fits.notes {
+                    let _ = writeln!(s, "⟨τ⟩(Γ) [{}]: {n}", label(&v.variant));
                 }
             }
         }
@@ -681,7 +789,9 @@ pub fn plot(c: &Collected, dir: &Path) -> Result<Vec<PathBuf>, CampaignError> {
     let fig = |e: analysis::plots::PlotError| CampaignError::Other(format!("plotting: {e}"));
     let mut written = Vec::new();
     match &c.tables {
-        Tables::Homogeneous { points, variants } => {
+        Tables::Homogeneous {
+            points, variants, ..
+        } => {
             let biparabolic = points.iter().any(|p| p.paper_tau.is_some());
             let series: Vec<sp::TauSeries> = variants
                 .iter()

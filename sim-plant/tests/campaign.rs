@@ -335,3 +335,54 @@ fn a_nucleus_campaign_reports_lambda_and_refuses_a_fit_without_a_transition() {
     assert!(v["fit"].is_null(), "{v}");
     assert!(v["note"].as_str().unwrap().contains("no transition"), "{v}");
 }
+
+/// A grid over the drive amplitude gives ⟨τ⟩(Γ) per variant, each point at the Γ the cell
+/// was driven at (bi-parabolic: 32A/T²), in order of Γ, with the experiment's fit or the
+/// reason there is none.
+#[test]
+fn an_amplitude_grid_reports_tau_of_gamma() {
+    let t = Scratch::new();
+    t.write("box.toml", BOX);
+    let file = t.write(
+        "gamma.toml",
+        "name = \"gamma\"\nprotocol = \"homogeneous\"\nparams = \"box.toml\"\nrealizations = 2\n\
+         [settings]\nt_max = 400\n[grid]\nn = [150]\namplitude = [0.08, 0.064, 0.07]\n",
+    );
+    let dir = t.path("gamma");
+    cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(&dir)]);
+    cellsim_ok(&["campaign", "run", s(&dir)]);
+    let c: Value = json(&cellsim_ok(&["campaign", "collect", s(&dir), "--json"]));
+    let points = c["tables"]["points"].as_array().expect("points");
+    let tg = c["tables"]["tau_of_gamma"]
+        .as_array()
+        .expect("⟨τ⟩(Γ) table");
+    assert_eq!(tg.len(), 1, "{c}");
+    let ix: Vec<usize> = tg[0]["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i.as_u64().unwrap() as usize)
+        .collect();
+    let period = std::f64::consts::TAU / 8.56;
+    let gammas: Vec<f64> = ix
+        .iter()
+        .map(|&i| {
+            let a = points[i]["point"]["amplitude"].as_f64().unwrap();
+            let g = points[i]["gamma"].as_f64().unwrap();
+            assert!(
+                (g - 32.0 * a / (period * period)).abs() < 1e-12,
+                "{}",
+                points[i]
+            );
+            g
+        })
+        .collect();
+    assert_eq!(gammas.len(), 3);
+    assert!(gammas.windows(2).all(|w| w[0] < w[1]), "{gammas:?}");
+    // Three Γ are too few for three parameters: said, not faked.
+    assert!(tg[0]["fits"].is_null(), "{c}");
+    assert!(
+        tg[0]["note"].as_str().unwrap().contains("at least 4"),
+        "{c}"
+    );
+}

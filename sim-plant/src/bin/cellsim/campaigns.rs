@@ -353,6 +353,7 @@ fn absorbing(
     let o = run.outcome();
     Ok(json!({
         "seed": o.seed,
+        "gamma": run.cell().params().gamma(),
         "tau": o.tau,
         "t_end": o.t_end,
         "nucleus_grains": o.nucleus_grains,
