@@ -327,16 +327,11 @@ fn homogeneous(results: &[TaskResult]) -> Result<Tables, CampaignError> {
         let fitted: Vec<analysis::sweep::TauOfNPoint> = ix
             .iter()
             .filter_map(|&i| {
-                let st = &points[i].stats;
-                let err = if st.absorbed == st.runs {
-                    st.std_error_absorbed
-                } else {
-                    st.mle_std_error
-                };
+                let (mean_tau, std_error) = fitted_tau(&points[i].stats)?;
                 Some(analysis::sweep::TauOfNPoint {
                     n: points[i].n,
-                    mean_tau: st.mle_mean?,
-                    std_error: err?,
+                    mean_tau,
+                    std_error,
                 })
             })
             .collect();
@@ -360,6 +355,18 @@ fn homogeneous(results: &[TaskResult]) -> Result<Tables, CampaignError> {
     })
 }
 
+/// ⟨τ⟩ and its error as the fits take them: the censored maximum-likelihood mean (the
+/// plain mean when every run absorbed), with σ_τ/√N_r when no run was censored, τ̂/√k
+/// otherwise.
+fn fitted_tau(st: &analysis::sweep::CensoredTimes) -> Option<(f64, f64)> {
+    let err = if st.absorbed == st.runs {
+        st.std_error_absorbed
+    } else {
+        st.mle_std_error
+    };
+    Some((st.mle_mean?, err?))
+}
+
 /// ⟨τ⟩(Γ) per variant without `amplitude`, for the variants with at least two Γ.
 fn tau_of_gamma(points: &[HomogeneousPoint]) -> Vec<TauOfGamma> {
     let refs: Vec<&Point> = points.iter().map(|p| &p.point).collect();
@@ -373,16 +380,11 @@ fn tau_of_gamma(points: &[HomogeneousPoint]) -> Vec<TauOfGamma> {
         let fitted: Vec<analysis::lifetime::LifetimePoint> = ix
             .iter()
             .filter_map(|&i| {
-                let st = &points[i].stats;
-                let err = if st.absorbed == st.runs {
-                    st.std_error_absorbed
-                } else {
-                    st.mle_std_error
-                };
+                let (mean_tau, std_error) = fitted_tau(&points[i].stats)?;
                 Some(analysis::lifetime::LifetimePoint {
                     gamma: g(i),
-                    mean_tau: st.mle_mean?,
-                    std_error: err?,
+                    mean_tau,
+                    std_error,
                 })
             })
             .collect();
