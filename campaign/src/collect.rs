@@ -58,6 +58,8 @@ pub struct TauOfGamma {
     pub fits: Option<analysis::lifetime::LifetimeFits>,
     /// Why there is no fit.
     pub note: Option<String>,
+    /// Points left out of the fit, and why (no run absorbed: only a lower bound on ⟨τ⟩).
+    pub left_out: Vec<String>,
 }
 
 /// ⟨τ⟩(N) of one variant.
@@ -372,7 +374,19 @@ fn tau_of_gamma(points: &[HomogeneousPoint]) -> Vec<TauOfGamma> {
     let refs: Vec<&Point> = points.iter().map(|p| &p.point).collect();
     let mut out = Vec::new();
     for (variant, mut ix) in variants(&refs, "amplitude") {
-        if ix.len() < 2 || ix.iter().any(|&i| points[i].gamma.is_none()) {
+        if ix.len() < 2 {
+            continue;
+        }
+        if ix.iter().any(|&i| points[i].gamma.is_none()) {
+            out.push(TauOfGamma {
+                variant,
+                points: ix,
+                fits: None,
+                note: Some(
+                    "results without Γ in their output (an older program): no ⟨τ⟩(Γ)".into(),
+                ),
+                left_out: Vec::new(),
+            });
             continue;
         }
         let g = |i: usize| points[i].gamma.unwrap_or(f64::NAN);
@@ -388,6 +402,20 @@ fn tau_of_gamma(points: &[HomogeneousPoint]) -> Vec<TauOfGamma> {
                 })
             })
             .collect();
+        let left_out = ix
+            .iter()
+            .filter(|&&i| fitted_tau(&points[i].stats).is_none())
+            .map(|&i| {
+                let st = &points[i].stats;
+                format!(
+                    "Γ = {:.4}: {} of {} absorbed, ⟨τ⟩ > {} T",
+                    g(i),
+                    st.absorbed,
+                    st.runs,
+                    num(st.lower_bound_95, 0)
+                )
+            })
+            .collect();
         let (fits, note) = match analysis::lifetime::fit_lifetime(&fitted) {
             Ok(f) => (Some(f), None),
             Err(e) => (None, Some(e.to_string())),
@@ -397,6 +425,7 @@ fn tau_of_gamma(points: &[HomogeneousPoint]) -> Vec<TauOfGamma> {
             points: ix,
             fits,
             note,
+            left_out,
         });
     }
     out
@@ -663,6 +692,13 @@ pub fn text(c: &Collected) -> String {
                 }
             }
             for v in tau_of_gamma {
+                for l in &v.left_out {
+                    let _ = writeln!(
+                        s,
+                        "⟨τ⟩(Γ) [{}]: left out of the fit: {l}",
+                        label(&v.variant)
+                    );
+                }
                 let Some(fits) = &v.fits else {
                     let _ = writeln!(
                         s,

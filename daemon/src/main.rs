@@ -111,8 +111,10 @@ fn print_summary(s: &Summary) {
     println!("largest |error|      {:.4}", s.max_abs_error);
     println!("transitions seen     {}", s.transitions);
     if let Some(st) = &s.stages {
-        let state = |name: &str, g: &MeanSd, v: &MeanSd| {
-            if g.n == 0 || v.n == 0 {
+        let state = |name: &str, g: &MeanSd, v: &MeanSd, seen: bool| {
+            if !seen {
+                println!("  {name:<10} never in this state");
+            } else if g.n == 0 || v.n == 0 {
                 println!(
                     "  {name:<10} no settled period (every stage shorter than its first {} periods)",
                     runtime::STAGE_SETTLE
@@ -124,8 +126,14 @@ fn print_summary(s: &Summary) {
                 );
             }
         };
-        state("fluid", &st.gamma_fluid, &st.drive_fluid_v);
-        state("absorbing", &st.gamma_absorbing, &st.drive_absorbing_v);
+        let f = st.absorbing_fraction;
+        state("fluid", &st.gamma_fluid, &st.drive_fluid_v, f < 1.0);
+        state(
+            "absorbing",
+            &st.gamma_absorbing,
+            &st.drive_absorbing_v,
+            f > 0.0,
+        );
         if let Some(r) = st.drive_rise_percent {
             println!(
                 "  V_s absorbing / fluid {r:+.2} % ({:.1} % of the time absorbing)",

@@ -29,10 +29,16 @@ fn open_gap(gamma: f64) -> Parameters {
 
 fn basins_add_up(m: &AttractorMap) {
     let found: usize = m.attractors.iter().map(|a| a.starts).sum();
-    assert_eq!(found + m.unconverged, m.starts, "{m:?}");
-    let total: f64 =
-        m.attractors.iter().map(|a| a.basin).sum::<f64>() + m.unconverged as f64 / m.starts as f64;
+    assert_eq!(found + m.unconverged, m.random_starts, "{m:?}");
+    let total: f64 = m.attractors.iter().map(|a| a.basin).sum::<f64>()
+        + m.unconverged as f64 / m.random_starts as f64;
     assert!((total - 1.0).abs() < 1e-12, "{m:?}");
+    // The start at rest is reported apart, never in a basin.
+    assert_eq!(
+        m.rest_converged,
+        m.attractors.iter().any(|a| a.from_rest),
+        "{m:?}"
+    );
 }
 
 #[test]
@@ -115,6 +121,10 @@ fn in_phase_orbit_below_its_random_basin_is_found_by_continuation() {
     let found = low
         .in_phase()
         .expect("in-phase orbit at 2.2 by continuation");
+    assert!(
+        found.from_near && low.near_converged == Some(true),
+        "{low:?}"
+    );
     assert_eq!(found.orbit.lid_impacts(), 1, "{found:?}");
     // Lower Γ, slower plate: the impacts are slower.
     let speed = |o: &protocols::Orbit, plate| {

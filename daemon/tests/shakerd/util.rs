@@ -7,15 +7,13 @@ use daemon::config::{Config, EMBEDDED_DEFAULT};
 use daemon::records::SamplesRecord;
 use daemon::runtime::{self, RunOptions, Summary};
 
-/// Where the embedded default's quick-start run (its `[run]` and video) begins.
-pub const QUICK_START_MARK: &str = "# ---- The quick start's run";
-
 /// The embedded default without its quick-start run: the plant and the daemon's defaults.
 pub fn plant_default() -> &'static str {
-    let cut = EMBEDDED_DEFAULT
-        .find(QUICK_START_MARK)
-        .expect("configs/sim.toml marks its quick-start run");
-    &EMBEDDED_DEFAULT[..cut]
+    assert!(
+        EMBEDDED_DEFAULT.contains(sim_plant::plant::config::QUICK_START_MARK),
+        "configs/sim.toml marks its quick-start run"
+    );
+    sim_plant::plant::config::embedded_without_quick_start()
 }
 
 /// The embedded default without its quick-start run, with `faults` inserted under

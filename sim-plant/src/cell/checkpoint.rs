@@ -27,7 +27,7 @@ use crate::wall::PlateImpulse;
 use rand_chacha::ChaCha8Rng;
 
 /// Version of the checkpoint layout; bumped whenever a serialized type changes.
-pub(crate) const FORMAT: u32 = 1;
+pub(crate) const FORMAT: u32 = 2;
 /// Magic of a cell checkpoint.
 pub(crate) const CELL_MAGIC: [u8; 8] = *b"shkmdcel";
 /// Magic of an absorbing-run checkpoint.

@@ -161,10 +161,14 @@ pub struct Attractor {
     pub orbit: Orbit,
     /// Whether it is the in-phase bouncing ([`Orbit::is_in_phase`]).
     pub in_phase: bool,
-    /// Starts that reached it.
+    /// Random starts that reached it.
     pub starts: usize,
-    /// `starts` over all starts: the basin fraction.
+    /// `starts` over the random starts: the basin fraction (0 if there were none).
     pub basin: f64,
+    /// Whether the start at rest mid-gap reached it.
+    pub from_rest: bool,
+    /// Whether the continuation start ([`Search::near`]) reached it.
+    pub from_near: bool,
 }
 
 /// The attractors of the lone grain from many starts.
@@ -172,12 +176,18 @@ pub struct Attractor {
 pub struct AttractorMap {
     /// The drive's Γ (as [`Parameters::gamma`]).
     pub gamma: f64,
-    /// Starts tried.
+    /// Starts tried, the fixed ones (at rest, continuation) included.
     pub starts: usize,
-    /// Attractors, most-visited first.
+    /// Random starts among them: the denominator of the basin fractions.
+    pub random_starts: usize,
+    /// Attractors, most-visited by random starts first.
     pub attractors: Vec<Attractor>,
-    /// Starts that did not converge within the budget (chaotic, or periods above 4).
+    /// Random starts that did not converge within the budget (chaotic, or periods above 4).
     pub unconverged: usize,
+    /// Whether the start at rest converged.
+    pub rest_converged: bool,
+    /// Whether the continuation start converged (`None`: there was none).
+    pub near_converged: Option<bool>,
 }
 
 impl AttractorMap {
@@ -243,8 +253,9 @@ fn rest_start(p: &Parameters) -> GrainState {
     }
 }
 
-/// A random start: anywhere in the gap, v_z uniform up to three times the plate's peak
-/// speed either way (high-energy states included), some horizontal velocity and spin.
+/// A random start: anywhere in the gap, v_z uniform up to 3 A_p ω either way (A_p the
+/// plate's peak displacement: three times the sinusoid's peak speed, 2.4 times the
+/// bi-parabola's; high-energy states included), some horizontal velocity and spin.
 fn random_start(p: &Parameters, rng: &mut ChaCha8Rng) -> GrainState {
     let vmax = 3.0 * p.plate_amplitude() * p.omega;
     let z = 0.5 + rng.random::<f64>() * (p.lz - 1.0);
@@ -391,55 +402,90 @@ pub fn fixed_point(
 }
 
 /// The attractors of a lone grain under `params`' drive from `search.starts` starts (start
-/// 0 at rest mid-gap, start 1 at `search.near` if given, the others seeded random, up to
-/// three times the plate's peak speed),
+/// 0 at rest mid-gap, start 1 at `search.near` if given, the others seeded random; basin
+/// fractions count the random starts only),
 /// each followed until its stroboscopic map repeats; orbits grouped into attractors by
 /// period, sticking and impacts (phase within 0.01 T, speed within 2 %).
 pub fn attractors(params: &Parameters, search: &Search) -> Result<AttractorMap, CellError> {
     let p = lone(params)?;
+    /// Which start an orbit came from.
+    #[derive(Clone, Copy, PartialEq)]
+    enum From {
+        Rest,
+        Near,
+        Random,
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(search.seed);
-    let starts: Vec<GrainState> = (0..search.starts)
+    let starts: Vec<(From, GrainState)> = (0..search.starts)
         .map(|k| match (k, search.near) {
-            (0, _) => rest_start(&p),
-            (1, Some((h, vz))) => GrainState {
-                r: [4.0, 4.0, (0.5 + h).clamp(0.5, p.lz - 0.5)],
-                v: [0.0, 0.0, vz],
-                w: [0.0; 3],
-            },
-            _ => random_start(&p, &mut rng),
+            (0, _) => (From::Rest, rest_start(&p)),
+            (1, Some((h, vz))) => (
+                From::Near,
+                GrainState {
+                    r: [4.0, 4.0, (0.5 + h).clamp(0.5, p.lz - 0.5)],
+                    v: [0.0, 0.0, vz],
+                    w: [0.0; 3],
+                },
+            ),
+            _ => (From::Random, random_start(&p, &mut rng)),
         })
         .collect();
-    let orbits: Vec<Option<Orbit>> = starts
+    let near_start = starts.iter().any(|(f, _)| *f == From::Near);
+    let orbits: Vec<(From, Option<Orbit>)> = starts
         .into_par_iter()
-        .map(|s| follow(&p, s, search.max_periods, search.tol).map(|(_, o, _, _)| o))
+        .map(|(f, s)| follow(&p, s, search.max_periods, search.tol).map(|(_, o, _, _)| (f, o)))
         .collect::<Result<_, _>>()?;
     let mut found: Vec<Attractor> = Vec::new();
-    let mut unconverged = 0;
-    for o in orbits {
+    let (mut unconverged, mut random) = (0, 0);
+    let (mut rest_converged, mut near_converged) = (false, near_start.then_some(false));
+    for (from, o) in orbits {
+        random += usize::from(from == From::Random);
         let Some(o) = o else {
-            unconverged += 1;
+            unconverged += usize::from(from == From::Random);
             continue;
         };
-        match found.iter_mut().find(|a| a.orbit.same_attractor(&o)) {
-            Some(a) => a.starts += 1,
-            None => found.push(Attractor {
-                in_phase: o.is_in_phase(),
-                orbit: o,
-                starts: 1,
-                basin: 0.0,
-            }),
+        match from {
+            From::Rest => rest_converged = true,
+            From::Near => near_converged = Some(true),
+            From::Random => {}
+        }
+        let i = match found.iter().position(|a| a.orbit.same_attractor(&o)) {
+            Some(i) => i,
+            None => {
+                found.push(Attractor {
+                    in_phase: o.is_in_phase(),
+                    orbit: o,
+                    starts: 0,
+                    basin: 0.0,
+                    from_rest: false,
+                    from_near: false,
+                });
+                found.len() - 1
+            }
+        };
+        let a = &mut found[i];
+        match from {
+            From::Rest => a.from_rest = true,
+            From::Near => a.from_near = true,
+            From::Random => a.starts += 1,
         }
     }
-    let n = search.starts.max(1) as f64;
     for a in &mut found {
-        a.basin = a.starts as f64 / n;
+        a.basin = if random > 0 {
+            a.starts as f64 / random as f64
+        } else {
+            0.0
+        };
     }
     // Stable: ties keep the order found (start 0's attractor first).
     found.sort_by_key(|a| std::cmp::Reverse(a.starts));
     Ok(AttractorMap {
         gamma: p.gamma(),
         starts: search.starts,
+        random_starts: random,
         attractors: found,
         unconverged,
+        rest_converged,
+        near_converged,
     })
 }

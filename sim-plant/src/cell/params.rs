@@ -301,6 +301,13 @@ impl Parameters {
                 return Err(CellError::Config(format!("{name} must be finite and >= 0")));
             }
         }
+        if self.resting_friction && self.drive == DriveKind::External {
+            // Its press budget runs to the end of the current piece, which for the plant is
+            // one coupling step (≈ T/29), not the press: the rule would mean other physics.
+            return bad(
+                "resting_friction is not available with the external drive (the plant's cell) yet",
+            );
+        }
         if self.max_event_rate.is_nan() || self.max_event_rate <= 0.0 {
             return bad("max_event_rate must be positive");
         }

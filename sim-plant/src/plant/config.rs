@@ -18,6 +18,18 @@ use serde::{Deserialize, Serialize};
 /// The embedded default configuration document (`configs/sim.toml`).
 pub const EMBEDDED_DEFAULT: &str = include_str!("../../../configs/sim.toml");
 
+/// Where `configs/sim.toml`'s quick-start run (its `[run]` length and camera video) begins.
+pub const QUICK_START_MARK: &str = "# ---- The quick start's run";
+
+/// The embedded default without its quick-start run: the plant and the daemon's defaults,
+/// for runs that bring their own length and protocol (campaigns, tests).
+pub fn embedded_without_quick_start() -> &'static str {
+    match EMBEDDED_DEFAULT.find(QUICK_START_MARK) {
+        Some(cut) => &EMBEDDED_DEFAULT[..cut],
+        None => EMBEDDED_DEFAULT,
+    }
+}
+
 /// How the plant's clock relates to the wall clock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

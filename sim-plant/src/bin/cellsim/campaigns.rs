@@ -84,7 +84,8 @@ fn cell_params(t: &toml::Table) -> Result<Parameters, String> {
 
 fn config_text(base: &str) -> Result<String, String> {
     if base == "sim" {
-        Ok(sim_plant::plant::config::EMBEDDED_DEFAULT.to_string())
+        // The quick start's own length and video are not the campaign's.
+        Ok(sim_plant::plant::config::embedded_without_quick_start().to_string())
     } else {
         read(base)
     }

@@ -98,13 +98,17 @@ pub fn fixed_point(a: FixedPointArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     for (amp, m) in &maps {
+        let fixed = |c: bool| if c { "converged" } else { "did not converge" };
         println!(
-            "Γ = {:.4} (A = {amp:.5} σ): {} starts, {} attractor(s), {} not converged in {} periods",
+            "Γ = {:.4} (A = {amp:.5} σ): {} attractor(s); of {} random starts {} did not converge in {} periods; the start at rest {}{}",
             m.gamma,
-            m.starts,
             m.attractors.len(),
+            m.random_starts,
             m.unconverged,
-            a.max_periods
+            a.max_periods,
+            fixed(m.rest_converged),
+            m.near_converged
+                .map_or(String::new(), |c| format!(", the continuation start {}", fixed(c))),
         );
         for at in &m.attractors {
             let o = &at.orbit;
@@ -119,8 +123,14 @@ pub fn fixed_point(a: FixedPointArgs) -> anyhow::Result<()> {
                     format!("{plate} at {:.3} T, {:.4} √(gσ)", i.phase, i.speed)
                 })
                 .collect();
+            let fixed_starts = match (at.from_rest, at.from_near) {
+                (true, true) => " [at rest, continuation]",
+                (true, false) => " [at rest]",
+                (false, true) => " [continuation]",
+                (false, false) => "",
+            };
             println!(
-                "  {:>5.1} % period {}{}: {}{}{}",
+                "  {:>5.1} %{fixed_starts} period {}{}: {}{}{}",
                 100.0 * at.basin,
                 o.period,
                 if at.in_phase { " (in phase)" } else { "" },
