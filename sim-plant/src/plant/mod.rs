@@ -11,6 +11,14 @@
 //! - [`rig`]: the [`Plant`] that ties them and implements the `drivers` traits.
 //! - [`stages`]: fluid and absorbing stages from ground truth, and the Γ drop.
 //!
+//! # Which coupling makes the drop
+//! The Γ drop at a transition comes from the synchronized grains' inertial load: they hit
+//! lid and base together every period and react on the table like an added mass (≈ 0.29 kg
+//! against ≈ 0.16 kg for the fluid, on 2 kg). It is the same in voltage and
+//! constant-power mode. The grains' extra dissipation (0.11 → 0.14 W of ≈ 14 W electrical)
+//! moves Γ by only ≈ 0.1 % at constant power: the paper's power-coupling picture is not
+//! what this plant reproduces. The budget is in `sim-plant/REPRODUCTION.md`, Sec. 5.
+//!
 //! # Using the plant (the daemon's side)
 //! ```no_run
 //! use drivers::{DriveOutput, SampleBatch, SampleSource};
