@@ -294,6 +294,13 @@ fn the_committed_campaign_files_plan() {
     assert!(seen >= 12, "only {seen} campaign files");
 }
 
+/// Plan `file` into `dir`, run it here and return `collect --json`.
+fn plan_run_collect(file: &std::path::Path, dir: &std::path::Path) -> Value {
+    cellsim_ok(&["campaign", "plan", s(file), "--dir", s(dir)]);
+    cellsim_ok(&["campaign", "run", s(dir)]);
+    json(&cellsim_ok(&["campaign", "collect", s(dir), "--json"]))
+}
+
 #[test]
 fn a_nucleus_campaign_reports_lambda_and_refuses_a_fit_without_a_transition() {
     let t = Scratch::new();
@@ -303,10 +310,7 @@ fn a_nucleus_campaign_reports_lambda_and_refuses_a_fit_without_a_transition() {
         "name = \"nuc\"\nprotocol = \"nucleus\"\nparams = \"box.toml\"\nrealizations = 2\n\
          [settings]\nt_max = 150\n[grid]\nn = [260]\nradius = [0, 4, 9]\n",
     );
-    let dir = t.path("nuc");
-    cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(&dir)]);
-    cellsim_ok(&["campaign", "run", s(&dir)]);
-    let c: Value = json(&cellsim_ok(&["campaign", "collect", s(&dir), "--json"]));
+    let c = plan_run_collect(&file, &t.path("nuc"));
     let points = c["tables"]["points"].as_array().expect("points");
     assert_eq!(points.len(), 3);
     for p in points {
@@ -348,10 +352,7 @@ fn an_amplitude_grid_reports_tau_of_gamma() {
         "name = \"gamma\"\nprotocol = \"homogeneous\"\nparams = \"box.toml\"\nrealizations = 2\n\
          [settings]\nt_max = 400\n[grid]\nn = [150]\namplitude = [0.08, 0.064, 0.07]\n",
     );
-    let dir = t.path("gamma");
-    cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(&dir)]);
-    cellsim_ok(&["campaign", "run", s(&dir)]);
-    let c: Value = json(&cellsim_ok(&["campaign", "collect", s(&dir), "--json"]));
+    let c = plan_run_collect(&file, &t.path("gamma"));
     let points = c["tables"]["points"].as_array().expect("points");
     let tg = c["tables"]["tau_of_gamma"]
         .as_array()

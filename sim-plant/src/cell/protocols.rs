@@ -197,6 +197,11 @@ impl AbsorbingRun {
         self.tau.is_some() || !below_limit(self.k, self.t_max)
     }
 
+    /// The seed the run was started from.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
     /// Periods run so far.
     pub fn periods_done(&self) -> u64 {
         self.k

@@ -329,7 +329,7 @@ fn absorbing(
     let mut run = match ctx.resume() {
         Some((_, bytes)) => {
             let run = AbsorbingRun::from_bytes(bytes)?;
-            if run.cell().params() != params || run.outcome().seed != task.seed {
+            if run.cell().params() != params || run.seed() != task.seed {
                 return Err(TaskError::Failed(
                     "the checkpoint is of other parameters or another seed than the task".into(),
                 ));
