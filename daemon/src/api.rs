@@ -5,8 +5,10 @@
 //! `{"cmd":"ramp","gamma":2.5,"duration_s":10}`, `{"cmd":"video_start","duration_s":60}`,
 //! `{"cmd":"video_stop"}`, `{"cmd":"manual","volts":1.2}`, `{"cmd":"automatic"}`,
 //! `{"cmd":"stop"}`, `{"cmd":"abort"}`.
-//! Responses: `{"ok":true}` (with `"status":{...}` for status) or
-//! `{"ok":false,"error":"..."}`. A setpoint outside `[control.setpoint_min,
+//! Responses come after the control thread applied or refused the command:
+//! `{"ok":true,"event":KIND,"message":...}` (the event it logged; `{"ok":true,"status":{...}}`
+//! for status) or `{"ok":false,"error":"..."}` (refused here, or by the control thread, or no
+//! reply within 5 s). Lines longer than [`MAX_LINE_BYTES`] are refused. A setpoint outside `[control.setpoint_min,
 //! control.setpoint_max]` or a video longer than the camera's memory is refused here.
 
 use std::io::{BufRead, BufReader, Write};
@@ -108,8 +110,12 @@ pub fn to_command(req: &Request, bounds: (f64, f64, f64)) -> Result<Option<Comma
     }))
 }
 
-/// Answer one request line.
-fn answer(
+/// How long a request waits for the control thread's reply.
+const REPLY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Answer one request line: a command's answer comes after the control thread applied or
+/// refused it, with the event it logged.
+async fn answer(
     line: &str,
     shared: &Shared,
     commands: &CommandQueue,
@@ -125,59 +131,228 @@ fn answer(
             serde_json::json!({ "ok": true, "status": status })
         }
         Ok(Some(cmd)) => {
-            if commands.send(cmd) {
-                serde_json::json!({ "ok": true })
-            } else {
-                serde_json::json!({ "ok": false, "error": "command queue full" })
+            let Some(rx) = commands.send(cmd) else {
+                return serde_json::json!({ "ok": false, "error": "command queue full" });
+            };
+            match tokio::time::timeout(REPLY_TIMEOUT, rx).await {
+                Ok(Ok(r)) if r.ok => {
+                    serde_json::json!({ "ok": true, "event": r.event, "message": r.message })
+                }
+                Ok(Ok(r)) => {
+                    serde_json::json!({ "ok": false, "event": r.event, "error": r.message })
+                }
+                Ok(Err(_)) => serde_json::json!({
+                    "ok": false,
+                    "error": "the run ended before the command was handled"
+                }),
+                Err(_) => serde_json::json!({
+                    "ok": false,
+                    "error": format!(
+                        "no reply from the control thread within {} s; the command is still \
+                         queued and its outcome will be in the events",
+                        REPLY_TIMEOUT.as_secs()
+                    )
+                }),
             }
         }
         Err(e) => serde_json::json!({ "ok": false, "error": e }),
     }
 }
 
-/// Serve the API on `path` until `shutdown` is notified.
-pub async fn serve(
+/// Longest request line accepted, in bytes; a longer one is answered with an error and the
+/// connection is closed.
+pub const MAX_LINE_BYTES: usize = 64 * 1024;
+
+/// The control socket, bound: created with mode 0600 from the start (bound in a private
+/// directory, then moved into place), and removed at shutdown only if it is still ours.
+#[derive(Debug)]
+pub struct Listener {
+    listener: std::os::unix::net::UnixListener,
     path: PathBuf,
+    /// Device and inode of the socket we created.
+    identity: (u64, u64),
+}
+
+fn file_identity(meta: &std::fs::Metadata) -> (u64, u64) {
+    use std::os::unix::fs::MetadataExt;
+    (meta.dev(), meta.ino())
+}
+
+impl Listener {
+    /// Bind `path`. An existing socket that answers belongs to another daemon: refused. One
+    /// that does not answer is a leftover of a killed run: replaced. Anything else at `path`
+    /// (a file, a directory) is refused and left as it is.
+    pub fn bind(path: &Path) -> Result<Listener> {
+        use std::os::unix::fs::FileTypeExt;
+        match std::fs::symlink_metadata(path) {
+            Ok(meta) if meta.file_type().is_socket() => {
+                if std::os::unix::net::UnixStream::connect(path).is_ok() {
+                    anyhow::bail!(
+                        "{} is in use by another running shakerd (it answers); choose another \
+                         --socket",
+                        path.display()
+                    );
+                }
+                std::fs::remove_file(path)
+                    .with_context(|| format!("removing the stale socket {}", path.display()))?;
+            }
+            Ok(meta) => anyhow::bail!(
+                "{} exists and is not a socket (it is a {}); refusing to replace it: choose \
+                 another --socket",
+                path.display(),
+                if meta.is_dir() { "directory" } else { "file" }
+            ),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                return Err(e).with_context(|| format!("checking {}", path.display()));
+            }
+        }
+        // Bind inside a directory only we can enter, set the mode, then move the socket to
+        // its name: it is never reachable with the umask's permissions.
+        let parent = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let private = tempfile_dir(&parent)?;
+        let tmp = private.join("s");
+        let bound = (|| -> Result<Listener> {
+            let listener = std::os::unix::net::UnixListener::bind(&tmp)
+                .with_context(|| format!("binding {}", path.display()))?;
+            std::fs::set_permissions(&tmp, std::fs::Permissions::from_mode(0o600))
+                .with_context(|| format!("chmod 0600 {}", tmp.display()))?;
+            std::fs::rename(&tmp, path)
+                .with_context(|| format!("moving the socket to {}", path.display()))?;
+            let meta = std::fs::symlink_metadata(path)
+                .with_context(|| format!("checking {}", path.display()))?;
+            Ok(Listener {
+                listener,
+                path: path.to_path_buf(),
+                identity: file_identity(&meta),
+            })
+        })();
+        let _ = std::fs::remove_file(&tmp);
+        let _ = std::fs::remove_dir(&private);
+        bound
+    }
+
+    /// The socket's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Remove the socket file if it is still the one we bound (not a newer daemon's).
+    fn remove(&self) {
+        if let Ok(meta) = std::fs::symlink_metadata(&self.path) {
+            if file_identity(&meta) == self.identity {
+                let _ = std::fs::remove_file(&self.path);
+            }
+        }
+    }
+}
+
+impl Drop for Listener {
+    fn drop(&mut self) {
+        self.remove();
+    }
+}
+
+/// A new directory of mode 0700 in `parent`, named for this process.
+fn tempfile_dir(parent: &Path) -> Result<PathBuf> {
+    use std::os::unix::fs::DirBuilderExt;
+    for k in 0..100u32 {
+        let dir = parent.join(format!(".shakerd-sock-{}-{k}", std::process::id()));
+        match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => {
+                return Err(e).with_context(|| format!("creating {}", dir.display()));
+            }
+        }
+    }
+    anyhow::bail!("no free private directory name in {}", parent.display())
+}
+
+/// Read one request line of at most [`MAX_LINE_BYTES`]: `Ok(None)` at the end of the
+/// stream, `Err` for a longer line.
+async fn read_request<R: tokio::io::AsyncBufRead + Unpin>(
+    rd: &mut R,
+    buf: &mut Vec<u8>,
+) -> std::result::Result<Option<String>, String> {
+    use tokio::io::AsyncReadExt;
+    buf.clear();
+    let n = rd
+        .take(MAX_LINE_BYTES as u64 + 1)
+        .read_until(b'\n', buf)
+        .await
+        .map_err(|e| format!("reading the request: {e}"))?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if buf.last() != Some(&b'\n') && buf.len() > MAX_LINE_BYTES {
+        return Err(format!(
+            "request line longer than {MAX_LINE_BYTES} bytes; closing the connection"
+        ));
+    }
+    String::from_utf8(std::mem::take(buf))
+        .map(Some)
+        .map_err(|_| "the request is not UTF-8; closing the connection".into())
+}
+
+/// Serve the API on `listener` until `shutdown` is notified; the socket is removed then
+/// (if still ours).
+pub async fn serve(
+    listener: Listener,
     shared: Arc<Shared>,
     commands: Arc<CommandQueue>,
     bounds: (f64, f64, f64),
     shutdown: Arc<tokio::sync::Notify>,
 ) -> Result<()> {
-    if path.exists() {
-        // A socket nobody answers on is a leftover from a killed run.
-        if std::os::unix::net::UnixStream::connect(&path).is_ok() {
-            anyhow::bail!("{} is in use by another shakerd", path.display());
-        }
-        std::fs::remove_file(&path)
-            .with_context(|| format!("removing stale {}", path.display()))?;
-    }
-    let listener = tokio::net::UnixListener::bind(&path)
-        .with_context(|| format!("binding {}", path.display()))?;
-    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))
-        .with_context(|| format!("chmod 0600 {}", path.display()))?;
-    tracing::info!(socket = %path.display(), "control API listening");
+    listener
+        .listener
+        .set_nonblocking(true)
+        .context("setting the control socket non-blocking")?;
+    let accept = tokio::net::UnixListener::from_std(
+        listener
+            .listener
+            .try_clone()
+            .context("cloning the control socket")?,
+    )
+    .context("registering the control socket")?;
+    tracing::info!(socket = %listener.path().display(), "control API listening");
     loop {
         tokio::select! {
             _ = shutdown.notified() => return Ok(()),
-            conn = listener.accept() => {
-                let Ok((stream, _)) = conn else { continue };
+            conn = accept.accept() => {
+                let stream = match conn {
+                    Ok((stream, _)) => stream,
+                    Err(e) => {
+                        tracing::warn!("control API: accepting a connection failed: {e}");
+                        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                        continue;
+                    }
+                };
                 let (shared, commands) = (shared.clone(), commands.clone());
                 let shutdown = shutdown.clone();
                 tokio::spawn(async move {
                     let (rd, mut wr) = stream.into_split();
-                    let mut lines = tokio::io::BufReader::new(rd).lines();
+                    let mut rd = tokio::io::BufReader::new(rd);
+                    let mut buf = Vec::new();
                     loop {
                         let line = tokio::select! {
                             _ = shutdown.notified() => break,
-                            l = lines.next_line() => l,
+                            l = read_request(&mut rd, &mut buf) => l,
                         };
-                        let Ok(Some(line)) = line else { break };
-                        if line.trim().is_empty() {
-                            continue;
-                        }
-                        let mut out = answer(&line, &shared, &commands, bounds).to_string();
+                        let (out, last) = match line {
+                            Ok(None) => break,
+                            Ok(Some(line)) if line.trim().is_empty() => continue,
+                            Ok(Some(line)) => {
+                                (answer(line.trim(), &shared, &commands, bounds).await, false)
+                            }
+                            Err(e) => (serde_json::json!({ "ok": false, "error": e }), true),
+                        };
+                        let mut out = out.to_string();
                         out.push('\n');
-                        if wr.write_all(out.as_bytes()).await.is_err() {
+                        if wr.write_all(out.as_bytes()).await.is_err() || last {
                             break;
                         }
                     }

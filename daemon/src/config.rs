@@ -216,9 +216,21 @@ pub struct GeneratorDevice {
     pub min_update_interval_s: f64,
     /// Send `*RST` before the set-up. Default true.
     pub reset: bool,
-    /// Deadline of each reply, in s. Default 0.5 s (below the watchdog's 1 s, so a dead
-    /// instrument is reported before the watchdog trips).
+    /// Deadline of each reply, in s. The make-safe wait it implies
+    /// ([`GeneratorDevice::safe_wait_s`], 1.7 s at this default) must be shorter than
+    /// `supervisor.watchdog_timeout_s`, so a rig needs a watchdog above the default 1 s
+    /// (`configs/rig.toml`: 2 s). Default 0.5 s.
     pub reply_timeout_s: f64,
+}
+
+impl GeneratorDevice {
+    /// How long making the drive safe waits for the generator's confirmation, in s:
+    /// `3 × reply_timeout_s + 0.2`, for an amplitude command in flight and then `OUTP OFF`,
+    /// each a command and its `SYST:ERR?` reply, plus a margin. The control thread makes no
+    /// heartbeat meanwhile, so this must stay below `supervisor.watchdog_timeout_s`.
+    pub fn safe_wait_s(&self) -> f64 {
+        3.0 * self.reply_timeout_s + 0.2
+    }
 }
 
 impl Default for GeneratorDevice {
@@ -256,8 +268,9 @@ pub struct DaqDevice {
     pub block_frames: u16,
     /// Deadline of each command reply, in s. Default 1 s.
     pub reply_timeout_s: f64,
-    /// Longest silence of the stream before the source reports the DAQ lost, in s.
-    /// Default 0.3 s (below `supervisor.sensor_timeout_s`).
+    /// Longest silence of the stream before the source reports the DAQ lost, in s; must be
+    /// below `supervisor.sensor_timeout_s`, so the driver's detector fires first (it says
+    /// why). Default 0.3 s.
     pub data_timeout_s: f64,
 }
 
@@ -384,6 +397,9 @@ pub struct ControlConfig {
     pub b: f64,
     /// Anti-windup tracking time, in s. Default 0.1 s (= `ti_s`, as for a PI).
     pub tt_s: f64,
+    /// Rate of the ramp an operator's setpoint step is turned into, in Γ per s (> 0), so a
+    /// step never jumps at once. Default 0.5 /s.
+    pub setpoint_rate_per_s: f64,
 }
 
 impl Default for ControlConfig {
@@ -399,6 +415,7 @@ impl Default for ControlConfig {
             tf_s: 0.01,
             b: 1.0,
             tt_s: 0.1,
+            setpoint_rate_per_s: 0.5,
         }
     }
 }
@@ -413,6 +430,10 @@ pub struct LimitsConfig {
     pub slew_rate_v_per_s: f64,
     /// Γ above which the run aborts: the drive goes to its safe state at once. Default 4.
     pub gamma_abort: f64,
+    /// Largest |a| of a raw accelerometer sample, in g (the sample in volts divided by
+    /// `sensor.accel_sensitivity_v_per_g`); one sample above it aborts the run, whatever the
+    /// Γ estimator says. Must exceed `limits.gamma_abort`. Default 10 g.
+    pub accel_peak_max_g: f64,
 }
 
 impl Default for LimitsConfig {
@@ -421,6 +442,7 @@ impl Default for LimitsConfig {
             amplitude_max_v: 5.0,
             slew_rate_v_per_s: 5.0,
             gamma_abort: 4.0,
+            accel_peak_max_g: 10.0,
         }
     }
 }
@@ -429,15 +451,20 @@ impl Default for LimitsConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SupervisorConfig {
-    /// Drive amplitude the run starts with, open loop, until the reference locks, in V peak.
-    /// Default 0.05 V.
+    /// Drive amplitude the run starts with, open loop, until the reference locks, in V peak;
+    /// with `[devices]`, at least `devices.generator.min_amplitude_v`. Default 0.05 V.
     pub initial_amplitude_v: f64,
     /// Rate of the soft start's setpoint ramp from the first measured Γ to the target, in
     /// Γ per s. Default 1 /s.
     pub soft_start_rate_per_s: f64,
-    /// Rate at which a soft stop ramps the drive down, in V/s. Default 2 V/s.
+    /// Longest soft start, in s of device time: a soft start that has not reached `running`
+    /// this long after it began is a fault. Default 60 s.
+    pub soft_start_timeout_s: f64,
+    /// Rate at which a soft stop ramps the drive down, in V/s; at most
+    /// `limits.slew_rate_v_per_s`. Default 2 V/s.
     pub soft_stop_rate_v_per_s: f64,
-    /// Sensor loss: no sample batch for this long (wall clock), in s. Default 0.5 s.
+    /// Sensor loss: no sample batch for this long (wall clock), in s; with `[devices]`, above
+    /// `devices.daq.data_timeout_s`. Default 0.5 s.
     pub sensor_timeout_s: f64,
     /// Sensor loss: no reference cycle for this long on the device clock while driving, in
     /// s. Default 0.2 s.
@@ -461,7 +488,10 @@ pub struct SupervisorConfig {
     pub open_loop_time_s: f64,
     /// Watchdog: the control thread must make progress at least this often (wall clock), in
     /// s; otherwise the watchdog makes the drive safe. In virtual time the control thread
-    /// computes the plant itself, so a plant batch slower than this trips it too. Default 1 s.
+    /// computes the plant itself, so a plant batch slower than this trips it too. With
+    /// `[devices]` it must exceed the generator's make-safe wait
+    /// ([`GeneratorDevice::safe_wait_s`]: 1.7 s at the default reply timeout), so a rig
+    /// needs more than this default. Default 1 s.
     pub watchdog_timeout_s: f64,
 }
 
@@ -470,6 +500,7 @@ impl Default for SupervisorConfig {
         SupervisorConfig {
             initial_amplitude_v: 0.05,
             soft_start_rate_per_s: 1.0,
+            soft_start_timeout_s: 60.0,
             soft_stop_rate_v_per_s: 2.0,
             sensor_timeout_s: 0.5,
             reference_timeout_s: 0.2,
@@ -505,6 +536,13 @@ pub struct RecorderConfig {
     /// Frames per recorded raw-sample message: batches from the source are regrouped to
     /// this size. Default 1000.
     pub frames_per_message: usize,
+    /// A write failure of the recorder (disk full, I/O error) stops the run safely: the
+    /// drive ramps down as for an operator stop. `false`: the run goes on unrecorded.
+    /// Default true.
+    pub stop_on_failure: bool,
+    /// `fsync` the file at every flush (`flush_interval_s`), so a power cut, not only a
+    /// killed process, loses at most that much. Default true.
+    pub fsync: bool,
 }
 
 impl Default for RecorderConfig {
@@ -517,6 +555,8 @@ impl Default for RecorderConfig {
             rotate_duration_s: 3600.0,
             ring_capacity: 65536,
             frames_per_message: 1000,
+            stop_on_failure: true,
+            fsync: true,
         }
     }
 }
@@ -784,6 +824,7 @@ impl Config {
             format!("must lie in [0, 1] (got {})", c.control.b),
         )?;
         pos("control.tt_s", c.control.tt_s)?;
+        pos("control.setpoint_rate_per_s", c.control.setpoint_rate_per_s)?;
 
         pos("limits.amplitude_max_v", c.limits.amplitude_max_v)?;
         pos("limits.slew_rate_v_per_s", c.limits.slew_rate_v_per_s)?;
@@ -794,6 +835,16 @@ impl Config {
             format!(
                 "must be below limits.gamma_abort ({} >= {})",
                 c.control.setpoint_max, c.limits.gamma_abort
+            ),
+        )?;
+        pos("limits.accel_peak_max_g", c.limits.accel_peak_max_g)?;
+        check(
+            c.limits.accel_peak_max_g > c.limits.gamma_abort,
+            "limits.accel_peak_max_g",
+            format!(
+                "must exceed limits.gamma_abort ({} g <= {}): a raw sample's peak is at least \
+                 the fundamental's amplitude Γ, so a lower limit would abort below the Γ limit",
+                c.limits.accel_peak_max_g, c.limits.gamma_abort
             ),
         )?;
 
@@ -808,9 +859,19 @@ impl Config {
             ),
         )?;
         pos("supervisor.soft_start_rate_per_s", s.soft_start_rate_per_s)?;
+        pos("supervisor.soft_start_timeout_s", s.soft_start_timeout_s)?;
         pos(
             "supervisor.soft_stop_rate_v_per_s",
             s.soft_stop_rate_v_per_s,
+        )?;
+        check(
+            s.soft_stop_rate_v_per_s <= c.limits.slew_rate_v_per_s,
+            "supervisor.soft_stop_rate_v_per_s",
+            format!(
+                "must not exceed limits.slew_rate_v_per_s ({} V/s > {} V/s): a soft stop may \
+                 not move the drive faster than the drive's slew limit",
+                s.soft_stop_rate_v_per_s, c.limits.slew_rate_v_per_s
+            ),
         )?;
         pos("supervisor.sensor_timeout_s", s.sensor_timeout_s)?;
         pos("supervisor.reference_timeout_s", s.reference_timeout_s)?;
@@ -912,6 +973,29 @@ impl Config {
                 g.min_update_interval_s,
             )?;
             pos("devices.generator.reply_timeout_s", g.reply_timeout_s)?;
+            check(
+                g.safe_wait_s() < s.watchdog_timeout_s,
+                "devices.generator.reply_timeout_s",
+                format!(
+                    "the make-safe wait it implies, 3 × devices.generator.reply_timeout_s + \
+                     0.2 s with reply_timeout_s = {} s, must be below \
+                     supervisor.watchdog_timeout_s ({} s >= {} s): a make-safe wait longer \
+                     than the watchdog, which gets no heartbeat meanwhile, trips it; raise \
+                     supervisor.watchdog_timeout_s or lower the reply timeout",
+                    g.reply_timeout_s,
+                    g.safe_wait_s(),
+                    s.watchdog_timeout_s
+                ),
+            )?;
+            check(
+                s.initial_amplitude_v >= g.min_amplitude_v,
+                "supervisor.initial_amplitude_v",
+                format!(
+                    "must be at least devices.generator.min_amplitude_v ({} V < {} V): the \
+                     generator cannot output less, a smaller command switches its output off",
+                    s.initial_amplitude_v, g.min_amplitude_v
+                ),
+            )?;
             let q = &d.daq;
             check(
                 !q.path.as_os_str().is_empty(),
@@ -937,6 +1021,16 @@ impl Config {
             )?;
             pos("devices.daq.reply_timeout_s", q.reply_timeout_s)?;
             pos("devices.daq.data_timeout_s", q.data_timeout_s)?;
+            check(
+                q.data_timeout_s < s.sensor_timeout_s,
+                "devices.daq.data_timeout_s",
+                format!(
+                    "must be below supervisor.sensor_timeout_s ({} s >= {} s): the driver's \
+                     silence detector must fire before the supervisor's, so the loss is \
+                     reported with the driver's reason",
+                    q.data_timeout_s, s.sensor_timeout_s
+                ),
+            )?;
             let t = &d.trigger;
             check(
                 !t.path.as_os_str().is_empty(),
@@ -1134,7 +1228,11 @@ duration_s = 60
         assert!(e.to_string().contains("camera's memory"), "{e}");
     }
 
+    /// The three instruments with their defaults, and the watchdog long enough for the
+    /// generator's make-safe wait (1.7 s at the default reply timeout).
     const DEVICES: &str = r#"
+[supervisor]
+watchdog_timeout_s = 2.0
 [devices.generator]
 path = "/dev/ttyUSB0"
 [devices.daq]
@@ -1285,6 +1383,171 @@ path = "/dev/ttyACM1"
         let (plant, devices) = (c.plant.unwrap(), c.devices.unwrap());
         assert_eq!(plant.daq.sample_rate_hz, devices.daq.sample_rate_hz);
         assert_eq!(plant.daq.range_v, devices.daq.range_v);
+    }
+
+    /// The key and reason of a configuration refused by its checks.
+    fn refused(text: &str) -> (String, String) {
+        match Config::parse(text, "x.toml") {
+            Err(ConfigError::Invalid { key, reason, .. }) => (key, reason),
+            other => panic!("expected a refused value, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn make_safe_wait_must_be_shorter_than_the_watchdog() {
+        // 3 × 0.5 s + 0.2 s = 1.7 s against the default 1 s watchdog.
+        let (key, reason) = refused(&DEVICES.replace("watchdog_timeout_s = 2.0", ""));
+        assert_eq!(key, "devices.generator.reply_timeout_s", "{reason}");
+        assert!(reason.contains("supervisor.watchdog_timeout_s"), "{reason}");
+        assert!(reason.contains("(1.7 s >= 1 s)"), "{reason}");
+        assert!(reason.contains("reply_timeout_s = 0.5 s"), "{reason}");
+        // 3 × 0.25 s + 0.2 s = 0.95 s < 1 s.
+        let short = DEVICES.replace("watchdog_timeout_s = 2.0", "").replace(
+            "[devices.generator]",
+            "[devices.generator]\nreply_timeout_s = 0.25",
+        );
+        assert!(Config::parse(&short, "x.toml").is_ok());
+        // Without instruments there is no make-safe wait: a short watchdog is fine.
+        let plant = format!("{EMBEDDED_DEFAULT}\n[supervisor]\nwatchdog_timeout_s = 0.02\n");
+        assert!(Config::parse(&plant, "x.toml").is_ok());
+    }
+
+    #[test]
+    fn daq_silence_must_be_detected_before_the_supervisors() {
+        let text = DEVICES.replace(
+            "watchdog_timeout_s = 2.0",
+            "watchdog_timeout_s = 2.0\nsensor_timeout_s = 0.3",
+        );
+        let (key, reason) = refused(&text);
+        assert_eq!(key, "devices.daq.data_timeout_s", "{reason}");
+        assert!(reason.contains("supervisor.sensor_timeout_s"), "{reason}");
+        assert!(reason.contains("(0.3 s >= 0.3 s)"), "{reason}");
+        let ok = text.replace("[devices.daq]", "[devices.daq]\ndata_timeout_s = 0.25");
+        assert!(Config::parse(&ok, "x.toml").is_ok());
+        let plant = format!("{EMBEDDED_DEFAULT}\n[supervisor]\nsensor_timeout_s = 0.3\n");
+        assert!(Config::parse(&plant, "x.toml").is_ok());
+    }
+
+    #[test]
+    fn initial_amplitude_must_be_one_the_generator_can_output() {
+        let text = DEVICES.replace(
+            "watchdog_timeout_s = 2.0",
+            "watchdog_timeout_s = 2.0\ninitial_amplitude_v = 0.001",
+        );
+        let (key, reason) = refused(&text);
+        assert_eq!(key, "supervisor.initial_amplitude_v", "{reason}");
+        assert!(
+            reason.contains("devices.generator.min_amplitude_v"),
+            "{reason}"
+        );
+        assert!(reason.contains("(0.001 V < 0.005 V)"), "{reason}");
+        let at_min = text.replace("initial_amplitude_v = 0.001", "initial_amplitude_v = 0.005");
+        assert!(Config::parse(&at_min, "x.toml").is_ok());
+        let plant = format!("{EMBEDDED_DEFAULT}\n[supervisor]\ninitial_amplitude_v = 0.001\n");
+        assert!(Config::parse(&plant, "x.toml").is_ok());
+    }
+
+    #[test]
+    fn soft_stop_must_not_be_faster_than_the_slew_limit() {
+        let (key, reason) = refused("[supervisor]\nsoft_stop_rate_v_per_s = 50.0\n");
+        assert_eq!(key, "supervisor.soft_stop_rate_v_per_s", "{reason}");
+        assert!(reason.contains("limits.slew_rate_v_per_s"), "{reason}");
+        assert!(reason.contains("(50 V/s > 5 V/s)"), "{reason}");
+        let equal = "[supervisor]\nsoft_stop_rate_v_per_s = 5.0\n";
+        assert!(Config::parse(equal, "x.toml").is_ok());
+        let both =
+            "[supervisor]\nsoft_stop_rate_v_per_s = 50.0\n[limits]\nslew_rate_v_per_s = 50.0\n";
+        assert!(Config::parse(both, "x.toml").is_ok());
+    }
+
+    #[test]
+    fn generator_safe_wait_is_three_replies_and_a_margin() {
+        let g = GeneratorDevice::default();
+        assert_eq!(g.safe_wait_s(), 3.0 * 0.5 + 0.2);
+        let g = GeneratorDevice {
+            reply_timeout_s: 0.1,
+            ..g
+        };
+        assert_eq!(g.safe_wait_s(), 3.0 * 0.1 + 0.2);
+    }
+
+    #[test]
+    fn new_keys_have_their_defaults_and_are_read() {
+        let c = Config::parse("", "x.toml").unwrap();
+        assert_eq!(c.supervisor.soft_start_timeout_s, 60.0);
+        assert_eq!(c.limits.accel_peak_max_g, 10.0);
+        assert_eq!(c.control.setpoint_rate_per_s, 0.5);
+        assert!(c.recorder.stop_on_failure);
+        assert!(c.recorder.fsync);
+        let text = "[supervisor]\nsoft_start_timeout_s = 30\n\
+                    [limits]\naccel_peak_max_g = 6.5\n\
+                    [control]\nsetpoint_rate_per_s = 0.2\n\
+                    [recorder]\nstop_on_failure = false\nfsync = false\n";
+        let c = Config::parse(text, "x.toml").unwrap();
+        assert_eq!(c.supervisor.soft_start_timeout_s, 30.0);
+        assert_eq!(c.limits.accel_peak_max_g, 6.5);
+        assert_eq!(c.control.setpoint_rate_per_s, 0.2);
+        assert!(!c.recorder.stop_on_failure);
+        assert!(!c.recorder.fsync);
+        // `check-config --resolved` prints the serialised struct: the new keys are in it,
+        // and it reads back as the same configuration.
+        let resolved = toml::to_string(&c).unwrap();
+        for key in [
+            "soft_start_timeout_s = 30.0",
+            "accel_peak_max_g = 6.5",
+            "setpoint_rate_per_s = 0.2",
+            "stop_on_failure = false",
+            "fsync = false",
+        ] {
+            assert!(resolved.contains(key), "{key} not in\n{resolved}");
+        }
+        assert_eq!(Config::parse(&resolved, "resolved.toml").unwrap(), c);
+    }
+
+    #[test]
+    fn new_keys_are_range_checked() {
+        for (text, key) in [
+            (
+                "[supervisor]\nsoft_start_timeout_s = 0\n",
+                "supervisor.soft_start_timeout_s",
+            ),
+            (
+                "[supervisor]\nsoft_start_timeout_s = inf\n",
+                "supervisor.soft_start_timeout_s",
+            ),
+            (
+                "[limits]\naccel_peak_max_g = -1\n",
+                "limits.accel_peak_max_g",
+            ),
+            (
+                "[limits]\naccel_peak_max_g = nan\n",
+                "limits.accel_peak_max_g",
+            ),
+            (
+                "[control]\nsetpoint_rate_per_s = 0\n",
+                "control.setpoint_rate_per_s",
+            ),
+            (
+                "[control]\nsetpoint_rate_per_s = -0.5\n",
+                "control.setpoint_rate_per_s",
+            ),
+        ] {
+            let (k, reason) = refused(text);
+            assert_eq!(k, key, "{text}: {reason}");
+        }
+        let e = Config::parse("[recorder]\nfsync = 1\n", "x.toml").unwrap_err();
+        assert!(e.to_string().contains("fsync"), "{e}");
+    }
+
+    #[test]
+    fn accel_peak_limit_must_exceed_the_gamma_limit() {
+        let (key, reason) = refused("[limits]\naccel_peak_max_g = 3.5\n");
+        assert_eq!(key, "limits.accel_peak_max_g", "{reason}");
+        assert!(reason.contains("limits.gamma_abort"), "{reason}");
+        assert!(reason.contains("(3.5 g <= 4)"), "{reason}");
+        let (key, _) = refused("[limits]\naccel_peak_max_g = 4.0\n");
+        assert_eq!(key, "limits.accel_peak_max_g");
+        assert!(Config::parse("[limits]\naccel_peak_max_g = 4.01\n", "x.toml").is_ok());
     }
 
     #[test]

@@ -75,6 +75,18 @@ pub trait Rig {
     }
 }
 
+/// What became of an operator command once the control thread handled it: the event it
+/// logged (`ok` false for a refusal).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CommandReply {
+    /// Applied (`false`: refused, or the device refused it).
+    pub ok: bool,
+    /// The event kind logged for it (`none` when it changed nothing).
+    pub event: &'static str,
+    /// The event's message.
+    pub message: String,
+}
+
 /// An operator command from the control API.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Command {
@@ -168,6 +180,8 @@ pub struct Status {
     pub video_active: bool,
     /// Reason of the last stop or fault.
     pub last_event: String,
+    /// Why the recorder stopped writing, if it did (nothing more reaches the log).
+    pub recorder_error: Option<String>,
 }
 
 /// What the control thread shares with the watchdog, the API and the signal handler.
@@ -179,6 +193,9 @@ pub struct Shared {
     pub heartbeat: AtomicU64,
     /// Set by a signal or the API: soft stop.
     pub stop_requested: AtomicBool,
+    /// Set by a second SIGINT, or by the runtime when it cannot go on (an error on the main
+    /// thread): drive safe at once.
+    pub abort_requested: AtomicBool,
     /// Set by the watchdog: the drive was made safe behind the control thread's back; the
     /// controller must not drive again.
     pub watchdog_tripped: AtomicBool,
@@ -370,6 +387,17 @@ pub struct Controller {
     outage: Option<Outage>,
     drive_failed: bool,
     last_safe_ok: bool,
+    /// Device time the soft start began (for `supervisor.soft_start_timeout_s`).
+    soft_start_began_s: f64,
+    /// The kind of the first fault that ended (or began ending) the run since the last
+    /// (re)start; `None` while nothing but a normal stop ended it.
+    end_fault: Option<&'static str>,
+    /// The result of the last make-safe at exit ([`Controller::drive_off_at_exit`]).
+    final_off: Option<Result<(), String>>,
+    /// The recorder reported a write failure: events go to stderr directly.
+    recorder_failed: bool,
+    /// The last event logged (kind, severity, message), for command replies.
+    last_event: Option<(&'static str, Severity, String)>,
     /// Γ statistics in the `running` phase.
     pub running_stats: Stats,
     /// Latency from the last sample of a cycle to its drive command.
@@ -380,6 +408,20 @@ pub struct Controller {
     pub counters: Counters,
     /// The shared state.
     pub shared: Arc<Shared>,
+}
+
+/// How a run ended, for the exit status (see `shakerd run --help`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// Its duration, its protocol's end or an operator's stop (API or signal) ended it, and
+    /// the drive output was confirmed off at exit.
+    Completed,
+    /// A fault ended it (or an operator's abort); the drive output was confirmed off.
+    Fault,
+    /// The last attempt to turn the drive output off failed (or was never made): the drive
+    /// may still be on. Check the rig.
+    DriveUnknown,
 }
 
 /// Errors that end the control thread (device failures are faults handled inside).
@@ -480,6 +522,11 @@ impl Controller {
             outage: None,
             drive_failed: false,
             last_safe_ok: true,
+            soft_start_began_s: 0.0,
+            end_fault: None,
+            final_off: None,
+            recorder_failed: false,
+            last_event: None,
             running_stats: Stats::default(),
             latency: LatencyHistogram::default(),
             host_latency: LatencyHistogram::default(),
@@ -520,6 +567,54 @@ impl Controller {
         self.phase == Phase::Safe
     }
 
+    /// The control thread's last act, whatever ended the run (its end, a fault, a panic
+    /// caught on the thread): one more make-safe on the drive (`OUTP OFF` on a generator),
+    /// recorded as the event `drive_off`. Its result decides [`Ending::DriveUnknown`].
+    pub fn drive_off_at_exit<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
+        let res = rig.drive().make_safe().map_err(|e| e.to_string());
+        self.phase = Phase::Safe;
+        self.drive_v = 0.0;
+        self.stop_t_s.get_or_insert(self.t_now_s);
+        let (severity, msg) = match &res {
+            Ok(()) => (
+                Severity::Info,
+                "drive output off at exit (confirmed by the device)".to_string(),
+            ),
+            Err(e) => (
+                Severity::Fault,
+                format!("turning the drive output off at exit FAILED: {e}; its state is unknown"),
+            ),
+        };
+        self.event(sink, "drive_off", severity, msg);
+        self.final_off = Some(res);
+        self.publish_status(sink);
+    }
+
+    /// A panic caught on the control thread: record it as the fault that ended the run
+    /// (the caller then calls [`Controller::drive_off_at_exit`]).
+    pub fn panicked(&mut self, sink: &mut RecorderSink, message: &str) {
+        self.end_fault.get_or_insert("control_panic");
+        self.event(
+            sink,
+            "control_panic",
+            Severity::Fault,
+            format!("the control thread panicked: {message}; making the drive safe"),
+        );
+    }
+
+    /// How the run ended, and the kind of the fault if one ended it.
+    pub fn ending(&self) -> (Ending, Option<&'static str>) {
+        let tripped = self.shared.watchdog_tripped.load(Ordering::Acquire);
+        let fault = self
+            .end_fault
+            .or_else(|| tripped.then_some("watchdog_tripped"));
+        match (&self.final_off, fault) {
+            (Some(Ok(())), None) => (Ending::Completed, None),
+            (Some(Ok(())), Some(f)) => (Ending::Fault, Some(f)),
+            (_, f) => (Ending::DriveUnknown, f.or(Some("drive_off"))),
+        }
+    }
+
     /// Put the drive at its initial amplitude; call once before the first batch.
     pub fn start<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
         let v = self.cfg.supervisor.initial_amplitude_v;
@@ -541,8 +636,17 @@ impl Controller {
         severity: Severity,
         message: String,
     ) {
-        // Logged to tracing by the recorder thread: stderr may block, the control path may not.
+        // Logged to tracing by the recorder thread: stderr may block, the control path may
+        // not. Once the recorder has failed, nothing else would say it: log it here.
+        if self.recorder_failed {
+            match severity {
+                Severity::Info => tracing::info!(t_s = self.t_now_s, kind, "{message}"),
+                Severity::Warning => tracing::warn!(t_s = self.t_now_s, kind, "{message}"),
+                Severity::Fault => tracing::error!(t_s = self.t_now_s, kind, "{message}"),
+            }
+        }
         self.counters.events.push(kind.to_string());
+        self.last_event = Some((kind, severity, message.clone()));
         if let Ok(mut s) = self.shared.status.try_lock() {
             s.last_event = format!("{kind}: {message}");
         }
@@ -569,6 +673,7 @@ impl Controller {
             if self.phase != Phase::Safe {
                 self.phase = Phase::Safe;
                 self.drive_v = 0.0;
+                self.end_fault.get_or_insert("watchdog_tripped");
                 self.event(
                     sink,
                     "watchdog_tripped",
@@ -615,6 +720,7 @@ impl Controller {
     ) {
         let res = rig.drive().make_safe();
         self.last_safe_ok = res.is_ok();
+        self.end_fault.get_or_insert(kind);
         self.pid.set_mode(Mode::Manual);
         self.drive_v = 0.0;
         // An abort while reconnecting (Γ limit, operator) ends the outage too.
@@ -639,6 +745,9 @@ impl Controller {
     ) {
         if matches!(self.phase, Phase::Stopping | Phase::Safe) {
             return;
+        }
+        if severity == Severity::Fault {
+            self.end_fault.get_or_insert(kind);
         }
         if self.phase == Phase::Reconnecting {
             let why = if self.waiting_for_drive() {
@@ -798,8 +907,51 @@ impl Controller {
             return;
         }
         self.t_now_s = self.t_now_s.max(self.outage_time_s(Instant::now()));
+        self.check_recorder(sink);
         self.stop_if_requested_or_due(sink);
         self.publish_status(sink);
+    }
+
+    /// React to a recorder write failure (once): an event, on stderr too, and the run
+    /// soft-stopped unless `recorder.stop_on_failure = false`.
+    pub fn check_recorder(&mut self, sink: &mut RecorderSink) {
+        if self.recorder_failed {
+            return;
+        }
+        let Some(err) = sink.failure() else { return };
+        self.recorder_failed = true;
+        if let Ok(mut s) = self.shared.status.lock() {
+            s.recorder_error = Some(err.clone());
+        }
+        let msg = format!("the recorder stopped writing: {err}");
+        if self.cfg.recorder.stop_on_failure {
+            self.soft_stop(
+                sink,
+                "recorder_failed",
+                Severity::Fault,
+                format!("{msg}; stopping the run (recorder.stop_on_failure)"),
+            );
+        } else {
+            self.event(
+                sink,
+                "recorder_failed",
+                Severity::Fault,
+                format!("{msg}; the run goes on unrecorded (recorder.stop_on_failure = false)"),
+            );
+        }
+    }
+
+    /// Drive safe at once if the runtime asked for it ([`Shared::abort_requested`]: a
+    /// second SIGINT, or an error on the main thread).
+    pub fn abort_if_requested<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
+        if self.shared.abort_requested.load(Ordering::Acquire) && self.phase != Phase::Safe {
+            self.make_safe(
+                rig,
+                sink,
+                "abort_requested",
+                "abort requested (second SIGINT, or the daemon cannot go on)".into(),
+            );
+        }
     }
 
     /// Soft stop on an operator's stop request (signal) or once the run's duration is
@@ -847,6 +999,7 @@ impl Controller {
         self.t_now_s = self.t_now_s.max(self.outage_time_s(Instant::now()));
         self.end_outage();
         self.phase = Phase::Safe;
+        self.end_fault.get_or_insert("reconnect_gave_up");
         self.event(
             sink,
             "reconnect_gave_up",
@@ -928,6 +1081,8 @@ impl Controller {
         self.open_loop_since = None;
         self.manual_hold = None;
         self.stop_t_s = None;
+        // The outage was survived: what ends the run from here decides how it ended.
+        self.end_fault = None;
         self.soft_start_target = if self.resume_from_s.is_some() {
             self.setpoint
         } else {
@@ -947,7 +1102,29 @@ impl Controller {
     }
 
     /// Apply an operator command.
-    pub fn command<R: Rig>(&mut self, cmd: Command, rig: &mut R, sink: &mut RecorderSink) {
+    pub fn command<R: Rig>(
+        &mut self,
+        cmd: Command,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+    ) -> CommandReply {
+        self.last_event = None;
+        self.apply_command(cmd, rig, sink);
+        match self.last_event.take() {
+            Some((event, _, message)) => CommandReply {
+                ok: !matches!(event, "command_refused" | "trigger_error"),
+                event,
+                message,
+            },
+            None => CommandReply {
+                ok: true,
+                event: "none",
+                message: "nothing to change".into(),
+            },
+        }
+    }
+
+    fn apply_command<R: Rig>(&mut self, cmd: Command, rig: &mut R, sink: &mut RecorderSink) {
         let c = &self.cfg.control;
         let in_bounds = |g: f64| g.is_finite() && g >= c.setpoint_min && g <= c.setpoint_max;
         match cmd {
@@ -959,15 +1136,17 @@ impl Controller {
                 self.event(sink, "command_refused", Severity::Warning, msg);
             }
             Command::SetSetpoint { gamma } => {
+                let (d, limited) = self.rate_limited(gamma, 0.0);
                 self.schedule = Some(ActiveSchedule {
-                    schedule: Schedule::ramp_then_hold(self.setpoint, gamma, 0.0),
+                    schedule: Schedule::ramp_then_hold(self.setpoint, gamma, d),
                     t0_s: self.t_now_s,
                 });
+                let suspended = self.suspends_protocol();
                 self.event(
                     sink,
                     "setpoint",
                     Severity::Info,
-                    format!("operator setpoint {gamma}"),
+                    format!("operator setpoint {gamma}{limited}{suspended}"),
                 );
             }
             Command::Ramp { gamma, duration_s } => {
@@ -976,15 +1155,17 @@ impl Controller {
                 } else {
                     0.0
                 };
+                let (d, limited) = self.rate_limited(gamma, d);
                 self.schedule = Some(ActiveSchedule {
                     schedule: Schedule::ramp_then_hold(self.setpoint, gamma, d),
                     t0_s: self.t_now_s,
                 });
+                let suspended = self.suspends_protocol();
                 self.event(
                     sink,
                     "ramp",
                     Severity::Info,
-                    format!("operator ramp to {gamma} over {d} s"),
+                    format!("operator ramp to {gamma} over {d} s{limited}{suspended}"),
                 );
             }
             Command::VideoStart { duration_s } => self.start_video(rig, sink, duration_s),
@@ -1030,6 +1211,34 @@ impl Controller {
                 "operator stop".into(),
             ),
             Command::Abort => self.make_safe(rig, sink, "operator_abort", "operator abort".into()),
+        }
+    }
+
+    /// The duration of a move of the setpoint to `gamma` in at least `duration_s`, at most
+    /// at `control.setpoint_rate_per_s`; and a note for the event when the rate lengthened it.
+    fn rate_limited(&self, gamma: f64, duration_s: f64) -> (f64, String) {
+        let rate = self.cfg.control.setpoint_rate_per_s;
+        let need = (gamma - self.setpoint).abs() / rate;
+        if need > duration_s {
+            (
+                need,
+                format!(
+                    " (a ramp of {need:.3} s from {:.4}: control.setpoint_rate_per_s = {rate})",
+                    self.setpoint
+                ),
+            )
+        } else {
+            (duration_s, String::new())
+        }
+    }
+
+    /// The note for an operator setpoint that takes over from the config's protocol.
+    fn suspends_protocol(&self) -> &'static str {
+        if self.schedule.is_none() && self.protocol_t0.is_some() {
+            "; the protocol's schedule, its completion and its remaining videos are suspended \
+             for the rest of the run"
+        } else {
+            ""
         }
     }
 
@@ -1112,6 +1321,7 @@ impl Controller {
         sink: &mut RecorderSink,
     ) {
         self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+        self.check_recorder(sink);
         let frames = batch.frames();
         let end_index = batch.first_index + frames as u64;
         let gap = self
@@ -1130,9 +1340,23 @@ impl Controller {
         let mut accel = sink.buffer();
         let mut reference = sink.buffer();
         let ch = batch.channels.max(1);
+        let mut peak_v = 0.0f32;
         for k in 0..frames {
-            accel.push(batch.data[k * ch + self.accel_ch]);
+            let a = batch.data[k * ch + self.accel_ch];
+            peak_v = peak_v.max(a.abs());
+            accel.push(a);
             reference.push(batch.data[k * ch + self.ref_ch]);
+        }
+        // Independent of the estimator (which may reject the cycles of a bad signal).
+        let peak_g = f64::from(peak_v) / self.cfg.sensor.accel_sensitivity_v_per_g;
+        if (peak_g > self.cfg.limits.accel_peak_max_g || !peak_g.is_finite())
+            && self.phase != Phase::Safe
+        {
+            let msg = format!(
+                "raw acceleration peak {peak_g:.3} g above limits.accel_peak_max_g = {} g",
+                self.cfg.limits.accel_peak_max_g
+            );
+            self.make_safe(rig, sink, "abort_accel_peak", msg);
         }
         for k in 0..frames {
             if let Some(m) = self
@@ -1325,6 +1549,7 @@ impl Controller {
                 self.lock_cycles += 1;
                 if self.lock_cycles >= LOCK_CYCLES {
                     self.phase = Phase::SoftStart;
+                    self.soft_start_began_s = m.end_s;
                     self.soft_start_from = (m.gamma, m.end_s);
                     let _ = self.pid.reset(self.drive_v);
                     self.pid.set_mode(Mode::Automatic);
@@ -1334,6 +1559,18 @@ impl Controller {
                     );
                     self.event(sink, "soft_start", Severity::Info, msg);
                 }
+            }
+            Phase::SoftStart if m.end_s - self.soft_start_began_s > s.soft_start_timeout_s => {
+                let msg = format!(
+                    "soft start not settled after {:.1} s (supervisor.soft_start_timeout_s = \
+                     {}): Γ = {:.4} against {} (±{} %)",
+                    m.end_s - self.soft_start_began_s,
+                    s.soft_start_timeout_s,
+                    m.gamma,
+                    self.soft_start_target,
+                    100.0 * SETTLED_FRACTION
+                );
+                self.soft_stop(sink, "soft_start_timeout", Severity::Fault, msg);
             }
             Phase::SoftStart | Phase::Running => {
                 self.setpoint = self.current_setpoint(m.end_s);

@@ -159,6 +159,9 @@ struct Mail {
     latched: bool,
     /// The first device failure not yet reported to the control thread.
     error: Option<DriveThreadError>,
+    /// When the device last failed: a reconnection's give-up clock starts there, as the
+    /// DAQ's does, not after the make-safe wait that follows.
+    failed_at: Option<Instant>,
     merged: u64,
     /// The control thread asked for the device to be reopened.
     reconnect_wanted: bool,
@@ -299,7 +302,8 @@ pub struct DriveThread<D> {
 /// What the drive thread does next.
 enum Job {
     Safe(u64),
-    Reconnect,
+    /// Reopen the device; the loss was at this instant.
+    Reconnect(Instant),
     Amplitude(f64, Instant),
     Flush,
 }
@@ -378,7 +382,9 @@ where
                                 break Job::Safe(m.safe_wanted);
                             }
                             if m.reconnect_wanted && !m.stop {
-                                break Job::Reconnect;
+                                break Job::Reconnect(
+                                    m.failed_at.take().unwrap_or_else(Instant::now),
+                                );
                             }
                             if let Some((v, t)) = m.target.take() {
                                 break Job::Amplitude(v, t);
@@ -410,11 +416,14 @@ where
                             held_since = None;
                             let res = device.make_safe().map_err(|e| failed(&e));
                             let mut m = sh.lock();
+                            if res.is_err() {
+                                m.failed_at.get_or_insert_with(Instant::now);
+                            }
                             m.safe_done = ticket;
                             m.safe_error = res.err();
                             sh.done.notify_all();
                         }
-                        Job::Reconnect => {
+                        Job::Reconnect(lost_at) => {
                             held_since = None;
                             let Some(r) = reopen.as_mut() else {
                                 let mut m = sh.lock();
@@ -424,7 +433,7 @@ where
                                 });
                                 continue;
                             };
-                            let t0 = Instant::now();
+                            let t0 = lost_at;
                             let mut attempt = 0u32;
                             loop {
                                 attempt += 1;
@@ -473,6 +482,7 @@ where
                                 Err(e) => {
                                     let mut m = sh.lock();
                                     m.error.get_or_insert(failed(&e));
+                                    m.failed_at.get_or_insert_with(Instant::now);
                                 }
                             }
                         }
@@ -488,6 +498,7 @@ where
                                 held_since = None;
                                 let mut m = sh.lock();
                                 m.error.get_or_insert(failed(&e));
+                                m.failed_at.get_or_insert_with(Instant::now);
                             }
                         },
                     }

@@ -24,7 +24,9 @@
 //! - [`protocol`]: the setpoint schedule built from the config's protocol.
 //! - [`camera`]: the camera trigger scheduler.
 //! - [`records`]: what is recorded on which topic, and the encodings and schemas.
-//! - [`recorder`]: the MCAP recorder thread and `recover`.
+//! - [`recorder`]: the MCAP recorder thread (durable: create-new files, fsync per flush).
+//! - [`log`](mod@log): reading the logs: the one cut-tolerant, streaming reader, and
+//!   `recover`.
 //! - [`watchdog`]: makes the drive safe if the control thread stalls.
 //! - [`api`]: the control socket (JSON lines) and its client.
 //! - [`runtime`]: `shakerd run`: threads, plant, signals, summary.
@@ -39,6 +41,7 @@ pub mod config;
 pub mod control;
 pub mod drive;
 pub mod gamma;
+pub mod log;
 pub mod protocol;
 pub mod recorder;
 pub mod records;

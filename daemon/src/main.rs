@@ -7,8 +7,16 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use daemon::api::{self, Request};
 use daemon::config::{Config, EMBEDDED_DEFAULT, EMBEDDED_NAME};
+use daemon::control::Ending;
 use daemon::runtime::{self, RunOptions, Summary};
 use sim_plant::plant::stages::MeanSd;
+
+/// `shakerd run`: completed, but samples or records were lost.
+const EXIT_DATA_LOST: u8 = 3;
+/// `shakerd run`: ended by a fault (or an abort) with the drive confirmed off.
+const EXIT_FAULT: u8 = 4;
+/// `shakerd run`: the last attempt to turn the drive off failed.
+const EXIT_DRIVE_UNKNOWN: u8 = 5;
 
 #[derive(Parser)]
 #[command(
@@ -24,12 +32,25 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Run the daemon: soft start, hold Γ (or run the protocol), soft stop; print a summary.
+    ///
+    /// Signals: SIGINT, SIGTERM and SIGHUP soft-stop the run; a second SIGINT aborts it (drive
+    /// safe at once). Every ending makes one last attempt to turn the drive output off, logged
+    /// as the event `drive_off`.
+    ///
+    /// Exit status: 0 completed (duration, protocol end or an operator's stop), drive off;
+    /// 3 completed, but samples or records were lost; 4 ended by a fault (or an abort), drive
+    /// off; 5 the drive's state is unknown: the last attempt to turn it off failed, check the
+    /// rig; 1 the run could not start (bad arguments, devices, output directory) or the
+    /// daemon failed; the drive was never left driving by it; 2 the command line could not
+    /// be parsed.
+    #[command(verbatim_doc_comment)]
     Run {
         /// Configuration file (TOML); default: the embedded `configs/sim.toml`.
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Run length on the device clock, in s (overrides `run.duration_s`).
-        #[arg(long)]
+        /// Run length on the device clock, in s (overrides `run.duration_s`; 0: until the
+        /// protocol ends or a signal).
+        #[arg(long, allow_negative_numbers = true)]
         duration: Option<f64>,
         /// Output directory for the MCAP files (overrides `run.out_dir`).
         #[arg(long)]
@@ -41,7 +62,7 @@ enum Cmd {
         #[arg(long)]
         paced: bool,
         /// Open loop: hold this drive amplitude (V peak) after the soft start.
-        #[arg(long, value_name = "VOLTS")]
+        #[arg(long, value_name = "VOLTS", allow_negative_numbers = true)]
         open_loop: Option<f64>,
         /// Run name, the prefix of the files (default `run-<unix seconds>`).
         #[arg(long)]
@@ -103,6 +124,14 @@ enum CtlCmd {
 }
 
 fn print_summary(s: &Summary) {
+    let fault = s.ending_fault.as_deref().unwrap_or("");
+    match s.ending {
+        Ending::Completed => println!("ending               completed, drive off"),
+        Ending::Fault => println!("ending               fault ({fault}), drive off"),
+        Ending::DriveUnknown => println!(
+            "ending               DRIVE STATE UNKNOWN ({fault}): the last attempt to turn it off failed"
+        ),
+    }
     println!("setpoint             {:.4}", s.setpoint);
     println!(
         "Γ (running)          {:.4} ± {:.4} ({:.3} % of the setpoint) over {} cycles",
@@ -156,6 +185,12 @@ fn print_summary(s: &Summary) {
         s.device_s, s.wall_s, s.cpu_s
     );
     println!("events               {}", s.events.join(", "));
+    if let Some(e) = &s.recorder.error {
+        println!(
+            "RECORDER FAILED      {e} ({} records after it not in the log)",
+            s.recorder.records_lost
+        );
+    }
     for f in &s.recorder.files {
         println!("file                 {}", f.display());
     }
@@ -199,11 +234,20 @@ fn real_main() -> Result<ExitCode> {
             } else {
                 print_summary(&summary);
             }
-            let clean = summary.dropped_samples == 0 && summary.dropped_records == 0;
-            Ok(if clean {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(3)
+            let clean = summary.dropped_samples == 0
+                && summary.dropped_records == 0
+                && summary.recorder.error.is_none();
+            Ok(match summary.ending {
+                Ending::DriveUnknown => {
+                    eprintln!(
+                        "shakerd: the drive's state is unknown (the last attempt to turn it off \
+                         failed): check the rig"
+                    );
+                    ExitCode::from(EXIT_DRIVE_UNKNOWN)
+                }
+                Ending::Fault => ExitCode::from(EXIT_FAULT),
+                Ending::Completed if clean => ExitCode::SUCCESS,
+                Ending::Completed => ExitCode::from(EXIT_DATA_LOST),
             })
         }
         Cmd::CheckConfig { file, resolved } => match Config::load(&file) {
@@ -222,7 +266,7 @@ fn real_main() -> Result<ExitCode> {
         },
         Cmd::Recover { file, output } => {
             let output = output.unwrap_or_else(|| file.with_extension("recovered.mcap"));
-            let report = daemon::recorder::recover(&file, &output)?;
+            let report = daemon::log::recover(&file, &output)?;
             println!("{}", serde_json::to_string_pretty(&report)?);
             println!("wrote {}", output.display());
             Ok(ExitCode::SUCCESS)

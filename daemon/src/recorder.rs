@@ -1,11 +1,13 @@
 //! The MCAP recorder: a thread that drains the control thread's ring into chunked,
-//! zstd-compressed MCAP files, rotated by size or duration, and `recover` for files whose
-//! writer was killed.
+//! zstd-compressed MCAP files, rotated by size or duration. Files whose writer was killed are
+//! rewritten by [`crate::log::recover`].
 //!
 //! Durability: the open chunk is closed and the file flushed to the OS at least every
-//! `recorder.flush_interval_s` (wall clock), so a SIGKILL loses at most that much; every
-//! completed chunk is readable by a linear reader and [`recover`] rewrites them into a valid
-//! file.
+//! `recorder.flush_interval_s` (wall clock) and, with `recorder.fsync` (the default),
+//! fsynced, so a SIGKILL or a power cut loses at most that much (measured: at most 0.26 s at
+//! a 0.25 s interval, the test `sigkill_loses_at_most_one_flush_interval`); every
+//! completed chunk is readable by a linear reader and [`crate::log::recover`] rewrites them
+//! into a valid file.
 //!
 //! Log time and publish time of every message are the device time (sample index × sample
 //! period) in ns; the host receive time of raw batches is inside their payload.
@@ -36,6 +38,14 @@ pub struct RecorderSink {
     free: HeapCons<Vec<f32>>,
     dropped: u64,
     done: Arc<AtomicBool>,
+    failure: Arc<Failure>,
+}
+
+/// A write failure of the recorder, seen by the control thread at once.
+#[derive(Debug, Default)]
+struct Failure {
+    failed: AtomicBool,
+    message: std::sync::Mutex<String>,
 }
 
 impl RecorderSink {
@@ -57,6 +67,21 @@ impl RecorderSink {
     /// Records dropped because the ring was full.
     pub fn dropped(&self) -> u64 {
         self.dropped
+    }
+
+    /// Why the recorder stopped writing, once it has (a write error: disk full, I/O error).
+    /// From then on nothing more reaches the log.
+    pub fn failure(&self) -> Option<String> {
+        if !self.failure.failed.load(Ordering::Acquire) {
+            return None;
+        }
+        Some(
+            self.failure
+                .message
+                .lock()
+                .map(|m| m.clone())
+                .unwrap_or_else(|e| e.into_inner().clone()),
+        )
     }
 
     /// Tell the recorder that nothing more will come; it drains the ring and finishes.
@@ -82,6 +107,11 @@ pub struct RecorderReport {
     pub frames: u64,
     /// Bytes written, over all files.
     pub bytes: u64,
+    /// The write error that stopped the recorder, if one did; the records that came after
+    /// it are counted in `records_lost`.
+    pub error: Option<String>,
+    /// Records received after the write error (not in the log).
+    pub records_lost: u64,
 }
 
 /// What a new file starts with besides the channels.
@@ -94,7 +124,9 @@ pub struct FileHeader {
     pub run_metadata: BTreeMap<String, String>,
 }
 
-/// Start the recorder thread writing `{out_dir}/{run_name}_{NNN}.mcap`.
+/// Start the recorder thread writing `{out_dir}/{name}_{NNN}.mcap`, where `name` is
+/// `run_name`, or `run_name-2`, `run_name-3`… if a log of that name is already there: an
+/// existing file is never overwritten (every file is created with `create_new`).
 pub fn spawn(
     cfg: &RecorderConfig,
     out_dir: &Path,
@@ -109,10 +141,13 @@ pub fn spawn(
     let (prod, cons) = HeapRb::<Record>::new(cfg.ring_capacity).split();
     let (free_prod, free_cons) = HeapRb::<Vec<f32>>::new(256).split();
     let done = Arc::new(AtomicBool::new(false));
+    let failure = Arc::new(Failure::default());
+    let run_name = free_run_name(out_dir, run_name)?;
     let mut rec = Recorder {
         cfg: cfg.clone(),
         out_dir: out_dir.to_path_buf(),
-        run_name: run_name.to_string(),
+        run_name,
+        failure: failure.clone(),
         header,
         file: None,
         report: RecorderReport::default(),
@@ -133,9 +168,49 @@ pub fn spawn(
             free: free_cons,
             dropped: 0,
             done,
+            failure,
         },
         handle,
     ))
+}
+
+/// `run_name`, or the first of `run_name-2`, `run_name-3`… with no file of that run in
+/// `out_dir`.
+fn free_run_name(out_dir: &Path, run_name: &str) -> Result<String> {
+    let taken = |name: &str| -> Result<bool> {
+        let prefix = format!("{name}_");
+        for entry in std::fs::read_dir(out_dir)
+            .with_context(|| format!("listing the output directory {}", out_dir.display()))?
+        {
+            let entry = entry.with_context(|| format!("listing {}", out_dir.display()))?;
+            let file = entry.file_name();
+            let file = file.to_string_lossy();
+            if let Some(rest) = file.strip_prefix(&prefix) {
+                let stem = rest.split('.').next().unwrap_or("");
+                if stem.len() == 3 && stem.bytes().all(|b| b.is_ascii_digit()) {
+                    return Ok(true);
+                }
+            }
+        }
+        Ok(false)
+    };
+    if !taken(run_name)? {
+        return Ok(run_name.to_string());
+    }
+    for k in 2..10_000u32 {
+        let name = format!("{run_name}-{k}");
+        if !taken(&name)? {
+            tracing::warn!(
+                "a log named {run_name} is already in {}; this run is {name}",
+                out_dir.display()
+            );
+            return Ok(name);
+        }
+    }
+    anyhow::bail!(
+        "no free run name {run_name}-N in {} (N up to 9999)",
+        out_dir.display()
+    )
 }
 
 /// A `Write + Seek` that counts the file position.
@@ -167,6 +242,8 @@ impl Seek for Counting {
 
 struct OpenFile {
     writer: Writer<Counting>,
+    /// The same file, for `fsync` after a flush.
+    sync: File,
     path: PathBuf,
     channels: [u16; 5],
     start_ns: u64,
@@ -179,6 +256,7 @@ struct Recorder {
     out_dir: PathBuf,
     run_name: String,
     header: FileHeader,
+    failure: Arc<Failure>,
     file: Option<OpenFile>,
     report: RecorderReport,
     pending: SamplesRecord,
@@ -203,7 +281,45 @@ fn secs_to_ns(t: f64) -> u64 {
 }
 
 impl Recorder {
+    /// Write until the control thread closes its end. A write error stops the writing:
+    /// it is published to the control thread at once ([`RecorderSink::failure`]) and the
+    /// records that follow are drained and counted, never left to fill the ring.
     fn run(mut self, mut cons: HeapCons<Record>, done: Arc<AtomicBool>) -> Result<RecorderReport> {
+        match self.write_until_closed(&mut cons, &done) {
+            Ok(()) => Ok(self.report),
+            Err(e) => {
+                let message = format!("{e:#}");
+                tracing::error!("recorder: {message}; nothing more is written to the log");
+                if let Ok(mut m) = self.failure.message.lock() {
+                    *m = message.clone();
+                }
+                self.failure.failed.store(true, Ordering::Release);
+                self.report.error = Some(message);
+                loop {
+                    let finishing = done.load(Ordering::Acquire);
+                    let mut n = 0u64;
+                    while cons.try_pop().is_some() {
+                        n += 1;
+                    }
+                    self.report.records_lost += n;
+                    if finishing && cons.is_empty() {
+                        break;
+                    }
+                    if n == 0 {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                }
+                // What was written before the error stays readable (`recover`); a footer
+                // may still fit.
+                if let Some(f) = self.file.take() {
+                    let _ = f.writer.finish_and_sync(&f.sync);
+                }
+                Ok(self.report)
+            }
+        }
+    }
+
+    fn write_until_closed(&mut self, cons: &mut HeapCons<Record>, done: &AtomicBool) -> Result<()> {
         let flush_every = Duration::from_secs_f64(self.cfg.flush_interval_s);
         let mut last_flush = Instant::now();
         loop {
@@ -218,7 +334,14 @@ impl Recorder {
             }
             if last_flush.elapsed() >= flush_every {
                 if let Some(f) = self.file.as_mut() {
-                    f.writer.flush().context("flushing the MCAP file")?;
+                    f.writer
+                        .flush()
+                        .with_context(|| format!("flushing {}", f.path.display()))?;
+                    if self.cfg.fsync {
+                        f.sync
+                            .sync_data()
+                            .with_context(|| format!("fsync of {}", f.path.display()))?;
+                    }
                 }
                 last_flush = Instant::now();
             }
@@ -227,14 +350,26 @@ impl Recorder {
             }
         }
         self.emit_pending()?;
-        self.close_file()?;
-        Ok(self.report)
+        self.close_file()
     }
 
     fn open_next(&mut self, start_ns: u64) -> Result<()> {
         let n = self.report.files.len();
         let path = self.out_dir.join(format!("{}_{n:03}.mcap", self.run_name));
-        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&path)
+            .with_context(|| format!("creating {} (never replacing a file)", path.display()))?;
+        let sync = file
+            .try_clone()
+            .with_context(|| format!("opening {} for fsync", path.display()))?;
+        if self.cfg.fsync {
+            // The new name itself survives a power cut.
+            File::open(&self.out_dir)
+                .and_then(|d| d.sync_all())
+                .with_context(|| format!("fsync of the directory {}", self.out_dir.display()))?;
+        }
         let pos = Arc::new(AtomicU64::new(0));
         let sink = Counting {
             inner: BufWriter::with_capacity(1 << 16, file),
@@ -306,6 +441,7 @@ impl Recorder {
         self.report.files.push(path.clone());
         self.file = Some(OpenFile {
             writer,
+            sync,
             path,
             channels,
             start_ns,
@@ -316,13 +452,12 @@ impl Recorder {
     }
 
     fn close_file(&mut self) -> Result<()> {
-        if let Some(mut f) = self.file.take() {
-            f.writer
-                .finish()
+        if let Some(f) = self.file.take() {
+            let bytes = f
+                .writer
+                .finish_and_sync(&f.sync)
                 .with_context(|| format!("finishing {}", f.path.display()))?;
-            let mut inner = f.writer.into_inner();
-            inner.flush()?;
-            self.report.bytes += inner.pos;
+            self.report.bytes += bytes;
         }
         Ok(())
     }
@@ -441,166 +576,25 @@ impl Recorder {
     }
 }
 
+/// Finish an MCAP file: summary and footer, flushed to the OS and fsynced.
+trait FinishAndSync {
+    /// Returns the file's length.
+    fn finish_and_sync(self, sync: &File) -> Result<u64>;
+}
+
+impl FinishAndSync for Writer<Counting> {
+    fn finish_and_sync(mut self, sync: &File) -> Result<u64> {
+        self.finish()?;
+        let mut inner = self.into_inner();
+        inner.flush()?;
+        sync.sync_all()?;
+        Ok(inner.pos)
+    }
+}
+
 impl OpenFile {
     /// Bytes handed to the OS so far (the chunk in progress is not counted).
     fn writer_pos(&self) -> u64 {
         self.pos.load(Ordering::Relaxed)
     }
-}
-
-/// What [`recover`] found.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct RecoverReport {
-    /// Messages copied.
-    pub messages: u64,
-    /// Messages copied per topic.
-    pub per_topic: BTreeMap<String, u64>,
-    /// Metadata records copied.
-    pub metadata: u64,
-    /// Attachments copied.
-    pub attachments: u64,
-    /// Whether the input ended cleanly (false: cut inside a record or chunk, the partial
-    /// tail was dropped).
-    pub clean_end: bool,
-    /// Why reading stopped, if it was not the end of a valid file.
-    pub stopped_by: Option<String>,
-}
-
-/// Rewrite every complete record of a possibly truncated MCAP file `input` into a valid,
-/// indexed file `output`.
-pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
-    use mcap::records::Record as R;
-    let buf = std::fs::read(input).with_context(|| format!("reading {}", input.display()))?;
-    let mut report = RecoverReport::default();
-    let out = File::create(output).with_context(|| format!("creating {}", output.display()))?;
-    let mut writer = WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .profile("")
-        .create(BufWriter::new(out))?;
-    let mut schemas: BTreeMap<u16, u16> = BTreeMap::new();
-    let mut schema_defs: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
-    let mut channels: BTreeMap<u16, (u16, String)> = BTreeMap::new();
-    let mut pending_channels: BTreeMap<u16, mcap::records::Channel> = BTreeMap::new();
-    let reader = mcap::read::LinearReader::new_with_options(
-        &buf,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .with_context(|| format!("{} is not an MCAP file", input.display()))?;
-
-    // Records are handled in file order; chunk contents are expanded in place.
-    let mut handle = |rec: R<'_>,
-                      writer: &mut Writer<BufWriter<File>>,
-                      report: &mut RecoverReport|
-     -> Result<()> {
-        match rec {
-            R::Schema { header, data } => {
-                schema_defs.insert(header.id, (header.name, header.encoding, data.into_owned()));
-            }
-            R::Channel(ch) => {
-                pending_channels.insert(ch.id, ch);
-            }
-            R::Message { header, data } => {
-                let out_id = match channels.get(&header.channel_id) {
-                    Some((id, _)) => *id,
-                    None => {
-                        let ch = pending_channels.get(&header.channel_id).with_context(|| {
-                            format!("message on unknown channel {}", header.channel_id)
-                        })?;
-                        let sid = if ch.schema_id == 0 {
-                            0
-                        } else if let Some(s) = schemas.get(&ch.schema_id) {
-                            *s
-                        } else {
-                            let (name, enc, d) = schema_defs
-                                .get(&ch.schema_id)
-                                .with_context(|| format!("channel {} has unknown schema", ch.id))?;
-                            let s = writer.add_schema(name, enc, d)?;
-                            schemas.insert(ch.schema_id, s);
-                            s
-                        };
-                        let id = writer.add_channel(
-                            sid,
-                            &ch.topic,
-                            &ch.message_encoding,
-                            &ch.metadata,
-                        )?;
-                        channels.insert(header.channel_id, (id, ch.topic.clone()));
-                        id
-                    }
-                };
-                let topic = channels
-                    .get(&header.channel_id)
-                    .map(|c| c.1.clone())
-                    .unwrap_or_default();
-                writer.write_to_known_channel(
-                    &MessageHeader {
-                        channel_id: out_id,
-                        ..header
-                    },
-                    &data,
-                )?;
-                report.messages += 1;
-                *report.per_topic.entry(topic).or_insert(0) += 1;
-            }
-            R::Metadata(m) => {
-                writer.write_metadata(&m)?;
-                report.metadata += 1;
-            }
-            R::Attachment { header, data, .. } => {
-                writer.attach(&Attachment {
-                    log_time: header.log_time,
-                    create_time: header.create_time,
-                    name: header.name,
-                    media_type: header.media_type,
-                    data,
-                })?;
-                report.attachments += 1;
-            }
-            _ => {}
-        }
-        Ok(())
-    };
-
-    for rec in reader {
-        match rec {
-            Ok(R::Chunk { header, data }) => {
-                let inner = match mcap::read::ChunkReader::new(header, &data) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        report.stopped_by = Some(format!("corrupt chunk: {e}"));
-                        break;
-                    }
-                };
-                let mut ok = true;
-                let mut staged = Vec::new();
-                for r in inner {
-                    match r {
-                        Ok(r) => staged.push(r),
-                        Err(e) => {
-                            report.stopped_by = Some(format!("corrupt chunk: {e}"));
-                            ok = false;
-                            break;
-                        }
-                    }
-                }
-                if !ok {
-                    break;
-                }
-                for r in staged {
-                    handle(r, &mut writer, &mut report)?;
-                }
-            }
-            Ok(R::Footer(_)) => {
-                report.clean_end = true;
-            }
-            Ok(R::DataEnd(_)) => {}
-            Ok(r) => handle(r, &mut writer, &mut report)?,
-            Err(e) => {
-                report.stopped_by = Some(e.to_string());
-                break;
-            }
-        }
-    }
-    writer.finish()?;
-    Ok(report)
 }

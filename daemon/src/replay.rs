@@ -2,12 +2,11 @@
 //! and `--recontrol`, the recorded samples through another controller.
 //!
 //! # Reading
-//! [`read_log`] walks every file's top-level records itself (opcode, length, body) and parses
-//! them with `mcap::read::parse_record` and `mcap::read::ChunkReader`, so it knows the byte
-//! offset of every record: a file cut by a killed writer (no footer, a chunk whose declared
-//! length runs past the end) is read up to its last complete record with a [`LogEvent::Warning`]
-//! that says what was lost; a record that is complete but does not parse (or a chunk that does
-//! not decompress) is a [`LogError::Malformed`] naming the file, the byte offset and the record.
+//! [`read_log`] reads each file with [`crate::log::LogReader`], which knows the byte offset of
+//! every record: a file cut by a killed writer (no footer, a chunk whose declared length runs
+//! past the end) is read up to its last complete record with a [`LogEvent::Warning`] that says
+//! what was lost; a record that is complete but does not parse (or a chunk that does not
+//! decompress) is a [`LogError::Malformed`] naming the file, the byte offset and the record.
 //!
 //! Within a file the recorder writes a `/samples` message (log time = its first frame) after
 //! the `/control` messages of the cycles it contains, and a rotated file's first messages may
@@ -46,52 +45,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
 use crate::gamma::{CycleMeasurement, GammaEstimator};
+use crate::log::{io_err, End, Item, LogReader};
 use crate::records::{SamplesRecord, SAMPLE_BATCH_NAME};
 
-/// What can go wrong reading a log.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum LogError {
-    /// A file or directory could not be read.
-    #[error("{path}: {source}")]
-    Io {
-        /// The path.
-        path: String,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// The file does not start with the MCAP magic.
-    #[error("{path}: not an MCAP file ({reason})")]
-    NotMcap {
-        /// The file.
-        path: String,
-        /// What the first bytes were.
-        reason: String,
-    },
-    /// A complete record that does not parse.
-    #[error("{path}: malformed {record} at byte {offset}: {reason}")]
-    Malformed {
-        /// The file.
-        path: String,
-        /// Byte offset of the record's opcode.
-        offset: u64,
-        /// Which record (opcode name, chunk number).
-        record: String,
-        /// What is wrong.
-        reason: String,
-    },
-    /// Nothing to read.
-    #[error("{path}: {reason}")]
-    NoFiles {
-        /// The path given.
-        path: String,
-        /// Why no file was found.
-        reason: String,
-    },
-    /// The consumer of the messages failed (e.g. a closed stdout).
-    #[error("writing the output: {0}")]
-    Output(String),
-}
+pub use crate::log::LogError;
 
 /// A channel of the log (deduplicated over files by topic, encodings and schema name).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -178,13 +135,6 @@ pub struct LogSummary {
     pub start_ns: Option<u64>,
     /// Messages handed over.
     pub delivered: u64,
-}
-
-fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> LogError + '_ {
-    move |source| LogError::Io {
-        path: path.display().to_string(),
-        source,
-    }
 }
 
 /// Split `{name}_{NNN}.mcap` into `(name, NNN)`.
@@ -302,28 +252,6 @@ pub fn resolve_files(args: &[PathBuf]) -> Result<Vec<PathBuf>, LogError> {
     }
 }
 
-fn op_name(op: u8) -> &'static str {
-    use mcap::records::op;
-    match op {
-        op::HEADER => "header record",
-        op::FOOTER => "footer record",
-        op::SCHEMA => "schema record",
-        op::CHANNEL => "channel record",
-        op::MESSAGE => "message record",
-        op::CHUNK => "chunk record",
-        op::MESSAGE_INDEX => "message index record",
-        op::CHUNK_INDEX => "chunk index record",
-        op::ATTACHMENT => "attachment record",
-        op::ATTACHMENT_INDEX => "attachment index record",
-        op::STATISTICS => "statistics record",
-        op::METADATA => "metadata record",
-        op::METADATA_INDEX => "metadata index record",
-        op::SUMMARY_OFFSET => "summary offset record",
-        op::DATA_END => "data end record",
-        _ => "record of unknown opcode",
-    }
-}
-
 /// The channels of all files, deduplicated.
 #[derive(Default)]
 struct Channels {
@@ -424,6 +352,22 @@ impl FileState {
         }
         Ok(())
     }
+
+    /// Handle what the reader hands out: a top-level record or a chunk's records.
+    fn handle_item(
+        &mut self,
+        item: Item<'_>,
+        all: &mut Channels,
+        topics: Option<&[String]>,
+    ) -> Result<(), String> {
+        match item {
+            Item::Record { record, .. } => self.handle(record, all, topics),
+            Item::Chunk(chunk) => chunk
+                .records
+                .into_iter()
+                .try_for_each(|r| self.handle(r, all, topics)),
+        }
+    }
 }
 
 fn read_file(
@@ -431,163 +375,22 @@ fn read_file(
     all: &mut Channels,
     topics: Option<&[String]>,
 ) -> Result<FileRead, LogError> {
-    use std::io::Read;
-    let file = std::fs::File::open(path).map_err(io_err(path))?;
-    // The size when opened is the end: a file still being written is read up to there.
-    /// Largest uncompressed chunk accepted (the recorder writes 1 MiB chunks by default).
-    const MAX_CHUNK_BYTES: u64 = 1 << 30;
-    let total = file.metadata().map_err(io_err(path))?.len();
-    let mut input = std::io::BufReader::with_capacity(1 << 20, file);
-    let pstr = || path.display().to_string();
-    let mut magic = [0u8; 8];
-    let n_magic = (total as usize).min(8);
-    input
-        .read_exact(&mut magic[..n_magic])
-        .map_err(io_err(path))?;
-    if n_magic < 8 || magic != mcap::MAGIC {
-        return Err(LogError::NotMcap {
-            path: pstr(),
-            reason: if total == 0 {
-                "the file is empty".into()
-            } else {
-                format!(
-                    "bad magic at byte 0: {:02x?} instead of {:02x?}",
-                    &magic[..n_magic],
-                    mcap::MAGIC
-                )
-            },
-        });
-    }
+    let mut reader = LogReader::open(path)?;
     let mut st = FileState::default();
+    while let Some(handled) = reader.read_next(|item| st.handle_item(item, all, topics))? {
+        handled.map_err(|reason| reader.malformed(reason))?;
+    }
     let mut summary = FileSummary {
         path: path.to_path_buf(),
-        bytes: total,
+        bytes: reader.file_len(),
+        chunks: reader.chunks(),
+        complete: matches!(reader.end(), Some(End::Complete)),
         ..FileSummary::default()
     };
-    let mut off = mcap::MAGIC.len() as u64;
-    let mut data_end = false;
-    let mut body_buf: Vec<u8> = Vec::new();
-    let cut: Option<String> = loop {
-        if off == total {
-            break Some(format!(
-                "ends at byte {total} after a complete record, without a footer (the writer did \
-                 not finish); nothing after that point was written"
-            ));
-        }
-        if total - off < 9 {
-            break Some(format!(
-                "cut at byte {off} of {total} inside a record header: the last {} bytes were dropped",
-                total - off
-            ));
-        }
-        let mut head = [0u8; 9];
-        input.read_exact(&mut head).map_err(io_err(path))?;
-        let op = head[0];
-        let mut len_bytes = [0u8; 8];
-        len_bytes.copy_from_slice(&head[1..9]);
-        let len = u64::from_le_bytes(len_bytes);
-        let avail = total - off - 9;
-        if len > avail {
-            let declared = if len == u64::MAX {
-                "whose length was never written: the writer was still filling it".to_string()
-            } else {
-                format!("that declares {len} bytes, {avail} present")
-            };
-            break Some(format!(
-                "cut at byte {off} of {total} inside a {} {declared}; the last {} bytes \
-                 (the incomplete record and anything after it) were dropped",
-                op_name(op),
-                total - off
-            ));
-        }
-        // `len` ≤ the bytes left in the file, so it fits in memory's address space.
-        body_buf.resize(len as usize, 0);
-        input.read_exact(&mut body_buf).map_err(io_err(path))?;
-        let body = &body_buf[..];
-        let malformed = |record: String, reason: String| LogError::Malformed {
-            path: pstr(),
-            offset: off,
-            record,
-            reason,
-        };
-        let rec = mcap::read::parse_record(op, body)
-            .map_err(|e| malformed(op_name(op).to_string(), e.to_string()))?;
-        match rec {
-            R::Footer(_) => {
-                summary.complete = true;
-                break None;
-            }
-            R::DataEnd(_) => data_end = true,
-            R::Chunk { header, data } if !data_end => {
-                summary.chunks += 1;
-                let what = || format!("chunk #{} (chunk record)", summary.chunks);
-                // The mcap reader allocates the declared uncompressed size up front: a
-                // corrupt size must be an error here, not an allocation failure there.
-                if header.uncompressed_size > MAX_CHUNK_BYTES {
-                    return Err(malformed(
-                        what(),
-                        format!(
-                            "declares {} uncompressed bytes (more than {MAX_CHUNK_BYTES}): corrupt header",
-                            header.uncompressed_size
-                        ),
-                    ));
-                }
-                // Decompress and check the CRC before the mcap reader sees the records, so a
-                // corrupt length inside the chunk cannot make it allocate without bound.
-                let plain: std::borrow::Cow<[u8]> = match header.compression.as_str() {
-                    "" => std::borrow::Cow::Borrowed(&data[..]),
-                    "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
-                        .map(std::borrow::Cow::Owned)
-                        .map_err(|e| malformed(what(), format!("zstd: {e}")))?,
-                    other => {
-                        return Err(malformed(
-                            what(),
-                            format!("unsupported compression {other:?}"),
-                        ))
-                    }
-                };
-                if plain.len() as u64 != header.uncompressed_size {
-                    return Err(malformed(
-                        what(),
-                        format!(
-                            "decompresses to {} bytes, header says {}",
-                            plain.len(),
-                            header.uncompressed_size
-                        ),
-                    ));
-                }
-                if header.uncompressed_crc != 0
-                    && crc32fast::hash(&plain) != header.uncompressed_crc
-                {
-                    return Err(malformed(
-                        what(),
-                        "Chunk CRC failed (uncompressed data)".into(),
-                    ));
-                }
-                let header = mcap::records::ChunkHeader {
-                    compression: String::new(),
-                    compressed_size: plain.len() as u64,
-                    ..header
-                };
-                let reader = mcap::read::ChunkReader::new(header, &plain)
-                    .map_err(|e| malformed(what(), e.to_string()))?;
-                for r in reader {
-                    let r = r.map_err(|e| malformed(what(), e.to_string()))?;
-                    st.handle(r, all, topics)
-                        .map_err(|reason| malformed(what(), reason))?;
-                }
-            }
-            r if !data_end => st
-                .handle(r, all, topics)
-                .map_err(|reason| malformed(op_name(op).to_string(), reason))?,
-            _ => {}
-        }
-        off += 9 + len;
-    };
-    if let Some(what) = cut {
+    if let Some(End::Cut(cut)) = reader.end() {
         let last = st.messages.iter().map(|m| m.log_time).max();
         summary.warning = Some(format!(
-            "{}: {what}; read {} complete chunks and {} messages{}{}",
+            "{}: {cut}; read {} complete chunks and {} messages{}{}",
             path.display(),
             summary.chunks,
             st.messages.len(),

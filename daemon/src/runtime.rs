@@ -25,7 +25,7 @@ use sim_plant::plant::stages::MeanSd;
 use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
 
 use crate::config::{Config, RigKind};
-use crate::control::{Command, Controller, Phase, Rig, Shared};
+use crate::control::{Command, CommandReply, Controller, Ending, Phase, Rig, Shared};
 use crate::drive::{DriveMailbox, DriveThread, ReconnectReport, Reopen};
 use crate::recorder::{self, FileHeader, RecorderReport, RecorderSink};
 use crate::records::TruthRecord;
@@ -51,6 +51,11 @@ pub struct RunOptions {
 /// The run's summary (`--json` prints it as is).
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
+    /// How the run ended (the exit status follows from it).
+    pub ending: Ending,
+    /// The event kind of the fault that ended it, if one did (`drive_off` when only the
+    /// last make-safe failed).
+    pub ending_fault: Option<String>,
     /// Final setpoint.
     pub setpoint: f64,
     /// Mean Γ over the cycles of the `running` phase.
@@ -103,6 +108,10 @@ pub struct Summary {
     pub cpu_s: f64,
     /// Whether the plant was paced to the wall clock.
     pub paced: bool,
+    /// The simulated plant's drive amplitude (V peak at the amplifier input) two drive
+    /// periods after the daemon let go of it: what the last make-safe did to the world
+    /// (simulation only; `None` on instruments, or if the plant could not be advanced).
+    pub plant_drive_after_exit_v: Option<f64>,
     /// Whether the loop was open (constant drive).
     pub open_loop: bool,
     /// Sample rate, in Hz.
@@ -210,17 +219,31 @@ pub(crate) struct Reopener<S> {
     retire: Box<dyn FnMut(S) + Send>,
 }
 
-/// The control thread's command inbox, and the API's end of it.
+/// A command and where its reply goes.
+pub struct Queued {
+    cmd: Command,
+    reply: Option<tokio::sync::oneshot::Sender<CommandReply>>,
+}
+
+/// The control thread's command inbox, and the API's end of it: every interface that
+/// commands the rig goes through here, and hears back what the control thread did.
 pub struct CommandQueue {
-    prod: Mutex<HeapProd<Command>>,
+    prod: Mutex<HeapProd<Queued>>,
 }
 
 impl CommandQueue {
-    /// Queue a command for the control thread; `false` if the queue is full.
-    pub fn send(&self, cmd: Command) -> bool {
+    /// Queue a command for the control thread; its reply arrives on the receiver once the
+    /// control thread has applied or refused it (dropped unanswered if the run ends first).
+    /// `None` if the queue is full.
+    pub fn send(&self, cmd: Command) -> Option<tokio::sync::oneshot::Receiver<CommandReply>> {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let q = Queued {
+            cmd,
+            reply: Some(tx),
+        };
         match self.prod.lock() {
-            Ok(mut p) => p.try_push(cmd).is_ok(),
-            Err(_) => false,
+            Ok(mut p) => p.try_push(q).is_ok().then_some(rx),
+            Err(_) => None,
         }
     }
 }
@@ -336,6 +359,7 @@ fn add_stats(a: StreamStats, b: StreamStats) -> StreamStats {
 /// instruments through the serial/TCP drivers, paced by the DAQ (`[plant]` is ignored);
 /// otherwise the in-process plant of `[plant]`.
 pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
+    check_options(cfg, opts)?;
     match cfg
         .rig_kind()
         .map_err(|(key, reason)| anyhow::anyhow!("key `{key}`: {reason}"))?
@@ -343,6 +367,44 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
         RigKind::Plant => run_plant(cfg, config_text, opts),
         RigKind::Devices => run_devices(cfg, config_text, opts),
     }
+}
+
+/// The command line's overrides are checked like the config's own keys: applied to a copy
+/// of the config, which must still validate.
+pub fn check_options(cfg: &Config, opts: &RunOptions) -> Result<()> {
+    let mut c = cfg.clone();
+    let mut flags = Vec::new();
+    if let Some(d) = opts.duration_s {
+        c.run.duration_s = d;
+        flags.push(("run.duration_s", "--duration"));
+    }
+    if let Some(o) = &opts.out_dir {
+        c.run.out_dir = o.clone();
+        flags.push(("run.out_dir", "--out"));
+    }
+    if let Some(s) = &opts.socket {
+        c.api.socket = Some(s.clone());
+        flags.push(("api.socket", "--socket"));
+    }
+    if let Err((key, reason)) = c.validate() {
+        let flag = flags
+            .iter()
+            .find(|(k, _)| *k == key)
+            .map_or(String::new(), |(_, f)| format!("{f}: "));
+        bail!("{flag}{key} {reason}");
+    }
+    if let Some(v) = opts.open_loop_v {
+        let max = c.limits.amplitude_max_v;
+        if !(v.is_finite() && v >= 0.0 && v <= max) {
+            bail!("--open-loop: {v} V must be a finite drive within 0..={max} V (limits.amplitude_max_v)");
+        }
+    }
+    if let Some(name) = &opts.name {
+        if name.is_empty() || name.contains('/') || name == "." || name == ".." {
+            bail!("--name: {name:?} must be a non-empty file name without '/'");
+        }
+    }
+    Ok(())
 }
 
 fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
@@ -398,6 +460,17 @@ fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summa
         (r.transitions_to_absorbing + r.refluidizations) as u64
     });
     summary.stages = stages;
+    summary.plant_drive_after_exit_v = {
+        let mut p = shared_plant.lock();
+        let t = p.time_s() + 2.0 / cfg.sensor.drive_frequency_hz;
+        match p.advance_to(t) {
+            Ok(()) => Some(p.drive_amplitude_v()),
+            Err(e) => {
+                tracing::warn!("advancing the plant after the run failed: {e}");
+                None
+            }
+        }
+    };
     Ok(summary)
 }
 
@@ -516,7 +589,7 @@ where
     // The generator's I/O on its own thread: a slow reply never holds up the control path.
     // `make_safe` waits for its confirmation: an amplitude command in flight, then
     // `OUTP OFF`, each a command and its `SYST:ERR?` reply.
-    let safe_timeout = Duration::from_secs_f64(3.0 * dev.generator.reply_timeout_s + 0.2);
+    let safe_timeout = Duration::from_secs_f64(dev.generator.safe_wait_s());
     let drive_reopens = reopen_generator.is_some();
     let (drive_thread, mailbox, wd_drive) =
         DriveThread::spawn(generator, safe_timeout, reopen_generator)
@@ -664,10 +737,23 @@ where
     )?;
 
     let shared = Arc::new(Shared::default());
-    let (cmd_prod, mut cmd_cons) = HeapRb::<Command>::new(64).split();
+    let (cmd_prod, mut cmd_cons) = HeapRb::<Queued>::new(64).split();
     let commands = Arc::new(CommandQueue {
         prod: Mutex::new(cmd_prod),
     });
+
+    // Everything that can fail on the main thread comes before the drive is first touched:
+    // the runtime, the signal handlers and the control socket.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal and API runtime")?;
+    let mut signals = rt.block_on(async { Signals::new() })?;
+    let socket = opts.socket.clone().or_else(|| cfg.api.socket.clone());
+    let listener = socket
+        .as_deref()
+        .map(crate::api::Listener::bind)
+        .transpose()?;
 
     // Watchdog: makes the drive safe if the control thread stops making progress.
     let watchdog = Watchdog::spawn(
@@ -682,31 +768,39 @@ where
         .name("control".into())
         .spawn(move || {
             let mut rig = rig;
-            ctl.start(&mut rig, &mut sink);
-            let source = if paced {
-                threaded_loop(
-                    &mut ctl,
-                    &mut rig,
-                    samples,
-                    &mut sink,
-                    &mut cmd_cons,
-                    sensor_timeout,
-                    reopener,
-                )
-            } else {
-                inline_loop(&mut ctl, &mut rig, samples, &mut sink, &mut cmd_cons);
-                None
+            // A panic on the control path still ends with the drive off, said in the log.
+            let body = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                ctl.start(&mut rig, &mut sink);
+                if paced {
+                    threaded_loop(
+                        &mut ctl,
+                        &mut rig,
+                        samples,
+                        &mut sink,
+                        &mut cmd_cons,
+                        sensor_timeout,
+                        reopener,
+                    )
+                } else {
+                    inline_loop(&mut ctl, &mut rig, samples, &mut sink, &mut cmd_cons);
+                    None
+                }
+            }));
+            let source = match body {
+                Ok(source) => source,
+                Err(panic) => {
+                    ctl.panicked(&mut sink, &panic_message(&*panic));
+                    None
+                }
             };
+            ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            ctl.drive_off_at_exit(&mut rig, &mut sink);
             ctl.shared.control_done.store(true, Ordering::Release);
             let dropped = sink.dropped();
             sink.close();
             (ctl, dropped, rig, source)
         })?;
     // Signals and the API on tokio, until the control thread is done.
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    let socket = opts.socket.clone().or_else(|| cfg.api.socket.clone());
     let bounds = (
         cfg.control.setpoint_min,
         cfg.control.setpoint_max,
@@ -714,44 +808,59 @@ where
     );
     rt.block_on(async {
         let api_shutdown = Arc::new(tokio::sync::Notify::new());
-        let api = socket.as_ref().map(|path| {
+        let mut api = listener.map(|l| {
             tokio::spawn(crate::api::serve(
-                path.clone(),
+                l,
                 shared.clone(),
                 commands.clone(),
                 bounds,
                 api_shutdown.clone(),
             ))
         });
-        let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
-        let mut sigterm =
-            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
         let mut tick = tokio::time::interval(Duration::from_millis(20));
+        let mut interrupts = 0u32;
         while !control.is_finished() {
             tokio::select! {
-                _ = sigint.recv() => {
-                    tracing::warn!("SIGINT: soft stop");
-                    shared.stop_requested.store(true, Ordering::Release);
+                _ = signals.int.recv() => {
+                    interrupts += 1;
+                    if interrupts == 1 {
+                        tracing::warn!("SIGINT: soft stop (a second SIGINT aborts)");
+                        shared.stop_requested.store(true, Ordering::Release);
+                    } else {
+                        tracing::warn!("second SIGINT: abort, drive safe at once");
+                        shared.abort_requested.store(true, Ordering::Release);
+                    }
                 }
-                _ = sigterm.recv() => {
+                _ = signals.term.recv() => {
                     tracing::warn!("SIGTERM: soft stop");
                     shared.stop_requested.store(true, Ordering::Release);
                 }
+                _ = signals.hup.recv() => {
+                    tracing::warn!("SIGHUP: soft stop");
+                    shared.stop_requested.store(true, Ordering::Release);
+                }
                 _ = tick.tick() => {}
+                res = async { api.as_mut().expect("guarded").await }, if api.is_some() => {
+                    api = None;
+                    let why = match res {
+                        Ok(Ok(())) => "the control API ended".to_string(),
+                        Ok(Err(e)) => format!("the control API failed: {e:#}"),
+                        Err(e) => format!("the control API task failed: {e}"),
+                    };
+                    // The operator lost the way to stop the run: stop it.
+                    tracing::error!("{why}; stopping the run");
+                    shared.stop_requested.store(true, Ordering::Release);
+                }
             }
         }
         api_shutdown.notify_waiters();
         if let Some(a) = api {
             let _ = a.await;
         }
-        if let Some(path) = &socket {
-            let _ = std::fs::remove_file(path);
-        }
-        anyhow::Ok(())
-    })?;
+    });
     let (ctl, dropped_records, rig, source) = control
         .join()
-        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+        .map_err(|_| anyhow::anyhow!("the control thread could not be joined"))?;
     let watchdog_tripped = watchdog.stop();
     let report = rec_handle
         .join()
@@ -759,7 +868,10 @@ where
 
     let st = ctl.running_stats;
     let setpoint = ctl.setpoint();
+    let (ending, ending_fault) = ctl.ending();
     let summary = Summary {
+        ending,
+        ending_fault: ending_fault.map(str::to_string),
         setpoint,
         gamma_mean: st.mean,
         gamma_std: st.std(),
@@ -797,6 +909,7 @@ where
         wall_s: wall0.elapsed().as_secs_f64(),
         cpu_s: process_cpu_s() - cpu0,
         paced,
+        plant_drive_after_exit_v: None,
         open_loop: opts.open_loop_v.is_some(),
         sample_rate_hz: stream.sample_rate_hz,
         recorder: report,
@@ -808,14 +921,50 @@ where
     Ok((summary, ctl, rig, source))
 }
 
+/// The signals a run answers: SIGINT (soft stop; a second one aborts), SIGTERM and SIGHUP
+/// (soft stop; SIGHUP's default would kill the process with the drive on).
+struct Signals {
+    int: tokio::signal::unix::Signal,
+    term: tokio::signal::unix::Signal,
+    hup: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn new() -> Result<Signals> {
+        use tokio::signal::unix::{signal, SignalKind};
+        let on = |k: SignalKind, name: &str| {
+            signal(k).with_context(|| format!("installing the {name} handler"))
+        };
+        Ok(Signals {
+            int: on(SignalKind::interrupt(), "SIGINT")?,
+            term: on(SignalKind::terminate(), "SIGTERM")?,
+            hup: on(SignalKind::hangup(), "SIGHUP")?,
+        })
+    }
+}
+
+/// The message of a caught panic.
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(a panic without a message)".into())
+}
+
 fn drain_commands<R: Rig>(
     ctl: &mut Controller,
     rig: &mut R,
     sink: &mut RecorderSink,
-    cmds: &mut HeapCons<Command>,
+    cmds: &mut HeapCons<Queued>,
 ) {
-    while let Some(c) = cmds.try_pop() {
-        ctl.command(c, rig, sink);
+    ctl.abort_if_requested(rig, sink);
+    while let Some(q) = cmds.try_pop() {
+        let reply = ctl.command(q.cmd, rig, sink);
+        if let Some(tx) = q.reply {
+            // The asker may have given up waiting; the event is in the log either way.
+            let _ = tx.send(reply);
+        }
     }
 }
 
@@ -825,7 +974,7 @@ fn inline_loop<R: Rig, S: SampleSource>(
     rig: &mut R,
     mut samples: S,
     sink: &mut RecorderSink,
-    cmds: &mut HeapCons<Command>,
+    cmds: &mut HeapCons<Queued>,
 ) {
     let mut batch = SampleBatch::default();
     while !ctl.finished() {
@@ -944,7 +1093,7 @@ fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     rig: &mut R,
     samples: S,
     sink: &mut RecorderSink,
-    cmds: &mut HeapCons<Command>,
+    cmds: &mut HeapCons<Queued>,
     sensor_timeout: Duration,
     reopener: Option<Reopener<S>>,
 ) -> Option<S> {

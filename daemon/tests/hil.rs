@@ -497,7 +497,12 @@ fn nominal_run_holds_gamma_and_fires_the_triggers() {
     }
     let kinds = util::event_kinds(&msgs);
     assert!(kinds.iter().any(|k| k == "duration_reached"), "{kinds:?}");
-    assert_eq!(kinds.last().map(String::as_str), Some("safe"), "{kinds:?}");
+    assert_eq!(
+        kinds[kinds.len().saturating_sub(2)..],
+        ["safe", "drive_off"],
+        "{kinds:?}"
+    );
+    assert_eq!(s["ending"], "completed", "{s:#}");
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
 
@@ -506,7 +511,10 @@ fn instruments_killed_mid_run_stop_the_daemon_cleanly() {
     let daemon = shakerd(&hil, 30.0);
     // Kill the instruments once the loop is running (the log, flushed every second, says
     // so), or after 15 s at most.
-    wait_for_event(&hil, "running", Duration::from_secs(15));
+    assert!(
+        wait_for_event(&hil, "running", Duration::from_secs(15)),
+        "the loop never ran before the kill"
+    );
     hil.instruments.kill().unwrap();
     let _ = hil.instruments.wait();
     let (status, s, stderr) = summary(daemon);
@@ -536,22 +544,24 @@ fn instruments_killed_mid_run_stop_the_daemon_cleanly() {
         kinds.iter().any(|e| lost.contains(&e.as_str())),
         "{kinds:?}"
     );
-    // The drive ended safe, or the log says it could not be made safe.
+    // The generator died with the instruments: nothing can confirm its output off. The last
+    // attempt is logged as failed, and the exit status says the drive's state is unknown.
     let logged = util::json(&msgs, "/events");
     let last = logged.last().unwrap();
     let msg = last["message"].as_str().unwrap_or_default();
     println!("hil killed: last event {}: {msg}", last["kind"]);
-    assert!(
-        last["kind"] == "safe" || msg.contains("FAILED") || last["kind"] == "drive_error",
-        "{last:#}"
-    );
+    assert_eq!(last["kind"], "drive_off", "{last:#}");
+    assert_eq!(last["severity"], "fault", "{last:#}");
+    assert!(msg.contains("FAILED"), "{last:#}");
+    assert_eq!(s["ending"], "drive_unknown", "{s:#}");
+    assert_eq!(status.code(), Some(5), "{status}\n{stderr}");
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
 
 fn daq_silent_mid_run_turns_the_generator_off() {
     // Silent 5 s after the instruments start: the loop is running by then (soft start ≈ 3 s).
     let hil = start_with("daq-silent", &[(MUTE_ENV, "5".into())]);
-    let (_, s, stderr) = summary(shakerd(&hil, 30.0));
+    let (status, s, stderr) = summary(shakerd(&hil, 30.0));
     let events = util::summary_events(&s);
     println!(
         "hil daq silent: events {events:?}, device time {:.2} s",
@@ -568,18 +578,21 @@ fn daq_silent_mid_run_turns_the_generator_off() {
         "DAQ loss not detected: {events:?}\n{stderr}"
     );
     assert!(s["device_s"].as_f64().unwrap() < 10.0, "{s:#}");
-    // The drive was ramped down and made safe through the still-reachable generator.
+    // The drive was ramped down and made safe through the still-reachable generator, and
+    // turned off once more at exit, confirmed.
     let msgs = util::read_mcap(&mcap_file(&s), false);
     let logged = util::json(&msgs, "/events");
-    let last = logged.last().unwrap();
-    assert_eq!(last["kind"], "safe", "{last:#}");
-    assert!(
-        !last["message"]
-            .as_str()
-            .unwrap_or_default()
-            .contains("FAILED"),
-        "{last:#}"
-    );
+    let n = logged.len();
+    assert_eq!(logged[n - 2]["kind"], "safe", "{:#}", logged[n - 2]);
+    assert_eq!(logged[n - 1]["kind"], "drive_off", "{:#}", logged[n - 1]);
+    for e in &logged[n - 2..] {
+        assert!(
+            !e["message"].as_str().unwrap_or_default().contains("FAILED"),
+            "{e:#}"
+        );
+    }
+    assert_eq!(s["ending"], "fault", "{s:#}");
+    assert_eq!(status.code(), Some(4), "{status}\n{stderr}");
     // …and the generator's last command (besides the error queries) is `OUTP OFF`.
     let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
     let last_cmd = log
@@ -755,7 +768,7 @@ fn daq_unplugged_and_back_is_reconnected_and_the_run_recovers() {
         logged[back]["message"]
     );
     assert!(attempts >= 1, "{kinds:?}");
-    assert_eq!(kinds.last().copied(), Some("safe"), "{kinds:?}");
+    assert_eq!(kinds[kinds.len() - 2..], ["safe", "drive_off"], "{kinds:?}");
     let t_back = logged[back]["t_s"].as_f64().unwrap();
     let t_lost = logged[lost]["t_s"].as_f64().unwrap();
     assert!(t_back - t_lost > 0.5 * outage, "{t_lost} → {t_back}");
@@ -812,10 +825,12 @@ fn sigint_while_reconnecting_ends_the_run() {
         "hil reconnect sigint: events {events:?}, device {:.2} s, wall {:.1} s, exit {status}",
         s["device_s"], s["wall_s"]
     );
-    assert!(status.success(), "{status}\n{stderr}");
+    // The DAQ's loss ended the driving; the operator's stop ended the wait for it.
+    assert_eq!(status.code(), Some(4), "{status}\n{stderr}");
+    assert_eq!(s["ending_fault"], "sensor_lost", "{s:#}");
     assert_eq!(
-        events.last().map(String::as_str),
-        Some("stop_requested"),
+        events[events.len().saturating_sub(2)..],
+        ["stop_requested", "drive_off"],
         "{events:?}"
     );
     assert!(events.iter().any(|e| e == "reconnecting"), "{events:?}");
@@ -826,10 +841,7 @@ fn sigint_while_reconnecting_ends_the_run() {
         "{events:?}"
     );
     let msgs = util::read_mcap(&mcap_file(&s), false);
-    assert_eq!(
-        util::event_kinds(&msgs).last().map(String::as_str),
-        Some("stop_requested")
-    );
+    assert_eq!(util::event_kinds(&msgs), events);
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
 
@@ -889,7 +901,8 @@ fn daq_that_stays_away_is_given_up_cleanly() {
         reconnect_enabled(give_up_s),
     );
     let (status, s, stderr) = summary(shakerd(&hil, 60.0));
-    assert!(status.success(), "{status}\n{stderr}");
+    assert_eq!(status.code(), Some(4), "{status}\n{stderr}");
+    assert_eq!(s["ending"], "fault", "{s:#}");
     let msgs = util::read_mcap(&mcap_file(&s), false);
     let logged = util::json(&msgs, "/events");
     let kinds: Vec<&str> = logged.iter().map(|e| e["kind"].as_str().unwrap()).collect();
@@ -908,13 +921,19 @@ fn daq_that_stays_away_is_given_up_cleanly() {
         .collect();
     assert_eq!(
         tail,
-        ["sensor_lost", "safe", "reconnecting", "reconnect_gave_up"],
+        [
+            "sensor_lost",
+            "safe",
+            "reconnecting",
+            "reconnect_gave_up",
+            "drive_off"
+        ],
         "{kinds:?}"
     );
     let attempts = kinds.iter().filter(|k| **k == "reconnect_failed").count();
     // 0.25, 0.5, 1, 1, … s apart: a few attempts fit in the give-up time.
     assert!(attempts >= 2, "{kinds:?}");
-    let last = logged.last().unwrap();
+    let last = &logged[logged.len() - 2];
     let (t_lost, t_end) = (
         logged[lost]["t_s"].as_f64().unwrap(),
         last["t_s"].as_f64().unwrap(),
@@ -1012,7 +1031,7 @@ fn generator_link_cut_and_back_is_reconnected() {
     );
     let soft = pos("soft_start", back);
     let again = pos("running", soft);
-    assert_eq!(kinds.last().copied(), Some("safe"), "{kinds:?}");
+    assert_eq!(kinds[kinds.len() - 2..], ["safe", "drive_off"], "{kinds:?}");
     println!("hil generator reconnect: {}", logged[back]["message"]);
     assert_eq!(s["outages"], 1, "{s:#}");
     assert_eq!(s["reconnects"], 1, "{s:#}");

@@ -188,3 +188,25 @@ fn error_replies_parse() {
     assert_eq!(parse_error_reply("-222,\"Data out of range\""), Some(-222));
     assert_eq!(parse_error_reply("garbage"), None);
 }
+
+/// A generator dropped while driving (its owner panicked or returned early) turns the
+/// output off as its last command; one already off is left alone.
+#[test]
+fn dropping_a_driving_generator_turns_the_output_off() {
+    let port = instrument();
+    let log = Arc::clone(&port.log);
+    let mut generator = FunctionGenerator::new(port, "fg", config(Load::HighZ)).unwrap();
+    generator.set_amplitude(1.0).unwrap();
+    assert_eq!(commands(&log).last().map(String::as_str), Some("OUTP ON"));
+    drop(generator);
+    assert_eq!(commands(&log).last().map(String::as_str), Some("OUTP OFF"));
+
+    let port = instrument();
+    let log = Arc::clone(&port.log);
+    let mut generator = FunctionGenerator::new(port, "fg", config(Load::HighZ)).unwrap();
+    generator.set_amplitude(1.0).unwrap();
+    generator.make_safe().unwrap();
+    let before = commands(&log).len();
+    drop(generator);
+    assert_eq!(commands(&log).len(), before, "{:?}", commands(&log));
+}

@@ -3,18 +3,38 @@
 
 use crate::util::{self, config_text};
 
-/// The end of a faulted run: the fault's event, then `safe`, the last cycle at 0 V, and the
-/// file's events equal to the summary's.
+/// Faults that make the drive safe at once (the others ramp it down to a `safe` event).
+const IMMEDIATE: [&str; 4] = [
+    "abort_gamma",
+    "sensor_implausible",
+    "abort_accel_peak",
+    "watchdog_tripped",
+];
+
+/// The end of a faulted run: the fault's event, then `safe` after it (for a ramped stop),
+/// the last make-safe (`drive_off`), the run counted as ended by this fault, the plant's
+/// own drive at 0 after the run, the last cycle at 0 V, and the file's events equal to the
+/// summary's.
 fn assert_ends_safe(s: &daemon::runtime::Summary, fault: &str) {
     let i = s
         .events
         .iter()
         .position(|e| e == fault)
         .unwrap_or_else(|| panic!("no {fault} in {:?}", s.events));
-    assert!(
-        s.events[i..].iter().any(|e| e == "safe" || e == fault),
-        "{:?}",
-        s.events
+    if !IMMEDIATE.contains(&fault) {
+        assert!(
+            s.events[i + 1..].iter().any(|e| e == "safe"),
+            "no `safe` after {fault}: {:?}",
+            s.events
+        );
+    }
+    assert_eq!(s.events.last().map(String::as_str), Some("drive_off"));
+    assert_eq!(s.ending, daemon::control::Ending::Fault, "{:?}", s.events);
+    assert_eq!(s.ending_fault.as_deref(), Some(fault));
+    assert_eq!(
+        s.plant_drive_after_exit_v,
+        Some(0.0),
+        "the plant still driven after the run"
     );
     assert!(
         !s.events.iter().any(|e| e == "duration_reached"),
@@ -54,7 +74,7 @@ fn disconnected_sensor_stops_the_run() {
     let text = config_text(
         "sensor_disconnect_at_s = 6.0",
         &[],
-        "[supervisor]\nsoft_stop_rate_v_per_s = 50.0\n",
+        "[supervisor]\nsoft_stop_rate_v_per_s = 50.0\n[limits]\nslew_rate_v_per_s = 50.0\n",
     );
     let s = util::run("disconnected_sensor", &text, 20.0, None);
     let i = s
@@ -63,11 +83,12 @@ fn disconnected_sensor_stops_the_run() {
         .position(|e| e == "sensor_lost")
         .unwrap_or_else(|| panic!("{:?}", s.events));
     assert_eq!(
-        s.events.last().map(String::as_str),
-        Some("safe"),
+        s.events[s.events.len() - 2..],
+        ["safe", "drive_off"],
         "{:?}",
         s.events[i..].to_vec()
     );
+    assert_eq!(s.plant_drive_after_exit_v, Some(0.0));
     let msgs = util::read_mcap(&s.recorder.files[0], false);
     assert_eq!(util::event_kinds(&msgs), s.events);
 }
@@ -135,7 +156,12 @@ fn gamma_above_the_abort_limit_aborts() {
 /// Γ ≈ 33: implausible, drive safe at once.
 #[test]
 fn implausible_gamma_makes_the_drive_safe() {
-    let text = config_text("", &[], "[sensor]\naccel_sensitivity_v_per_g = 0.0001\n");
+    // The raw peak limit would fire first on this signal; lift it to test the estimator's.
+    let text = config_text(
+        "",
+        &[],
+        "[sensor]\naccel_sensitivity_v_per_g = 0.0001\n[limits]\naccel_peak_max_g = 1e9\n",
+    );
     let s = util::run("implausible", &text, 10.0, None);
     assert_ends_safe(&s, "sensor_implausible");
     assert!(s.device_s < 1.0, "{}", s.device_s);
@@ -165,8 +191,12 @@ fn no_samples_for_the_timeout_is_sensor_loss() {
 }
 
 /// The control thread stalls longer than the watchdog allows (here: one 60 s batch of
-/// virtual time to compute against a 20 ms watchdog): the watchdog makes the drive safe on
-/// its own handle, and the control thread, when it resumes, stops driving and says why.
+/// virtual time to compute against a 20 ms watchdog). The watchdog trips during the stall
+/// and makes the drive safe on its own handle. In virtual time the stall *is* the plant's
+/// computation, which holds the plant's lock, so its make-safe reaches the plant when the
+/// batch is done (on instruments the generator is on its own thread: the HIL tests). What
+/// the world shows: the control thread stops driving and says why, the run counts as ended
+/// by the watchdog, and the plant is undriven after it.
 #[test]
 fn stalled_control_thread_trips_the_watchdog() {
     let text = config_text(
@@ -175,19 +205,7 @@ fn stalled_control_thread_trips_the_watchdog() {
         "[supervisor]\nwatchdog_timeout_s = 0.02\n",
     );
     let s = util::run("watchdog", &text, 100.0, None);
-    assert!(
-        s.events.iter().any(|e| e == "watchdog_tripped"),
-        "{:?}",
-        s.events
-    );
-    assert!(
-        !s.events.iter().any(|e| e == "duration_reached"),
-        "{:?}",
-        s.events
-    );
-    let msgs = util::read_mcap(&s.recorder.files[0], false);
-    let ev = util::json(&msgs, "/events");
-    let e = ev.iter().find(|e| e["kind"] == "watchdog_tripped").unwrap();
-    assert_eq!(e["severity"], "fault");
-    assert_eq!(ev.last().unwrap()["drive_v"].as_f64(), Some(0.0));
+    assert_ends_safe(&s, "watchdog_tripped");
+    // It tripped during the first batch: nothing after it was driven.
+    assert!(s.device_s <= 60.0 + 1e-6, "{}", s.device_s);
 }

@@ -1,10 +1,10 @@
 //! The MCAP files: the Rust and Python readers, SIGTERM, SIGKILL and `shakerd recover`.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::util::{self, config_text};
+use crate::util::{self, config_text, signal, spawn_paced, wait_for_file};
 
 const BIN: &str = env!("CARGO_BIN_EXE_shakerd");
 
@@ -96,53 +96,6 @@ fn finished_file_decodes_in_rust_and_python() {
     }
 }
 
-/// A paced run of the daemon in the background. The cell is empty so that the plant keeps
-/// up with the wall clock on a loaded machine (these tests are about the process and its
-/// file, not the grains).
-fn spawn_paced(dir: &Path, name: &str, config_extra: &str, extra: &[&str]) -> Child {
-    let cfg = dir.join(format!("{name}.toml"));
-    std::fs::write(&cfg, util::empty_cell(&config_text("", &[], config_extra))).unwrap();
-    let mut cmd = Command::new(BIN);
-    cmd.args([
-        "run",
-        "--paced",
-        "--duration",
-        "120",
-        "--json",
-        "--name",
-        name,
-        "--out",
-    ])
-    .arg(dir)
-    .arg("--config")
-    .arg(cfg);
-    cmd.args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    cmd.spawn().unwrap()
-}
-
-/// Wait until `path` holds at least `bytes` (the run is recording), at most 30 s.
-fn wait_for_file(path: &Path, bytes: u64) {
-    let t0 = Instant::now();
-    while std::fs::metadata(path).map_or(0, |m| m.len()) < bytes {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "{} never grew",
-            path.display()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-fn signal(child: &Child, sig: &str) {
-    let ok = Command::new("kill")
-        .args([sig, &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(ok.success());
-}
-
 /// SIGTERM: soft stop, then a finished, indexed file.
 #[test]
 fn sigterm_soft_stops_and_closes_a_valid_file() {
@@ -161,7 +114,11 @@ fn sigterm_soft_stops_and_closes_a_valid_file() {
     let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let events = util::summary_events(&s);
     assert!(events.iter().any(|e| e == "stop_requested"), "{events:?}");
-    assert_eq!(events.last().map(String::as_str), Some("safe"));
+    assert_eq!(
+        events[events.len().saturating_sub(2)..],
+        ["safe", "drive_off"],
+        "{events:?}"
+    );
     assert_eq!(s["dropped_samples"].as_u64(), Some(0));
     assert_eq!(s["dropped_records"].as_u64(), Some(0));
     let buf = std::fs::read(&file).unwrap();
@@ -233,7 +190,13 @@ fn control_api_over_the_socket() {
     let dir = util::out_dir("api");
     let sock = dir.join("shakerd.sock");
     let file = dir.join("api_000.mcap");
-    let child = spawn_paced(&dir, "api", "", &["--socket", sock.to_str().unwrap()]);
+    // A slow soft stop, so that a command during it can be refused.
+    let child = spawn_paced(
+        &dir,
+        "api",
+        "[supervisor]\nsoft_stop_rate_v_per_s = 0.2\n",
+        &["--socket", sock.to_str().unwrap()],
+    );
     wait_for_file(&file, 10_000);
     let t0 = Instant::now();
     while !sock.exists() {
@@ -263,13 +226,28 @@ fn control_api_over_the_socket() {
         !ok && r["error"].as_str().unwrap().contains("bounds"),
         "{r}"
     );
+    // Replies come once the control thread has applied the command, with its event.
     let (ok, r) = ctl(&["setpoint", "2.2"]);
-    assert!(ok, "{r}");
+    assert!(ok && r["event"] == "setpoint", "{r}");
+    assert!(r["message"].as_str().unwrap().contains("2.2"), "{r}");
     let (ok, r) = ctl(&["video-start", "0.5"]);
-    assert!(ok, "{r}");
-    std::thread::sleep(Duration::from_millis(300));
+    assert!(ok && r["event"] == "video_start", "{r}");
+    // A request line beyond the limit is refused, not buffered without end.
+    {
+        use std::io::{BufRead, Write};
+        let mut s = std::os::unix::net::UnixStream::connect(&sock).unwrap();
+        let long = vec![b'x'; daemon::api::MAX_LINE_BYTES + 10];
+        let _ = s.write_all(&long);
+        let mut line = String::new();
+        std::io::BufReader::new(s).read_line(&mut line).unwrap();
+        let r: serde_json::Value = serde_json::from_str(&line).unwrap();
+        assert!(r["error"].as_str().unwrap().contains("longer than"), "{r}");
+    }
     let (ok, r) = ctl(&["stop"]);
-    assert!(ok, "{r}");
+    assert!(ok && r["event"] == "operator_stop", "{r}");
+    // Refused by the control thread (it is stopping), and the reply says so.
+    let (ok, r) = ctl(&["video-start", "0.5"]);
+    assert!(!ok && r["event"] == "command_refused", "{r}");
     let out = child.wait_with_output().unwrap();
     assert!(
         out.status.success(),

@@ -7,6 +7,7 @@
 //! - `cli`: config errors and the command line.
 
 mod cli;
+mod exits;
 mod faults;
 mod log;
 mod run;

@@ -2,6 +2,8 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 use daemon::config::{Config, EMBEDDED_DEFAULT};
 use daemon::records::SamplesRecord;
@@ -157,4 +159,54 @@ pub fn summary_events(s: &serde_json::Value) -> Vec<String> {
         .iter()
         .map(|e| e.as_str().expect("an event kind").to_string())
         .collect()
+}
+
+/// The `shakerd` binary under test.
+pub const BIN: &str = env!("CARGO_BIN_EXE_shakerd");
+
+/// A paced run of the daemon in the background. The cell is empty so that the plant keeps
+/// up with the wall clock on a loaded machine (these tests are about the process and its
+/// file, not the grains).
+pub fn spawn_paced(dir: &Path, name: &str, config_extra: &str, extra: &[&str]) -> Child {
+    let cfg = dir.join(format!("{name}.toml"));
+    std::fs::write(&cfg, empty_cell(&config_text("", &[], config_extra))).unwrap();
+    let mut cmd = Command::new(BIN);
+    cmd.args([
+        "run",
+        "--paced",
+        "--duration",
+        "120",
+        "--json",
+        "--name",
+        name,
+        "--out",
+    ])
+    .arg(dir)
+    .arg("--config")
+    .arg(cfg);
+    cmd.args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    cmd.spawn().unwrap()
+}
+
+/// Wait until `path` holds at least `bytes` (the run is recording), at most 30 s.
+pub fn wait_for_file(path: &Path, bytes: u64) {
+    let t0 = Instant::now();
+    while std::fs::metadata(path).map_or(0, |m| m.len()) < bytes {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{} never grew",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+pub fn signal(child: &Child, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success());
 }

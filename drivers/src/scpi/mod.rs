@@ -87,8 +87,12 @@ impl Default for GeneratorConfig {
 }
 
 /// A SCPI function generator on a byte stream.
+///
+/// Dropping it turns the output off (`OUTP OFF`, one attempt bounded by the reply
+/// timeout) unless it is known to be off: a run that ends by a panic or an early error
+/// never leaves the shaker driving.
 #[derive(Debug)]
-pub struct FunctionGenerator<P> {
+pub struct FunctionGenerator<P: Read + Write> {
     link: LineLink<P>,
     config: GeneratorConfig,
     identity: String,
@@ -145,12 +149,15 @@ impl<P: Read + Write> FunctionGenerator<P> {
             link,
             config,
             identity: String::new(),
-            output_on: true,
+            // Unknown until the set-up's `OUTP OFF`; an instrument that does not even
+            // answer `*IDN?` is not asked again when dropped.
+            output_on: false,
             last_update: None,
             pending: None,
             amplitude: 0.0,
         };
         generator.identity = generator.link.query("*IDN?")?;
+        generator.output_on = true;
         if generator.config.reset {
             generator.command("*RST")?;
         }
@@ -260,6 +267,15 @@ impl<P: Read + Write> FunctionGenerator<P> {
         }
         self.amplitude = volts_peak;
         Ok(())
+    }
+}
+
+impl<P: Read + Write> Drop for FunctionGenerator<P> {
+    fn drop(&mut self) {
+        if self.output_on {
+            // Nothing to report to: the owner is gone. The instrument's own log shows it.
+            let _ = self.make_safe();
+        }
     }
 }
 

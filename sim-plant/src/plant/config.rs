@@ -98,6 +98,9 @@ pub struct PlantFaults {
     pub sensor_flat_at_s: Option<f64>,
     /// From this time on the amplifier is dead: commands are accepted, the cell stops.
     pub drive_ignored_at_s: Option<f64>,
+    /// The sample reader panics when asked for a batch starting at or after this time (a
+    /// bug in a driver): what the daemon does on a panic on its control path.
+    pub reader_panic_at_s: Option<f64>,
 }
 
 /// The whole plant configuration (the `[plant]` table).
@@ -249,6 +252,7 @@ impl PlantConfig {
             ),
             (self.faults.sensor_flat_at_s, "faults.sensor_flat_at_s"),
             (self.faults.drive_ignored_at_s, "faults.drive_ignored_at_s"),
+            (self.faults.reader_panic_at_s, "faults.reader_panic_at_s"),
         ] {
             if let Some(t) = v {
                 nonneg(t, f)?;

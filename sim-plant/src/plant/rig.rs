@@ -912,6 +912,15 @@ impl SampleSource for PlantSamples {
     }
     /// With wall-clock pacing the sleep happens after the plant is unlocked.
     fn read_batch(&mut self, batch: &mut SampleBatch) -> Result<bool, PlantError> {
+        let panic_at = {
+            let p = self.plant.lock();
+            p.cfg.faults.reader_panic_at_s.filter(|&t| p.time_s() >= t)
+        };
+        if let Some(t) = panic_at {
+            panic!(
+                "injected fault: the sample reader panics at t >= {t} s (faults.reader_panic_at_s)"
+            );
+        }
         let due = self.plant.lock().produce_batch(batch)?;
         sleep_until(due);
         Ok(true)
