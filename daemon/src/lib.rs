@@ -27,6 +27,7 @@
 //! - [`recorder`]: the MCAP recorder thread (durable: create-new files, fsync per flush).
 //! - [`log`](mod@log): reading the logs: the one cut-tolerant, streaming reader, and
 //!   `recover`.
+//! - [`trigger_thread`]: the trigger box's I/O on its own thread, behind a mailbox.
 //! - [`watchdog`]: makes the drive safe if the control thread stalls.
 //! - [`api`]: the control socket (JSON lines) and its client.
 //! - [`runtime`]: `shakerd run`: threads, plant, signals, summary.
@@ -47,4 +48,5 @@ pub mod recorder;
 pub mod records;
 pub mod replay;
 pub mod runtime;
+pub mod trigger_thread;
 pub mod watchdog;

@@ -586,6 +586,10 @@ where
         }
     };
     let stream = daq.stream_info().clone();
+    // The trigger box's serial I/O on its own thread: arming it never holds up the control
+    // path.
+    let (trigger_thread, trigger) = crate::trigger_thread::TriggerThread::spawn(trigger)
+        .context("starting the trigger thread")?;
     // The generator's I/O on its own thread: a slow reply never holds up the control path.
     // `make_safe` waits for its confirmation: an amplitude command in flight, then
     // `OUTP OFF`, each a command and its `SYST:ERR?` reply.
@@ -658,9 +662,12 @@ where
         report.daq_skipped_bytes = s.skipped_bytes;
         summary.dropped_samples = summary.dropped_samples.max(s.lost_samples);
     }
-    let ts = rig.trigger.inner.stats();
-    report.triggers_fired = ts.fired;
-    report.trigger_garbage_lines = ts.garbage_lines;
+    drop(rig);
+    if let Some(tb) = trigger_thread.stop() {
+        let ts = tb.stats();
+        report.triggers_fired = ts.fired;
+        report.trigger_garbage_lines = ts.garbage_lines;
+    }
     summary.devices = Some(report);
     Ok(summary)
 }
