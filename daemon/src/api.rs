@@ -4,6 +4,7 @@
 //! Requests (`cmd` selects): `{"cmd":"status"}`, `{"cmd":"set_setpoint","gamma":2.3}`,
 //! `{"cmd":"ramp","gamma":2.5,"duration_s":10}`, `{"cmd":"video_start","duration_s":60}`,
 //! `{"cmd":"video_stop"}`, `{"cmd":"manual","volts":1.2}`, `{"cmd":"automatic"}`,
+//! `{"cmd":"resume"}`,
 //! `{"cmd":"stop"}`, `{"cmd":"abort"}`.
 //! Responses come after the control thread applied or refused the command:
 //! `{"ok":true,"event":KIND,"message":...}` (the event it logged; `{"ok":true,"status":{...}}`
@@ -55,6 +56,8 @@ pub enum Request {
     },
     /// Back to closed loop.
     Automatic {},
+    /// Hand the setpoint back to the config's protocol.
+    Resume {},
     /// Soft stop.
     Stop {},
     /// Drive safe at once.
@@ -105,6 +108,7 @@ pub fn to_command(req: &Request, bounds: (f64, f64, f64)) -> Result<Option<Comma
             Command::ManualDrive { volts }
         }
         Request::Automatic {} => Command::Automatic,
+        Request::Resume {} => Command::Resume,
         Request::Stop {} => Command::Stop,
         Request::Abort {} => Command::Abort,
     }))

@@ -116,6 +116,10 @@ pub enum Command {
     },
     /// Back to closed loop after [`Command::ManualDrive`] (bumpless).
     Automatic,
+    /// Hand the setpoint back to the config's protocol after an operator setpoint or ramp
+    /// suspended it: a ramp at `control.setpoint_rate_per_s` to where the protocol was
+    /// suspended, then the protocol goes on from there (its videos with it).
+    Resume,
     /// Soft stop.
     Stop,
     /// Drive safe at once.
@@ -182,6 +186,9 @@ pub struct Status {
     pub last_event: String,
     /// Why the recorder stopped writing, if it did (nothing more reaches the log).
     pub recorder_error: Option<String>,
+    /// An operator setpoint or ramp has suspended the config's protocol (`ctl resume`
+    /// hands it back).
+    pub protocol_suspended: bool,
 }
 
 /// What the control thread shares with the watchdog, the API and the signal handler.
@@ -398,6 +405,11 @@ pub struct Controller {
     recorder_failed: bool,
     /// The last event logged (kind, severity, message), for command replies.
     last_event: Option<(&'static str, Severity, String)>,
+    /// Device time at which an operator setpoint suspended the protocol.
+    suspended_at_s: Option<f64>,
+    /// Device time at which the ramp back to a resumed protocol ends (the protocol takes
+    /// over then).
+    resume_at_s: Option<f64>,
     /// Γ statistics in the `running` phase.
     pub running_stats: Stats,
     /// Latency from the last sample of a cycle to its drive command.
@@ -527,6 +539,8 @@ impl Controller {
             final_off: None,
             recorder_failed: false,
             last_event: None,
+            suspended_at_s: None,
+            resume_at_s: None,
             running_stats: Stats::default(),
             latency: LatencyHistogram::default(),
             host_latency: LatencyHistogram::default(),
@@ -1141,7 +1155,7 @@ impl Controller {
                     schedule: Schedule::ramp_then_hold(self.setpoint, gamma, d),
                     t0_s: self.t_now_s,
                 });
-                let suspended = self.suspends_protocol();
+                let suspended = self.suspend_protocol();
                 self.event(
                     sink,
                     "setpoint",
@@ -1160,7 +1174,7 @@ impl Controller {
                     schedule: Schedule::ramp_then_hold(self.setpoint, gamma, d),
                     t0_s: self.t_now_s,
                 });
-                let suspended = self.suspends_protocol();
+                let suspended = self.suspend_protocol();
                 self.event(
                     sink,
                     "ramp",
@@ -1204,6 +1218,7 @@ impl Controller {
                     );
                 }
             }
+            Command::Resume => self.resume_protocol(sink),
             Command::Stop => self.soft_stop(
                 sink,
                 "operator_stop",
@@ -1232,14 +1247,47 @@ impl Controller {
         }
     }
 
-    /// The note for an operator setpoint that takes over from the config's protocol.
-    fn suspends_protocol(&self) -> &'static str {
-        if self.schedule.is_none() && self.protocol_t0.is_some() {
-            "; the protocol's schedule, its completion and its remaining videos are suspended \
-             for the rest of the run"
+    /// An operator setpoint takes over from the config's protocol: record when (its clock
+    /// stands still from then), and the note for the event.
+    fn suspend_protocol(&mut self) -> &'static str {
+        // Suspended again during a ramp back: the protocol's clock has not moved yet.
+        let ramping_back = self.resume_at_s.take().filter(|&b| b > self.t_now_s);
+        if self.protocol_t0.is_some() && self.suspended_at_s.is_none() {
+            self.suspended_at_s = Some(ramping_back.unwrap_or(self.t_now_s));
+            "; the protocol (its schedule, completion and remaining videos) is suspended \
+             until `ctl resume`"
         } else {
             ""
         }
+    }
+
+    /// `ctl resume`: ramp back to where the protocol was suspended, then let it go on.
+    fn resume_protocol(&mut self, sink: &mut RecorderSink) {
+        let (Some(at), Some(t0)) = (self.suspended_at_s, self.protocol_t0) else {
+            self.event(
+                sink,
+                "command_refused",
+                Severity::Warning,
+                "resume refused: no protocol is suspended".into(),
+            );
+            return;
+        };
+        let target = self.protocol.at(at - t0).unwrap_or(self.setpoint);
+        let (d, _) = self.rate_limited(target, 0.0);
+        self.schedule = Some(ActiveSchedule {
+            schedule: Schedule::ramp_then_hold(self.setpoint, target, d),
+            t0_s: self.t_now_s,
+        });
+        let back_at = self.t_now_s + d;
+        // The protocol's clock stood still from the suspension to the end of the ramp back.
+        self.protocol_t0 = Some(t0 + (back_at - at));
+        self.suspended_at_s = None;
+        self.resume_at_s = Some(back_at);
+        let msg = format!(
+            "the protocol resumes at its t = {:.3} s: a ramp of {d:.3} s to its setpoint {target}",
+            at - t0
+        );
+        self.event(sink, "resume", Severity::Info, msg);
     }
 
     fn start_video<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink, duration_s: f64) {
@@ -1412,6 +1460,12 @@ impl Controller {
             }
         }
         self.stop_if_requested_or_due(sink);
+        if let Some(back) = self.resume_at_s {
+            if self.t_now_s >= back {
+                self.schedule = None;
+                self.resume_at_s = None;
+            }
+        }
         if self.phase == Phase::Running && self.schedule.is_none() {
             if let Some(t0) = self.protocol_t0 {
                 if self.t_now_s - t0 >= self.protocol.end_s() {
@@ -1465,6 +1519,7 @@ impl Controller {
             s.dropped_samples = self.counters.dropped_samples;
             s.dropped_records = sink.dropped();
             s.video_active = self.camera.active().is_some();
+            s.protocol_suspended = self.suspended_at_s.is_some();
         }
     }
 
@@ -1588,6 +1643,12 @@ impl Controller {
                             if let Some(s) = &mut self.schedule {
                                 s.t0_s += pause;
                             }
+                            for t in [&mut self.suspended_at_s, &mut self.resume_at_s]
+                                .into_iter()
+                                .flatten()
+                            {
+                                *t += pause;
+                            }
                             format!(
                                 "setpoint {} reached by the ramp; the schedule resumes \
                                  (paused {pause:.3} s by the outage)",
@@ -1697,7 +1758,11 @@ impl Controller {
             i: o.terms.i,
             d: o.terms.d,
             pid_update,
-            mode: mode_name(self.pid.mode()),
+            mode: if self.open_loop_drive.is_some() && self.phase == Phase::Running {
+                "open_loop"
+            } else {
+                mode_name(self.pid.mode())
+            },
             limited: limited_name(o.limit),
             phase: self.phase.name(),
             frequency_hz: m.frequency_hz,

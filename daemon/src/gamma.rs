@@ -21,7 +21,11 @@ const NB: usize = 7;
 /// The result of one drive cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CycleMeasurement {
-    /// Cycle number since the start of the stream (accepted and rejected cycles counted).
+    /// Cycle number: the drive period the cycle starts in, counted from 0 at the stream's
+    /// index 0 at the nominal drive frequency (so the simulated plant's `/truth` period of
+    /// the same number is this cycle). Anchored to the device clock at the first crossing
+    /// and after every reset (a gap); consecutive cycles, accepted or rejected, count on
+    /// by one, so a drift of the real frequency never makes a number repeat.
     pub index: u64,
     /// Device time of the rising reference crossing that opened the cycle, in s.
     pub start_s: f64,
@@ -71,6 +75,8 @@ pub struct GammaEstimator {
     last_span: Option<(f64, f64)>,
     /// Frames since the last rising crossing (or the start, or a reset).
     since_crossing: usize,
+    /// Nominal drive frequency, Hz (numbers the cycles on the device clock).
+    nominal_hz: f64,
     cycles: u64,
     rejected: u64,
 }
@@ -98,6 +104,7 @@ impl GammaEstimator {
             ref_hi: f32::NEG_INFINITY,
             last_span: None,
             since_crossing: 0,
+            nominal_hz: cfg.drive_frequency_hz,
             cycles: 0,
             rejected: 0,
         }
@@ -154,8 +161,16 @@ impl GammaEstimator {
                 self.armed = false;
                 let frac = -px / (x - px);
                 let tc = (pi as f64 + frac) * self.dt;
-                if let Some(t0) = self.cycle_start {
-                    result = self.close_cycle(t0, tc, index);
+                match self.cycle_start {
+                    Some(t0) => result = self.close_cycle(t0, tc, index),
+                    // The first crossing (or the first after a reset): the next cycle is
+                    // the drive period this crossing falls in, never a number already used.
+                    None => {
+                        let period = (tc * self.nominal_hz).round();
+                        if period.is_finite() && period >= 0.0 {
+                            self.cycles = self.cycles.max(period as u64);
+                        }
+                    }
                 }
                 self.last_span = Some(self.levels_span());
                 self.ref_lo = f32::INFINITY;

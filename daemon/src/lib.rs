@@ -7,7 +7,7 @@
 //!             [--open-loop VOLTS] [--name NAME] [--json]
 //! shakerd check-config FILE
 //! shakerd recover FILE [-o OUT]
-//! shakerd ctl --socket PATH status|setpoint G|ramp G S|video-start S|video-stop|manual V|auto|stop|abort
+//! shakerd ctl --socket PATH status|setpoint G|ramp G S|video-start S|video-stop|manual V|auto|resume|stop|abort
 //! ```
 //! Without `--config` the run uses the embedded `configs/sim.toml`: the in-process plant in
 //! virtual time (deterministic for `run.seed`); `--paced` ties it to the wall clock and reads

@@ -117,6 +117,8 @@ enum CtlCmd {
     Manual { volts: f64 },
     /// Back to closed loop.
     Auto,
+    /// Hand the setpoint back to the config's protocol (after `setpoint` or `ramp`).
+    Resume,
     /// Soft stop.
     Stop,
     /// Make the drive safe at once.
@@ -287,6 +289,7 @@ fn real_main() -> Result<ExitCode> {
                 CtlCmd::VideoStop => Request::VideoStop {},
                 CtlCmd::Manual { volts } => Request::Manual { volts },
                 CtlCmd::Auto => Request::Automatic {},
+                CtlCmd::Resume => Request::Resume {},
                 CtlCmd::Stop => Request::Stop {},
                 CtlCmd::Abort => Request::Abort {},
             };

@@ -59,7 +59,8 @@ pub struct CycleState {
     pub d: f64,
     /// Whether the PID ran on this cycle.
     pub pid_update: bool,
-    /// PID mode: `"manual"` or `"automatic"`.
+    /// PID mode: `"manual"` or `"automatic"`; `"open_loop"` in the running phase of an
+    /// open-loop run.
     pub mode: &'static str,
     /// Limit that bound the drive: `"none"`, `"min"`, `"max"` or `"slew"`.
     pub limited: &'static str,
@@ -360,7 +361,11 @@ pub fn cycle_state_schema() -> String {
             ("i", "number", "I term, V"),
             ("d", "number", "D term, V"),
             ("pid_update", "boolean", "the PID ran on this cycle"),
-            ("mode", "string", "PID mode: manual or automatic"),
+            (
+                "mode",
+                "string",
+                "PID mode: manual or automatic; open_loop in the running phase of an open-loop run (constant drive, no PID)",
+            ),
             (
                 "limited",
                 "string",

@@ -781,7 +781,10 @@ pub fn recontrol(
             setpoint = r.setpoint;
             out.max_gamma_diff = out.max_gamma_diff.max((r.gamma - m.gamma).abs());
         }
-        let manual = rec.as_ref().is_some_and(|r| r.mode == "manual");
+        // An open-loop run's constant drive is a manual one for the PID.
+        let manual = rec
+            .as_ref()
+            .is_some_and(|r| r.mode == "manual" || r.mode == "open_loop");
         let mut updated = false;
         match phase.as_str() {
             "soft_start" | "running" if prev_phase == "starting" => {

@@ -459,3 +459,81 @@ fn sigkill_loses_at_most_one_flush_interval() {
         );
     }
 }
+
+/// Status of the run behind `sock`.
+fn status(sock: &Path) -> serde_json::Value {
+    api::client(sock, &Request::Status {}).unwrap()["status"].clone()
+}
+
+/// Poll the status until `pred` holds (deadline 30 s).
+fn wait_status(sock: &Path, what: &str, pred: impl Fn(&serde_json::Value) -> bool) {
+    let t0 = Instant::now();
+    loop {
+        let st = status(sock);
+        if pred(&st) {
+            return;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "never {what}: {st}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// An operator setpoint suspends the config's protocol and says so (reply, status);
+/// `ctl resume` ramps back to the protocol's setpoint at the configured rate and hands it
+/// the setpoint again.
+#[test]
+fn an_operator_setpoint_suspends_the_protocol_until_resume() {
+    let dir = util::out_dir("resume");
+    let sock = dir.join("s.sock");
+    let mut child = spawn_paced(
+        &dir,
+        "resume",
+        "[[protocol.step]]\nkind = \"hold\"\ngamma = 2.4\nduration_s = 100.0\n",
+        &["--socket", sock.to_str().unwrap()],
+    );
+    let st = wait_running(&sock, &mut child);
+    assert_eq!(st["protocol_suspended"], false, "{st}");
+    assert!(
+        (st["setpoint"].as_f64().unwrap() - 2.4).abs() < 1e-9,
+        "{st}"
+    );
+    let r = api::client(&sock, &Request::SetSetpoint { gamma: 2.2 }).unwrap();
+    assert_eq!(r["ok"], true, "{r}");
+    assert!(r["message"].as_str().unwrap().contains("suspended"), "{r}");
+    wait_status(&sock, "suspended", |s| s["protocol_suspended"] == true);
+    wait_status(&sock, "at 2.2", |s| {
+        (s["setpoint"].as_f64().unwrap() - 2.2).abs() < 1e-9
+    });
+    let r = api::client(&sock, &Request::Resume {}).unwrap();
+    assert!(r["ok"] == true && r["event"] == "resume", "{r}");
+    wait_status(&sock, "back at the protocol's 2.4", |s| {
+        (s["setpoint"].as_f64().unwrap() - 2.4).abs() < 1e-9 && s["protocol_suspended"] == false
+    });
+    // Nothing to resume now.
+    let r = api::client(&sock, &Request::Resume {}).unwrap();
+    assert!(r["ok"] == false && r["event"] == "command_refused", "{r}");
+    signal(&child, "-TERM");
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Down and back up, never faster than the rate (0.5 per s by default).
+    let control = util::json(
+        &util::read_mcap(&dir.join("resume_000.mcap"), false),
+        "/control",
+    );
+    let running: Vec<_> = control.iter().filter(|c| c["phase"] == "running").collect();
+    let lowest = running
+        .iter()
+        .map(|c| c["setpoint"].as_f64().unwrap())
+        .fold(f64::INFINITY, f64::min);
+    assert!((lowest - 2.2).abs() < 1e-9, "{lowest}");
+    for w in running.windows(2) {
+        let ds = (w[1]["setpoint"].as_f64().unwrap() - w[0]["setpoint"].as_f64().unwrap()).abs();
+        let dt = w[1]["t_s"].as_f64().unwrap() - w[0]["t_s"].as_f64().unwrap();
+        assert!(ds <= 0.5 * dt + 1e-9, "setpoint moved {ds} in {dt} s");
+    }
+}

@@ -142,6 +142,10 @@ fn gamma_above_the_abort_limit_aborts() {
     let msgs = util::read_mcap(&s.recorder.files[0], false);
     let control = util::json(&msgs, "/control");
     util::assert_drive_limits(&control, 5.0, 2.0);
+    // An open-loop run says so in every running cycle.
+    let running: Vec<_> = control.iter().filter(|c| c["phase"] == "running").collect();
+    assert!(!running.is_empty());
+    assert!(running.iter().all(|c| c["mode"] == "open_loop"));
     // No cycle above the limit is followed by a non-zero drive.
     let i = control
         .iter()

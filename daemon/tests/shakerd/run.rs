@@ -61,6 +61,28 @@ fn holds_the_setpoint_and_logs_everything() {
         .collect();
     let mean = true_g.iter().sum::<f64>() / true_g.len() as f64;
     assert!((mean - sp).abs() < 0.01 * sp, "true Γ {mean}");
+    // `/control` and `/truth` number the drive periods alike: joined by number, the measured
+    // Γ is the true Γ of the same period (0.3 % rms apart when they were one period off).
+    let by_cycle: std::collections::BTreeMap<u64, f64> = truth
+        .iter()
+        .map(|t| (t["cycle"].as_u64().unwrap(), t["gamma"].as_f64().unwrap()))
+        .collect();
+    let diffs: Vec<f64> = running
+        .iter()
+        .filter_map(|c| {
+            let g = c["gamma"].as_f64().unwrap();
+            by_cycle
+                .get(&c["cycle"].as_u64().unwrap())
+                .map(|t| (g - t) / t)
+        })
+        .collect();
+    assert!(diffs.len() > 200, "{} cycles joined", diffs.len());
+    let rms = (diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64).sqrt();
+    assert!(
+        rms < 5e-4,
+        "measured vs true Γ by cycle number: {:.4} % rms",
+        100.0 * rms
+    );
 }
 
 /// The paper's quench as data: settle at Γ_f = 2, jump to 2.4, ramp to 2.5; a video window
