@@ -245,56 +245,42 @@ impl Stats {
     }
 }
 
-/// Histogram of latencies, 1 µs bins up to 1 s (no allocation after construction).
+/// Histogram of latencies: an HDR histogram of ns from 1 µs to 1 h, to 1 µs or 0.1 %
+/// (whichever is larger) and in a fixed ~0.2 MB (the 1 µs-bin array it replaces took 4 MB).
+/// A latency beyond 1 h counts as 1 h.
 #[derive(Debug, Clone)]
 pub struct LatencyHistogram {
-    bins: Vec<u32>,
-    overflow: u64,
-    n: u64,
-    max_s: f64,
+    hist: hdrhistogram::Histogram<u64>,
 }
 
 impl Default for LatencyHistogram {
     fn default() -> Self {
         LatencyHistogram {
-            bins: vec![0; 1_000_000],
-            overflow: 0,
-            n: 0,
-            max_s: 0.0,
+            hist: hdrhistogram::Histogram::new_with_bounds(1_000, Self::MAX_NS, 3)
+                .expect("valid HDR histogram bounds"),
         }
     }
 }
 
 impl LatencyHistogram {
-    const BIN_S: f64 = 1e-6;
+    const MAX_NS: u64 = 3_600_000_000_000;
     /// Record a latency, in s.
     pub fn push(&mut self, s: f64) {
-        self.n += 1;
-        self.max_s = self.max_s.max(s);
-        let b = (s.max(0.0) / Self::BIN_S) as usize;
-        match self.bins.get_mut(b) {
-            Some(c) => *c += 1,
-            None => self.overflow += 1,
-        }
+        let ns = if s.is_finite() && s > 0.0 {
+            ((s * 1e9) as u64).clamp(1_000, Self::MAX_NS)
+        } else {
+            1_000
+        };
+        self.hist.saturating_record(ns);
     }
-    /// Quantile `q` (0..=1), in s (upper edge of its bin); `None` without data.
+    /// Quantile `q` (0..=1), in s (the highest value equivalent to it at the histogram's
+    /// precision); `None` without data.
     pub fn quantile(&self, q: f64) -> Option<f64> {
-        if self.n == 0 {
-            return None;
-        }
-        let target = ((q * self.n as f64).ceil() as u64).max(1);
-        let mut acc = 0u64;
-        for (i, &c) in self.bins.iter().enumerate() {
-            acc += u64::from(c);
-            if acc >= target {
-                return Some((i + 1) as f64 * Self::BIN_S);
-            }
-        }
-        Some(self.max_s)
+        (!self.hist.is_empty()).then(|| self.hist.value_at_quantile(q) as f64 * 1e-9)
     }
     /// Samples recorded.
     pub fn count(&self) -> u64 {
-        self.n
+        self.hist.len()
     }
 }
 
@@ -1776,5 +1762,36 @@ impl Controller {
     /// The gains in force.
     pub fn gains(&self) -> &Gains {
         &self.gains
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LatencyHistogram;
+
+    /// Quantiles within the histogram's 3 significant digits, from µs to minutes, and no
+    /// data no quantile.
+    #[test]
+    fn latency_quantiles_are_within_a_thousandth() {
+        let mut h = LatencyHistogram::default();
+        assert_eq!(h.quantile(0.5), None);
+        for k in 1..=1000 {
+            h.push(k as f64 * 1e-3);
+        }
+        assert_eq!(h.count(), 1000);
+        for (q, want) in [(0.5, 0.5), (0.99, 0.99), (1.0, 1.0)] {
+            let got = h.quantile(q).unwrap();
+            assert!((got - want).abs() <= 1e-3 * want, "q {q}: {got} vs {want}");
+        }
+        let mut h = LatencyHistogram::default();
+        h.push(42e-6);
+        h.push(120.0);
+        // Resolution: 1 µs or 0.1 %, whichever is larger.
+        assert!((h.quantile(0.5).unwrap() - 42e-6).abs() <= 1e-6);
+        assert!((h.quantile(1.0).unwrap() - 120.0).abs() < 0.2);
+        // Its fixed size, for the doc comment's figure.
+        let bytes = h.hist.distinct_values() * std::mem::size_of::<u64>();
+        println!("latency histogram: {bytes} bytes");
+        assert!(bytes < 512 * 1024, "{bytes}");
     }
 }
