@@ -24,43 +24,51 @@ use tokio::io::{AsyncBufReadExt, AsyncWriteExt};
 use crate::control::{Command, Shared};
 use crate::runtime::CommandQueue;
 
-/// One request.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+/// One request: the control API's vocabulary, on the socket (JSON, `cmd` selects) and on
+/// the command line (`shakerd ctl …`) alike.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize, clap::Subcommand)]
 #[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Request {
-    /// The controller's status.
+    /// Print the controller's status.
     Status {},
-    /// Step the setpoint.
+    /// Step the setpoint to GAMMA (ramped at `control.setpoint_rate_per_s`).
+    #[command(name = "setpoint")]
     SetSetpoint {
         /// Γ.
+        #[arg(allow_negative_numbers = true)]
         gamma: f64,
     },
-    /// Ramp the setpoint.
+    /// Ramp the setpoint to GAMMA over DURATION_S seconds (at most at the setpoint rate).
     Ramp {
         /// Final Γ.
+        #[arg(allow_negative_numbers = true)]
         gamma: f64,
         /// Duration, in s.
+        #[arg(allow_negative_numbers = true)]
         duration_s: f64,
     },
-    /// Start a video.
+    /// Start a video of DURATION_S seconds.
     VideoStart {
         /// Length, in s.
+        #[arg(allow_negative_numbers = true)]
         duration_s: f64,
     },
     /// Stop the video.
     VideoStop {},
-    /// Manual drive, in V peak.
+    /// Hold the drive at VOLTS (V peak; PID in manual).
     Manual {
         /// Volts peak.
+        #[arg(allow_negative_numbers = true)]
         volts: f64,
     },
     /// Back to closed loop.
+    #[command(name = "auto", alias = "automatic")]
     Automatic {},
-    /// Hand the setpoint back to the config's protocol.
+    /// Hand the setpoint back to the config's protocol (after `setpoint` or `ramp`).
     Resume {},
     /// Soft stop.
     Stop {},
-    /// Drive safe at once.
+    /// Make the drive safe at once.
     Abort {},
 }
 

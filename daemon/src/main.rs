@@ -97,32 +97,8 @@ enum Cmd {
         #[arg(long)]
         socket: PathBuf,
         #[command(subcommand)]
-        request: CtlCmd,
+        request: Request,
     },
-}
-
-#[derive(Subcommand)]
-enum CtlCmd {
-    /// Print the status.
-    Status,
-    /// Step the setpoint to GAMMA.
-    Setpoint { gamma: f64 },
-    /// Ramp the setpoint to GAMMA over SECONDS.
-    Ramp { gamma: f64, seconds: f64 },
-    /// Start a video of SECONDS.
-    VideoStart { seconds: f64 },
-    /// Stop the video.
-    VideoStop,
-    /// Hold the drive at VOLTS (PID in manual).
-    Manual { volts: f64 },
-    /// Back to closed loop.
-    Auto,
-    /// Hand the setpoint back to the config's protocol (after `setpoint` or `ramp`).
-    Resume,
-    /// Soft stop.
-    Stop,
-    /// Make the drive safe at once.
-    Abort,
 }
 
 fn print_summary(s: &Summary) {
@@ -276,23 +252,7 @@ fn real_main() -> Result<ExitCode> {
         Cmd::Replay(args) => daemon::replay::main(&args),
         Cmd::Analyze(args) => daemon::analyze::main(&args),
         Cmd::Ctl { socket, request } => {
-            let req = match request {
-                CtlCmd::Status => Request::Status {},
-                CtlCmd::Setpoint { gamma } => Request::SetSetpoint { gamma },
-                CtlCmd::Ramp { gamma, seconds } => Request::Ramp {
-                    gamma,
-                    duration_s: seconds,
-                },
-                CtlCmd::VideoStart { seconds } => Request::VideoStart {
-                    duration_s: seconds,
-                },
-                CtlCmd::VideoStop => Request::VideoStop {},
-                CtlCmd::Manual { volts } => Request::Manual { volts },
-                CtlCmd::Auto => Request::Automatic {},
-                CtlCmd::Resume => Request::Resume {},
-                CtlCmd::Stop => Request::Stop {},
-                CtlCmd::Abort => Request::Abort {},
-            };
+            let req = request;
             let resp = api::client(&socket, &req)?;
             println!("{resp}");
             let ok = resp.get("ok").and_then(|v| v.as_bool()).unwrap_or(false);

@@ -821,10 +821,12 @@ pub fn recontrol(
                             Err(e) => anyhow::bail!("PID at t = {:.4} s: {e}", m.end_s),
                         }
                     };
-                    // The drive path of `Controller::apply`: amplitude limit, then slew.
-                    let mut v = want.clamp(0.0, cfg.limits.amplitude_max_v);
-                    let dv = cfg.limits.slew_rate_v_per_s * (m.end_s - last_cmd_t).max(0.0);
-                    v = v.clamp(drive - dv, drive + dv);
+                    // The drive path of `Controller::apply`: its limiter.
+                    let v = crate::control::DriveLimiter::new(&cfg.limits).limit(
+                        want,
+                        drive,
+                        m.end_s - last_cmd_t,
+                    );
                     drive = v;
                     last_cmd_t = m.end_s;
                     if pid.mode() == Mode::Automatic {

@@ -213,3 +213,33 @@ fn stalled_control_thread_trips_the_watchdog() {
     // It tripped during the first batch: nothing after it was driven.
     assert!(s.device_s <= 60.0 + 1e-6, "{}", s.device_s);
 }
+
+/// The raw accelerometer peak, checked on every sample whatever the estimator makes of the
+/// cycles: an open-loop drive of 5 V (peaks ≈ 3.3 g) against a 3.15 g limit aborts, before
+/// any cycle's Γ reaches the (lower) Γ abort limit's check.
+#[test]
+fn raw_acceleration_above_its_limit_aborts() {
+    let text = config_text(
+        "",
+        &[],
+        "[limits]\ngamma_abort = 3.1\naccel_peak_max_g = 3.15\nslew_rate_v_per_s = 2.0\n",
+    );
+    let s = util::run("abort_accel_peak", &text, 30.0, Some(5.0));
+    assert_ends_safe(&s, "abort_accel_peak");
+    assert!(
+        !s.events.iter().any(|e| e == "abort_gamma"),
+        "{:?}",
+        s.events
+    );
+    // No sample above the limit is followed by a driven cycle.
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    let control = util::json(&msgs, "/control");
+    let ev = util::json(&msgs, "/events");
+    let t_abort = ev.iter().find(|e| e["kind"] == "abort_accel_peak").unwrap()["t_s"]
+        .as_f64()
+        .unwrap();
+    assert!(control
+        .iter()
+        .filter(|c| c["t_s"].as_f64().unwrap() > t_abort)
+        .all(|c| c["drive_v"].as_f64() == Some(0.0)));
+}

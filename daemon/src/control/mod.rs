@@ -25,6 +25,14 @@
 //! a flat acceleration, a lost reference, lost samples, an open loop or an operator stop go to
 //! `stopping`. Every transition is an [`Event`] with its reason.
 
+mod command;
+mod latency;
+mod limiter;
+
+pub use command::{Command, CommandReply};
+pub use latency::LatencyHistogram;
+pub use limiter::DriveLimiter;
+
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -73,57 +81,6 @@ pub trait Rig {
     fn poll_drive_reconnect(&mut self) -> Option<crate::drive::ReconnectReport> {
         None
     }
-}
-
-/// What became of an operator command once the control thread handled it: the event it
-/// logged (`ok` false for a refusal).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct CommandReply {
-    /// Applied (`false`: refused, or the device refused it).
-    pub ok: bool,
-    /// The event kind logged for it (`none` when it changed nothing).
-    pub event: &'static str,
-    /// The event's message.
-    pub message: String,
-}
-
-/// An operator command from the control API.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Command {
-    /// Step the setpoint to `gamma` and hold it (cancels the protocol's steps).
-    SetSetpoint {
-        /// New setpoint.
-        gamma: f64,
-    },
-    /// Ramp the setpoint linearly to `gamma` over `duration_s`, then hold it.
-    Ramp {
-        /// Final setpoint.
-        gamma: f64,
-        /// Ramp duration, in s of device time.
-        duration_s: f64,
-    },
-    /// Start a video of `duration_s`.
-    VideoStart {
-        /// Length, in s.
-        duration_s: f64,
-    },
-    /// Stop the video in progress.
-    VideoStop,
-    /// Hold the drive at `volts` (PID in manual); limits and the supervisor still apply.
-    ManualDrive {
-        /// Drive amplitude, in V peak.
-        volts: f64,
-    },
-    /// Back to closed loop after [`Command::ManualDrive`] (bumpless).
-    Automatic,
-    /// Hand the setpoint back to the config's protocol after an operator setpoint or ramp
-    /// suspended it: a ramp at `control.setpoint_rate_per_s` to where the protocol was
-    /// suspended, then the protocol goes on from there (its videos with it).
-    Resume,
-    /// Soft stop.
-    Stop,
-    /// Drive safe at once.
-    Abort,
 }
 
 /// Supervisor phase.
@@ -242,45 +199,6 @@ impl Stats {
         } else {
             0.0
         }
-    }
-}
-
-/// Histogram of latencies: an HDR histogram of ns from 1 µs to 1 h, to 1 µs or 0.1 %
-/// (whichever is larger) and in a fixed ~0.2 MB (the 1 µs-bin array it replaces took 4 MB).
-/// A latency beyond 1 h counts as 1 h.
-#[derive(Debug, Clone)]
-pub struct LatencyHistogram {
-    hist: hdrhistogram::Histogram<u64>,
-}
-
-impl Default for LatencyHistogram {
-    fn default() -> Self {
-        LatencyHistogram {
-            hist: hdrhistogram::Histogram::new_with_bounds(1_000, Self::MAX_NS, 3)
-                .expect("valid HDR histogram bounds"),
-        }
-    }
-}
-
-impl LatencyHistogram {
-    const MAX_NS: u64 = 3_600_000_000_000;
-    /// Record a latency, in s.
-    pub fn push(&mut self, s: f64) {
-        let ns = if s.is_finite() && s > 0.0 {
-            ((s * 1e9) as u64).clamp(1_000, Self::MAX_NS)
-        } else {
-            1_000
-        };
-        self.hist.saturating_record(ns);
-    }
-    /// Quantile `q` (0..=1), in s (the highest value equivalent to it at the histogram's
-    /// precision); `None` without data.
-    pub fn quantile(&self, q: f64) -> Option<f64> {
-        (!self.hist.is_empty()).then(|| self.hist.value_at_quantile(q) as f64 * 1e-9)
-    }
-    /// Samples recorded.
-    pub fn count(&self) -> u64 {
-        self.hist.len()
     }
 }
 
@@ -683,12 +601,12 @@ impl Controller {
             }
             return Err(());
         }
-        let mut v = volts.clamp(0.0, self.cfg.limits.amplitude_max_v);
-        if !unlimited {
-            let dt = (self.t_now_s - self.last_cmd_t_s).max(0.0);
-            let dv = self.cfg.limits.slew_rate_v_per_s * dt;
-            v = v.clamp(self.drive_v - dv, self.drive_v + dv);
-        }
+        let limiter = DriveLimiter::new(&self.cfg.limits);
+        let v = if unlimited {
+            limiter.ceiling(volts)
+        } else {
+            limiter.limit(volts, self.drive_v, self.t_now_s - self.last_cmd_t_s)
+        };
         match rig.drive().set_amplitude(v) {
             Ok(()) => {
                 self.drive_v = v;
@@ -1762,36 +1680,5 @@ impl Controller {
     /// The gains in force.
     pub fn gains(&self) -> &Gains {
         &self.gains
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::LatencyHistogram;
-
-    /// Quantiles within the histogram's 3 significant digits, from µs to minutes, and no
-    /// data no quantile.
-    #[test]
-    fn latency_quantiles_are_within_a_thousandth() {
-        let mut h = LatencyHistogram::default();
-        assert_eq!(h.quantile(0.5), None);
-        for k in 1..=1000 {
-            h.push(k as f64 * 1e-3);
-        }
-        assert_eq!(h.count(), 1000);
-        for (q, want) in [(0.5, 0.5), (0.99, 0.99), (1.0, 1.0)] {
-            let got = h.quantile(q).unwrap();
-            assert!((got - want).abs() <= 1e-3 * want, "q {q}: {got} vs {want}");
-        }
-        let mut h = LatencyHistogram::default();
-        h.push(42e-6);
-        h.push(120.0);
-        // Resolution: 1 µs or 0.1 %, whichever is larger.
-        assert!((h.quantile(0.5).unwrap() - 42e-6).abs() <= 1e-6);
-        assert!((h.quantile(1.0).unwrap() - 120.0).abs() < 0.2);
-        // Its fixed size, for the doc comment's figure.
-        let bytes = h.hist.distinct_values() * std::mem::size_of::<u64>();
-        println!("latency histogram: {bytes} bytes");
-        assert!(bytes < 512 * 1024, "{bytes}");
     }
 }
