@@ -35,7 +35,8 @@ pub struct SamplesRecord {
 }
 
 /// Controller state at the end of one drive cycle (`/control`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
+#[schemars(title = "shakerd.CycleState")]
 pub struct CycleState {
     /// Device time of the end of the cycle, in s.
     pub t_s: f64,
@@ -81,8 +82,9 @@ pub struct CycleState {
 }
 
 /// Severity of an [`Event`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
+#[schemars(inline)]
 pub enum Severity {
     /// Normal operation (phase changes, videos, setpoint changes).
     Info,
@@ -93,7 +95,8 @@ pub enum Severity {
 }
 
 /// A supervisor or operator event (`/events`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+#[schemars(title = "shakerd.Event")]
 pub struct Event {
     /// Device time, in s.
     pub t_s: f64,
@@ -110,7 +113,8 @@ pub struct Event {
 }
 
 /// One acknowledged camera trigger (`/triggers`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
+#[schemars(title = "shakerd.Trigger")]
 pub struct TriggerRecord {
     /// Video number in this run (0-based).
     pub video: u32,
@@ -123,7 +127,8 @@ pub struct TriggerRecord {
 }
 
 /// Ground truth from a simulated plant (`/truth`), one per drive period.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
+#[schemars(title = "shakerd.Truth")]
 pub struct TruthRecord {
     /// End of the drive period, device clock, in s.
     pub t_s: f64,
@@ -322,143 +327,29 @@ pub fn sample_batch_descriptor() -> Vec<u8> {
     set
 }
 
-/// JSON schema (draft 2020-12) of an object whose properties are `(name, type, description)`.
-fn object_schema(title: &str, props: &[(&str, &str, &str)]) -> String {
-    let mut properties = serde_json::Map::new();
-    for (name, ty, desc) in props {
-        properties.insert(
-            (*name).to_string(),
-            serde_json::json!({ "type": ty, "description": desc }),
-        );
-    }
-    serde_json::json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "type": "object",
-        "properties": properties,
-        "required": props.iter().map(|p| p.0).collect::<Vec<_>>(),
-    })
-    .to_string()
+/// The JSON schema of `T` (draft 2020-12), derived from the struct and its doc comments.
+fn schema_of<T: schemars::JsonSchema>() -> String {
+    serde_json::to_string(&schemars::schema_for!(T)).expect("a schema serialises")
 }
 
 /// JSON schema of [`CycleState`].
 pub fn cycle_state_schema() -> String {
-    object_schema(
-        "shakerd.CycleState",
-        &[
-            ("t_s", "number", "device time of the end of the cycle, s"),
-            ("cycle", "integer", "cycle number"),
-            ("gamma", "number", "measured Γ over the cycle"),
-            ("setpoint", "number", "Γ setpoint"),
-            ("error", "number", "setpoint − Γ"),
-            ("drive_v", "number", "applied drive amplitude, V peak"),
-            (
-                "pid_output_v",
-                "number",
-                "PID output at its last update, V peak",
-            ),
-            ("p", "number", "P term, V"),
-            ("i", "number", "I term, V"),
-            ("d", "number", "D term, V"),
-            ("pid_update", "boolean", "the PID ran on this cycle"),
-            (
-                "mode",
-                "string",
-                "PID mode: manual or automatic; open_loop in the running phase of an open-loop run (constant drive, no PID)",
-            ),
-            (
-                "limited",
-                "string",
-                "limit that bound the drive: none, min, max, slew",
-            ),
-            ("phase", "string", "supervisor phase"),
-            ("frequency_hz", "number", "measured drive frequency, Hz"),
-            (
-                "phase_rad",
-                "number",
-                "acceleration phase against the reference, rad",
-            ),
-            (
-                "amplitude_v",
-                "number",
-                "fundamental acceleration amplitude, V",
-            ),
-            ("accel_pp_v", "number", "acceleration peak-to-peak, V"),
-            (
-                "latency_s",
-                "number",
-                "last sample of the cycle to drive command, s",
-            ),
-        ],
-    )
+    schema_of::<CycleState>()
 }
 
 /// JSON schema of [`Event`].
 pub fn event_schema() -> String {
-    object_schema(
-        "shakerd.Event",
-        &[
-            ("t_s", "number", "device time, s"),
-            ("kind", "string", "machine-readable kind"),
-            ("severity", "string", "info, warning or fault"),
-            ("message", "string", "reason, with numbers"),
-            ("gamma", "number", "last measured Γ"),
-            ("drive_v", "number", "drive amplitude, V peak"),
-        ],
-    )
+    schema_of::<Event>()
 }
 
 /// JSON schema of [`TriggerRecord`].
 pub fn trigger_schema() -> String {
-    object_schema(
-        "shakerd.Trigger",
-        &[
-            ("video", "integer", "video number in the run"),
-            (
-                "pulse",
-                "integer",
-                "pulse number in the video, two per pair",
-            ),
-            ("commanded_s", "number", "commanded time, device clock, s"),
-            (
-                "acknowledged_s",
-                "number",
-                "reported firing time, device clock, s",
-            ),
-        ],
-    )
+    schema_of::<TriggerRecord>()
 }
 
 /// JSON schema of [`TruthRecord`].
 pub fn truth_schema() -> String {
-    object_schema(
-        "shakerd.Truth",
-        &[
-            ("t_s", "number", "end of the drive period, device clock, s"),
-            ("cycle", "integer", "drive period number"),
-            ("gamma", "number", "true Γ of the plant"),
-            (
-                "drive_v",
-                "number",
-                "drive amplitude at the amplifier input, V peak",
-            ),
-            ("amplifier_gain", "number", "amplifier internal gain, V/V"),
-            ("electrical_power_w", "number", "mean electrical power, W"),
-            (
-                "power_into_grains_w",
-                "number",
-                "mean mechanical power into the grains, W",
-            ),
-            (
-                "k_n",
-                "number",
-                "normalised horizontal kinetic energy per grain",
-            ),
-            ("state", "string", "no-grains, fluid or absorbing"),
-            ("absorbing", "boolean", "cell in the absorbing state"),
-            ("has_grains", "boolean", "cell holds grains"),
-        ],
-    )
+    schema_of::<TruthRecord>()
 }
 
 #[cfg(test)]
@@ -506,14 +397,66 @@ mod tests {
             accel_pp_v: 0.4,
             latency_s: 0.0,
         };
-        let schema: serde_json::Value = serde_json::from_str(&cycle_state_schema()).unwrap();
-        let value = serde_json::to_value(cycle).unwrap();
+        conforms(&cycle_state_schema(), "shakerd.CycleState", &cycle);
+        let event = Event {
+            t_s: 1.0,
+            kind: "safe",
+            severity: Severity::Fault,
+            message: "m".into(),
+            gamma: 2.0,
+            drive_v: 0.0,
+        };
+        conforms(&event_schema(), "shakerd.Event", &event);
+        let trigger = TriggerRecord {
+            video: 0,
+            pulse: 1,
+            commanded_s: 1.0,
+            acknowledged_s: 1.0001,
+        };
+        conforms(&trigger_schema(), "shakerd.Trigger", &trigger);
+        let truth = TruthRecord {
+            t_s: 1.0,
+            cycle: 70,
+            gamma: 2.3,
+            drive_v: 1.0,
+            amplifier_gain: 10.0,
+            electrical_power_w: 3.0,
+            power_into_grains_w: 0.1,
+            k_n: 0.2,
+            state: "fluid",
+            absorbing: false,
+            has_grains: true,
+        };
+        conforms(&truth_schema(), "shakerd.Truth", &truth);
+    }
+
+    /// The schema is an object schema titled `title` whose properties are exactly the
+    /// serialised fields of `record`, each of the JSON type the schema gives it.
+    fn conforms<T: serde::Serialize>(schema: &str, title: &str, record: &T) {
+        let schema: serde_json::Value = serde_json::from_str(schema).unwrap();
+        assert_eq!(schema["type"], "object", "{schema}");
+        assert_eq!(schema["title"], title, "{schema}");
+        let value = serde_json::to_value(record).unwrap();
         let props = schema["properties"].as_object().unwrap();
         let obj = value.as_object().unwrap();
         let mut a: Vec<_> = props.keys().collect();
         let mut b: Vec<_> = obj.keys().collect();
         a.sort();
         b.sort();
-        assert_eq!(a, b);
+        assert_eq!(a, b, "{title}");
+        for (k, v) in obj {
+            let ok = match props[k]["type"].as_str() {
+                Some("number") => v.is_number(),
+                Some("integer") => v.is_u64() || v.is_i64(),
+                Some("string") => v.is_string(),
+                Some("boolean") => v.is_boolean(),
+                // An enum, inline: one of its constants.
+                None => props[k]["oneOf"]
+                    .as_array()
+                    .is_some_and(|alts| alts.iter().any(|a| a["const"] == *v)),
+                Some(other) => panic!("{title}.{k}: unexpected type {other}"),
+            };
+            assert!(ok, "{title}.{k} = {v} against {}", props[k]);
+        }
     }
 }

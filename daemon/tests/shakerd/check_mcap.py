@@ -61,6 +61,8 @@ def main():
     cut = sys.argv[1] == "--cut"
     path = sys.argv[-1]
     counts, frames, descriptor = {}, 0, None
+    # Every JSON message is validated against its channel's JSON schema (python-jsonschema).
+    validators, validated = {}, 0
     result_error = None
     with open(path, "rb") as f:
         reader = NonSeekingReader(f) if cut else make_reader(f)
@@ -81,7 +83,17 @@ def main():
                 break
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.message_encoding == "json":
-                json.loads(message.data)
+                obj = json.loads(message.data)
+                if schema is not None and schema.encoding == "jsonschema":
+                    validator = validators.get(schema.id)
+                    if validator is None:
+                        import jsonschema
+                        spec = json.loads(schema.data)
+                        jsonschema.Draft202012Validator.check_schema(spec)
+                        validator = jsonschema.Draft202012Validator(spec)
+                        validators[schema.id] = validator
+                    validator.validate(obj)
+                    validated += 1
             elif channel.topic == "/samples":
                 if descriptor is None:
                     descriptor = check_descriptor(schema.data) or []
@@ -91,7 +103,12 @@ def main():
                     assert s.get("first_index", 0) == next_index, "gap in /samples"
                 next_index = s.get("first_index", 0) + len(s["accel"])
                 frames += len(s["accel"])
-        result = {"counts": counts, "frames": frames, "descriptor_fields": descriptor}
+        result = {
+            "counts": counts,
+            "frames": frames,
+            "descriptor_fields": descriptor,
+            "schema_validated": validated,
+        }
         if cut:
             result["stopped_by"] = result_error
         if stats is not None:

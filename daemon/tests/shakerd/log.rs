@@ -72,6 +72,15 @@ fn finished_file_decodes_in_rust_and_python() {
             );
         }
         assert_eq!(py["frames"].as_u64(), Some(s.frames));
+        // Every JSON message validates against its channel's schema (python-jsonschema).
+        let json_messages: u64 = s
+            .recorder
+            .messages
+            .iter()
+            .filter(|(t, _)| *t != "/samples")
+            .map(|(_, n)| n)
+            .sum();
+        assert_eq!(py["schema_validated"].as_u64(), Some(json_messages));
         assert!(py["metadata"]
             .as_array()
             .unwrap()
