@@ -1054,17 +1054,12 @@ impl Controller {
                 self.event(sink, "command_refused", Severity::Warning, msg);
             }
             Command::SetSetpoint { gamma } => {
-                let (d, limited) = self.rate_limited(gamma, 0.0);
-                self.schedule = Some(ActiveSchedule {
-                    schedule: Schedule::ramp_then_hold(self.setpoint, gamma, d),
-                    t0_s: self.t_now_s,
-                });
-                let suspended = self.suspend_protocol();
+                let (_, note) = self.operator_ramp(gamma, 0.0);
                 self.event(
                     sink,
                     "setpoint",
                     Severity::Info,
-                    format!("operator setpoint {gamma}{limited}{suspended}"),
+                    format!("operator setpoint {gamma}{note}"),
                 );
             }
             Command::Ramp { gamma, duration_s } => {
@@ -1073,17 +1068,12 @@ impl Controller {
                 } else {
                     0.0
                 };
-                let (d, limited) = self.rate_limited(gamma, d);
-                self.schedule = Some(ActiveSchedule {
-                    schedule: Schedule::ramp_then_hold(self.setpoint, gamma, d),
-                    t0_s: self.t_now_s,
-                });
-                let suspended = self.suspend_protocol();
+                let (d, note) = self.operator_ramp(gamma, d);
                 self.event(
                     sink,
                     "ramp",
                     Severity::Info,
-                    format!("operator ramp to {gamma} over {d} s{limited}{suspended}"),
+                    format!("operator ramp to {gamma} over {d} s{note}"),
                 );
             }
             Command::VideoStart { duration_s } => self.start_video(rig, sink, duration_s),
@@ -1131,6 +1121,19 @@ impl Controller {
             ),
             Command::Abort => self.make_safe(rig, sink, "operator_abort", "operator abort".into()),
         }
+    }
+
+    /// An operator's move of the setpoint to `gamma` over at least `duration_s`: the
+    /// schedule takes over from the protocol. Returns the duration (lengthened to the
+    /// setpoint rate) and the notes for the event.
+    fn operator_ramp(&mut self, gamma: f64, duration_s: f64) -> (f64, String) {
+        let (d, limited) = self.rate_limited(gamma, duration_s);
+        self.schedule = Some(ActiveSchedule {
+            schedule: Schedule::ramp_then_hold(self.setpoint, gamma, d),
+            t0_s: self.t_now_s,
+        });
+        let suspended = self.suspend_protocol();
+        (d, format!("{limited}{suspended}"))
     }
 
     /// The duration of a move of the setpoint to `gamma` in at least `duration_s`, at most

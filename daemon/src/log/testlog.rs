@@ -95,6 +95,16 @@ impl Holds {
 }
 
 /// What the first `upto` bytes of the good file `buf` hold in complete data-section records.
+/// The offset of chunk `k` (1 = the first) in a good file.
+pub(crate) fn chunk_at(buf: &[u8], k: usize) -> usize {
+    top_level(buf)
+        .into_iter()
+        .filter(|r| r.1 == op::CHUNK)
+        .nth(k - 1)
+        .unwrap()
+        .0
+}
+
 pub(crate) fn holds(buf: &[u8], upto: usize) -> Holds {
     let mut h = Holds {
         end: 8,

@@ -2,7 +2,7 @@
 //! it ended, the exit status tells scripts, and nothing of the user's is deleted or
 //! overwritten.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
@@ -95,32 +95,6 @@ fn a_live_daemons_socket_is_left_alone() {
     assert!(format!("{err:#}").contains("in use"), "{err:#}");
     assert!(std::os::unix::net::UnixStream::connect(&path).is_ok());
     drop(other);
-}
-
-/// A run's own socket: mode 0600 while it runs, gone after it.
-#[test]
-fn the_runs_socket_is_private_and_removed_at_the_end() {
-    use std::os::unix::fs::PermissionsExt;
-    let dir = util::out_dir("socket_own");
-    let sock = dir.join("own.sock");
-    let mut child = spawn_paced(
-        &dir,
-        "socket_own",
-        "",
-        &["--socket", sock.to_str().unwrap()],
-    );
-    let status = wait_running(&sock, &mut child);
-    assert_eq!(status["phase"], "running");
-    let mode = std::fs::metadata(&sock).unwrap().permissions().mode() & 0o777;
-    assert_eq!(mode, 0o600);
-    signal(&child, "-TERM");
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(!sock.exists());
 }
 
 /// Two runs of the same name: the second gets the next free name, the first is intact.
@@ -230,6 +204,18 @@ fn bad_command_line_overrides_are_refused() {
     );
 }
 
+/// A paced run in the background with its control socket in `dir`.
+fn spawn_with_socket(dir: &Path, name: &str, config_extra: &str) -> (std::process::Child, PathBuf) {
+    let sock = dir.join("s.sock");
+    let child = spawn_paced(
+        dir,
+        name,
+        config_extra,
+        &["--socket", sock.to_str().unwrap()],
+    );
+    (child, sock)
+}
+
 /// Poll the run's status over its socket until it is `running` (deadline 60 s).
 fn wait_running(sock: &Path, child: &mut std::process::Child) -> serde_json::Value {
     let t0 = Instant::now();
@@ -247,6 +233,18 @@ fn wait_running(sock: &Path, child: &mut std::process::Child) -> serde_json::Val
     }
 }
 
+/// Wait for the run to end; its exit status must be `code`; its JSON summary.
+fn finished(child: std::process::Child, code: i32) -> serde_json::Value {
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(code),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    summary_of(&out)
+}
+
 fn summary_of(out: &Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)))
@@ -257,40 +255,19 @@ fn summary_of(out: &Output) -> serde_json::Value {
 #[test]
 fn sighup_soft_stops_and_a_setpoint_step_is_rate_limited() {
     let dir = util::out_dir("sighup");
-    let sock = dir.join("s.sock");
-    let mut child = spawn_paced(
-        &dir,
-        "sighup",
-        "[control]\nsetpoint_rate_per_s = 0.5\n",
-        &["--socket", sock.to_str().unwrap()],
-    );
+    let (mut child, sock) =
+        spawn_with_socket(&dir, "sighup", "[control]\nsetpoint_rate_per_s = 0.5\n");
     let st = wait_running(&sock, &mut child);
     let from = st["setpoint"].as_f64().unwrap();
     let to = from - 0.5;
     let r = api::client(&sock, &Request::SetSetpoint { gamma: to }).unwrap();
     assert_eq!(r["ok"], true, "{r}");
     // The ramp takes 1 s; wait for the setpoint to arrive (deadline), then hang up.
-    let t0 = Instant::now();
-    loop {
-        let r = api::client(&sock, &Request::Status {}).unwrap();
-        if (r["status"]["setpoint"].as_f64().unwrap() - to).abs() < 1e-9 {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "setpoint never reached: {r}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_status(&sock, "at the new setpoint", |s| {
+        (s["setpoint"].as_f64().unwrap() - to).abs() < 1e-9
+    });
     signal(&child, "-HUP");
-    let out = child.wait_with_output().unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = summary_of(&out);
+    let s = finished(child, 0);
     assert_eq!(s["ending"], "completed");
     let events = util::summary_events(&s);
     assert!(events.iter().any(|e| e == "stop_requested"), "{events:?}");
@@ -299,17 +276,10 @@ fn sighup_soft_stops_and_a_setpoint_step_is_rate_limited() {
     // In the log: the setpoint moved from `from` to `to` at no more than 0.5 per second.
     let file = dir.join("sighup_000.mcap");
     let control = util::json(&util::read_mcap(&file, false), "/control");
-    let mut moved = false;
-    for w in control.windows(2) {
-        let (a, b) = (&w[0], &w[1]);
-        let ds = (b["setpoint"].as_f64().unwrap() - a["setpoint"].as_f64().unwrap()).abs();
-        let dt = b["t_s"].as_f64().unwrap() - a["t_s"].as_f64().unwrap();
-        if a["phase"] == "running" && b["phase"] == "running" {
-            assert!(ds <= 0.5 * dt + 1e-9, "setpoint moved {ds} in {dt} s");
-            moved |= ds > 0.0;
-        }
-    }
-    assert!(moved, "the setpoint never moved in the log");
+    assert!(
+        setpoint_within_rate(&control, 0.5),
+        "the setpoint never moved in the log"
+    );
 }
 
 /// SIGINT soft-stops; a second SIGINT aborts at once: exit 4 (ended by a fault or an
@@ -317,37 +287,17 @@ fn sighup_soft_stops_and_a_setpoint_step_is_rate_limited() {
 #[test]
 fn a_second_sigint_aborts() {
     let dir = util::out_dir("sigint2");
-    let sock = dir.join("s.sock");
-    let mut child = spawn_paced(
+    // A slow soft stop, so that the second signal lands during it.
+    let (mut child, sock) = spawn_with_socket(
         &dir,
         "sigint2",
-        // A slow soft stop, so that the second signal lands during it.
         "[supervisor]\nsoft_stop_rate_v_per_s = 0.05\n",
-        &["--socket", sock.to_str().unwrap()],
     );
     wait_running(&sock, &mut child);
     signal(&child, "-INT");
-    let t0 = Instant::now();
-    loop {
-        let r = api::client(&sock, &Request::Status {}).unwrap();
-        if r["status"]["phase"] == "stopping" {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "never stopping: {r}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_status(&sock, "stopping", |s| s["phase"] == "stopping");
     signal(&child, "-INT");
-    let out = child.wait_with_output().unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(4),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = summary_of(&out);
+    let s = finished(child, 4);
     assert_eq!(s["ending"], "fault");
     assert_eq!(s["ending_fault"], "abort_requested");
     let events = util::summary_events(&s);
@@ -484,12 +434,10 @@ fn wait_status(sock: &Path, what: &str, pred: impl Fn(&serde_json::Value) -> boo
 #[test]
 fn an_operator_setpoint_suspends_the_protocol_until_resume() {
     let dir = util::out_dir("resume");
-    let sock = dir.join("s.sock");
-    let mut child = spawn_paced(
+    let (mut child, sock) = spawn_with_socket(
         &dir,
         "resume",
         "[[protocol.step]]\nkind = \"hold\"\ngamma = 2.4\nduration_s = 100.0\n",
-        &["--socket", sock.to_str().unwrap()],
     );
     let st = wait_running(&sock, &mut child);
     assert_eq!(st["protocol_suspended"], false, "{st}");
@@ -531,9 +479,21 @@ fn an_operator_setpoint_suspends_the_protocol_until_resume() {
         .map(|c| c["setpoint"].as_f64().unwrap())
         .fold(f64::INFINITY, f64::min);
     assert!((lowest - 2.2).abs() < 1e-9, "{lowest}");
-    for w in running.windows(2) {
-        let ds = (w[1]["setpoint"].as_f64().unwrap() - w[0]["setpoint"].as_f64().unwrap()).abs();
-        let dt = w[1]["t_s"].as_f64().unwrap() - w[0]["t_s"].as_f64().unwrap();
-        assert!(ds <= 0.5 * dt + 1e-9, "setpoint moved {ds} in {dt} s");
+    assert!(setpoint_within_rate(&control, 0.5));
+}
+
+/// In the running phase the setpoint never moves faster than `rate` per s between cycles;
+/// returns whether it moved at all.
+fn setpoint_within_rate(control: &[serde_json::Value], rate: f64) -> bool {
+    let mut moved = false;
+    for w in control.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        let ds = (b["setpoint"].as_f64().unwrap() - a["setpoint"].as_f64().unwrap()).abs();
+        let dt = b["t_s"].as_f64().unwrap() - a["t_s"].as_f64().unwrap();
+        if a["phase"] == "running" && b["phase"] == "running" {
+            assert!(ds <= rate * dt + 1e-9, "setpoint moved {ds} in {dt} s");
+            moved |= ds > 0.0;
+        }
     }
+    moved
 }

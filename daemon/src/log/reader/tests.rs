@@ -8,7 +8,7 @@ use mcap::records::{op, Record};
 use mcap::Compression;
 
 use super::*;
-use crate::log::testlog::{holds, top_level, write_log, Holds};
+use crate::log::testlog::{chunk_at, holds, top_level, write_log, Holds};
 
 /// Read all of `buf` as `name`: what was handed out (as [`Holds`], `end` = where the readable
 /// part ends), and the end or the error.
@@ -57,16 +57,6 @@ fn walk_input<R: Read + Seek>(input: R, total: u64, name: &str) -> (Holds, Resul
     // An error ends the walk for good.
     assert!(reader.read_next(|_| ()).unwrap().is_none());
     (h, result)
-}
-
-/// The offset of chunk `k` (1 = the first) in a good file.
-fn chunk_at(buf: &[u8], k: usize) -> usize {
-    top_level(buf)
-        .into_iter()
-        .filter(|r| r.1 == op::CHUNK)
-        .nth(k - 1)
-        .unwrap()
-        .0
 }
 
 fn data_end(buf: &[u8]) -> usize {

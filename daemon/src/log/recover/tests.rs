@@ -7,7 +7,7 @@ use mcap::records::op;
 use mcap::Compression;
 
 use super::{recover, RecoverReport};
-use crate::log::testlog::{holds, tmp_dir, top_level, write_log, Holds};
+use crate::log::testlog::{chunk_at, holds, tmp_dir, top_level, write_log, Holds};
 
 /// The messages of a good file, in order: (topic, sequence, log time, payload).
 fn messages(buf: &[u8]) -> Vec<(String, u32, u64, Vec<u8>)> {
@@ -57,15 +57,6 @@ fn check(label: &str, report: &RecoverReport, out: &[u8], want: &Holds, full: &[
     let got = messages(out);
     let all = messages(full);
     assert_eq!(got[..], all[..got.len()], "{label}: output messages");
-}
-
-fn chunk_at(buf: &[u8], k: usize) -> usize {
-    top_level(buf)
-        .into_iter()
-        .filter(|r| r.1 == op::CHUNK)
-        .nth(k - 1)
-        .unwrap()
-        .0
 }
 
 #[test]
