@@ -198,15 +198,25 @@ impl Listener {
         use std::os::unix::fs::FileTypeExt;
         match std::fs::symlink_metadata(path) {
             Ok(meta) if meta.file_type().is_socket() => {
-                if std::os::unix::net::UnixStream::connect(path).is_ok() {
-                    anyhow::bail!(
+                match std::os::unix::net::UnixStream::connect(path) {
+                    Ok(_) => anyhow::bail!(
                         "{} is in use by another running shakerd (it answers); choose another \
                          --socket",
                         path.display()
-                    );
+                    ),
+                    // Nobody listens: a leftover of a killed run.
+                    Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
+                        std::fs::remove_file(path).with_context(|| {
+                            format!("removing the stale socket {}", path.display())
+                        })?;
+                    }
+                    // Not ours to judge (another user's socket, a full backlog): leave it.
+                    Err(e) => anyhow::bail!(
+                        "{} is a socket that may be in use ({e}); refusing to replace it: \
+                         choose another --socket",
+                        path.display()
+                    ),
                 }
-                std::fs::remove_file(path)
-                    .with_context(|| format!("removing the stale socket {}", path.display()))?;
             }
             Ok(meta) => anyhow::bail!(
                 "{} exists and is not a socket (it is a {}); refusing to replace it: choose \
@@ -232,7 +242,8 @@ impl Listener {
                 .with_context(|| format!("binding {}", path.display()))?;
             std::fs::set_permissions(&tmp, std::fs::Permissions::from_mode(0o600))
                 .with_context(|| format!("chmod 0600 {}", tmp.display()))?;
-            std::fs::rename(&tmp, path)
+            // A link fails if anything appeared at `path` meanwhile (a rename would replace it).
+            std::fs::hard_link(&tmp, path)
                 .with_context(|| format!("moving the socket to {}", path.display()))?;
             let meta = std::fs::symlink_metadata(path)
                 .with_context(|| format!("checking {}", path.display()))?;

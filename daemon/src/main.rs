@@ -11,6 +11,15 @@ use daemon::control::Ending;
 use daemon::runtime::{self, RunOptions, Summary};
 use sim_plant::plant::stages::MeanSd;
 
+/// `println!` that never panics: a run's summary after its terminal hung up (SIGHUP) must
+/// not turn the computed exit status into a panic's.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 /// `shakerd run`: completed, but samples or records were lost.
 const EXIT_DATA_LOST: u8 = 3;
 /// `shakerd run`: ended by a fault (or an abort) with the drive confirmed off.
@@ -104,32 +113,37 @@ enum Cmd {
 fn print_summary(s: &Summary) {
     let fault = s.ending_fault.as_deref().unwrap_or("");
     match s.ending {
-        Ending::Completed => println!("ending               completed, drive off"),
-        Ending::Fault => println!("ending               fault ({fault}), drive off"),
-        Ending::DriveUnknown => println!(
+        Ending::Completed => out!("ending               completed, drive off"),
+        Ending::Fault => out!("ending               fault ({fault}), drive off"),
+        Ending::DriveUnknown => out!(
             "ending               DRIVE STATE UNKNOWN ({fault}): the last attempt to turn it off failed"
         ),
     }
-    println!("setpoint             {:.4}", s.setpoint);
-    println!(
+    out!("setpoint             {:.4}", s.setpoint);
+    out!(
         "Γ (running)          {:.4} ± {:.4} ({:.3} % of the setpoint) over {} cycles",
-        s.gamma_mean, s.gamma_std, s.gamma_std_percent, s.running_cycles
+        s.gamma_mean,
+        s.gamma_std,
+        s.gamma_std_percent,
+        s.running_cycles
     );
-    println!("largest |error|      {:.4}", s.max_abs_error);
-    println!("transitions seen     {}", s.transitions);
+    out!("largest |error|      {:.4}", s.max_abs_error);
+    out!("transitions seen     {}", s.transitions);
     if let Some(st) = &s.stages {
         let state = |name: &str, g: &MeanSd, v: &MeanSd, seen: bool| {
             if !seen {
-                println!("  {name:<10} never in this state");
+                out!("  {name:<10} never in this state");
             } else if g.n == 0 || v.n == 0 {
-                println!(
+                out!(
                     "  {name:<10} no settled period (every stage shorter than its first {} periods)",
                     runtime::STAGE_SETTLE
                 );
             } else {
-                println!(
+                out!(
                     "  {name:<10} Γ {:.4}, V_s {:.4} V over {} settled periods",
-                    g.mean, v.mean, v.n
+                    g.mean,
+                    v.mean,
+                    v.n
                 );
             }
         };
@@ -142,35 +156,37 @@ fn print_summary(s: &Summary) {
             f > 0.0,
         );
         if let Some(r) = st.drive_rise_percent {
-            println!(
+            out!(
                 "  V_s absorbing / fluid {r:+.2} % ({:.1} % of the time absorbing)",
                 100.0 * st.absorbing_fraction
             );
         }
     }
-    println!("dropped samples      {}", s.dropped_samples);
-    println!("dropped records      {}", s.dropped_records);
-    println!("cycles / PID updates {} / {}", s.cycles, s.pid_updates);
-    println!("triggers / videos    {} / {}", s.triggers, s.videos);
+    out!("dropped samples      {}", s.dropped_samples);
+    out!("dropped records      {}", s.dropped_records);
+    out!("cycles / PID updates {} / {}", s.cycles, s.pid_updates);
+    out!("triggers / videos    {} / {}", s.triggers, s.videos);
     if let (Some(a), Some(b)) = (s.latency_p50_s, s.latency_p99_s) {
-        println!("latency p50 / p99    {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
+        out!("latency p50 / p99    {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
     }
     if let (Some(a), Some(b)) = (s.host_latency_p50_s, s.host_latency_p99_s) {
-        println!("  host part p50/p99  {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
+        out!("  host part p50/p99  {:.3} ms / {:.3} ms", a * 1e3, b * 1e3);
     }
-    println!(
+    out!(
         "device / wall / CPU  {:.2} s / {:.2} s / {:.2} s",
-        s.device_s, s.wall_s, s.cpu_s
+        s.device_s,
+        s.wall_s,
+        s.cpu_s
     );
-    println!("events               {}", s.events.join(", "));
+    out!("events               {}", s.events.join(", "));
     if let Some(e) = &s.recorder.error {
-        println!(
+        out!(
             "RECORDER FAILED      {e} ({} records after it not in the log)",
             s.recorder.records_lost
         );
     }
     for f in &s.recorder.files {
-        println!("file                 {}", f.display());
+        out!("file                 {}", f.display());
     }
 }
 
@@ -208,7 +224,7 @@ fn real_main() -> Result<ExitCode> {
             };
             let summary = runtime::run(&cfg, &text, &opts)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&summary)?);
+                out!("{}", serde_json::to_string_pretty(&summary)?);
             } else {
                 print_summary(&summary);
             }
@@ -234,7 +250,7 @@ fn real_main() -> Result<ExitCode> {
                 Ok(ExitCode::SUCCESS)
             }
             Ok(_) => {
-                println!("{}: ok", file.display());
+                out!("{}: ok", file.display());
                 Ok(ExitCode::SUCCESS)
             }
             Err(e) => {
@@ -245,8 +261,8 @@ fn real_main() -> Result<ExitCode> {
         Cmd::Recover { file, output } => {
             let output = output.unwrap_or_else(|| file.with_extension("recovered.mcap"));
             let report = daemon::log::recover(&file, &output)?;
-            println!("{}", serde_json::to_string_pretty(&report)?);
-            println!("wrote {}", output.display());
+            out!("{}", serde_json::to_string_pretty(&report)?);
+            out!("wrote {}", output.display());
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Replay(args) => daemon::replay::main(&args),
@@ -254,7 +270,7 @@ fn real_main() -> Result<ExitCode> {
         Cmd::Ctl { socket, request } => {
             let req = request;
             let resp = api::client(&socket, &req)?;
-            println!("{resp}");
+            out!("{resp}");
             let ok = resp.get("ok").and_then(|v| v.as_bool()).unwrap_or(false);
             Ok(if ok {
                 ExitCode::SUCCESS

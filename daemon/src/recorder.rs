@@ -142,11 +142,11 @@ pub fn spawn(
     let (free_prod, free_cons) = HeapRb::<Vec<f32>>::new(256).split();
     let done = Arc::new(AtomicBool::new(false));
     let failure = Arc::new(Failure::default());
-    let run_name = free_run_name(out_dir, run_name)?;
+    let free_name = free_run_name(out_dir, run_name)?;
     let mut rec = Recorder {
         cfg: cfg.clone(),
         out_dir: out_dir.to_path_buf(),
-        run_name,
+        run_name: free_name,
         failure: failure.clone(),
         header,
         file: None,
@@ -155,8 +155,19 @@ pub fn spawn(
         scratch: Vec::with_capacity(16 * 1024),
         free: free_prod,
     };
-    // Open the first file before returning, so a bad directory fails the run at once.
-    rec.open_next(0)?;
+    // Open the first file before returning, so a bad directory fails the run at once. A
+    // run of the same name started meanwhile takes the next free name, never its file.
+    let mut k = 1u32;
+    while let Err(e) = rec.open_next(0) {
+        let taken = e
+            .downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::AlreadyExists);
+        if !taken || k > 100 {
+            return Err(e);
+        }
+        k += 1;
+        rec.run_name = free_run_name(out_dir, &format!("{run_name}-{k}"))?;
+    }
     let thread_done = done.clone();
     let handle = std::thread::Builder::new()
         .name("recorder".into())

@@ -120,6 +120,8 @@ pub struct Summary {
     pub recorder: RecorderReport,
     /// What the drivers counted (runs on `[devices]` only).
     pub devices: Option<DevicesReport>,
+    /// If the watchdog tripped: `ok`, or why its make-safe failed.
+    pub watchdog_make_safe: Option<String>,
     /// Losses of the DAQ or the generator that the run waited out in `reconnecting`
     /// (`[devices.reconnect]`).
     pub outages: u64,
@@ -733,6 +735,20 @@ where
         opts.open_loop_v.map(|v| v.to_string()).unwrap_or_default(),
     );
     run_meta.insert("shakerd_version".into(), env!("CARGO_PKG_VERSION").into());
+    // Everything that can fail on the main thread comes before the drive is first touched
+    // and before the log is created (a refused run leaves no file): the runtime, the signal
+    // handlers and the control socket.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal and API runtime")?;
+    let mut signals = rt.block_on(async { Signals::new() })?;
+    let socket = opts.socket.clone().or_else(|| cfg.api.socket.clone());
+    let listener = socket
+        .as_deref()
+        .map(crate::api::Listener::bind)
+        .transpose()?;
+
     let (mut sink, rec_handle) = recorder::spawn(
         &cfg.recorder,
         &out_dir,
@@ -748,19 +764,6 @@ where
     let commands = Arc::new(CommandQueue {
         prod: Mutex::new(cmd_prod),
     });
-
-    // Everything that can fail on the main thread comes before the drive is first touched:
-    // the runtime, the signal handlers and the control socket.
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the signal and API runtime")?;
-    let mut signals = rt.block_on(async { Signals::new() })?;
-    let socket = opts.socket.clone().or_else(|| cfg.api.socket.clone());
-    let listener = socket
-        .as_deref()
-        .map(crate::api::Listener::bind)
-        .transpose()?;
 
     // Watchdog: makes the drive safe if the control thread stops making progress.
     let watchdog = Watchdog::spawn(
@@ -862,13 +865,28 @@ where
         }
         api_shutdown.notify_waiters();
         if let Some(a) = api {
+            // A notification finds only the waiters already there: cancel the server (its
+            // socket is removed as it drops).
+            a.abort();
             let _ = a.await;
         }
     });
-    let (ctl, dropped_records, rig, source) = control
-        .join()
-        .map_err(|_| anyhow::anyhow!("the control thread could not be joined"))?;
-    let watchdog_tripped = watchdog.stop();
+    let (ctl, dropped_records, rig, source) = match control.join() {
+        Ok(done) => done,
+        Err(_) => {
+            // Died outside its own panic handling (making the drive safe or closing the
+            // log): the watchdog, whose heartbeat now stands still, makes the drive safe.
+            let safe = match watchdog.trip_after_death() {
+                Some(Ok(())) => "the watchdog made the drive safe".to_string(),
+                Some(Err(e)) => format!("the watchdog's make-safe FAILED: {e}"),
+                None => "the drive had been turned off at exit".to_string(),
+            };
+            let _ = rec_handle.join();
+            bail!("the control thread died: {safe}");
+        }
+    };
+    let watchdog = watchdog.stop();
+    let watchdog_tripped = watchdog.is_some();
     let report = rec_handle
         .join()
         .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))??;
@@ -921,6 +939,7 @@ where
         sample_rate_hz: stream.sample_rate_hz,
         recorder: report,
         devices: None,
+        watchdog_make_safe: watchdog.map(|r| r.err().unwrap_or_else(|| "ok".into())),
         outages: ctl.counters.outages,
         reconnects: ctl.counters.reconnects,
         outage_s: ctl.counters.outage_s,
@@ -967,6 +986,8 @@ fn drain_commands<R: Rig>(
 ) {
     ctl.abort_if_requested(rig, sink);
     while let Some(q) = cmds.try_pop() {
+        // A command may wait on a device (an abort's make-safe): one beat per command.
+        ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
         let reply = ctl.command(q.cmd, rig, sink);
         if let Some(tx) = q.reply {
             // The asker may have given up waiting; the event is in the log either way.

@@ -196,6 +196,8 @@ mod tests {
     /// A box that answers slowly and fires one pulse per arm.
     struct SlowBox {
         delay: Duration,
+        /// Set when an `arm` has been answered.
+        answered: Arc<AtomicBool>,
         armed: Option<TriggerPattern>,
         fired: bool,
         refuse: Arc<AtomicBool>,
@@ -215,6 +217,7 @@ mod tests {
         type Error = Refused;
         fn arm(&mut self, p: &TriggerPattern) -> Result<(), Refused> {
             std::thread::sleep(self.delay);
+            self.answered.store(true, Ordering::Release);
             if self.refuse.load(Ordering::Relaxed) {
                 return Err(Refused);
             }
@@ -253,20 +256,18 @@ mod tests {
     #[test]
     fn a_slow_box_never_blocks_the_caller() {
         let refuse = Arc::new(AtomicBool::new(false));
+        let answered = Arc::new(AtomicBool::new(false));
         let dev = SlowBox {
             delay: Duration::from_millis(300),
+            answered: answered.clone(),
             armed: None,
             fired: false,
             refuse: refuse.clone(),
         };
         let (thread, mut mailbox) = TriggerThread::spawn(dev).unwrap();
-        let t0 = Instant::now();
         mailbox.arm(&pattern(1.5)).unwrap();
-        assert!(
-            t0.elapsed() < Duration::from_millis(100),
-            "{:?}",
-            t0.elapsed()
-        );
+        // Returned before the box answered (it takes 300 ms).
+        assert!(!answered.load(Ordering::Acquire));
         let mut out = Vec::new();
         let deadline = Instant::now() + Duration::from_secs(10);
         while out.is_empty() {

@@ -11,7 +11,7 @@ use crate::control::Shared;
 /// A running watchdog thread.
 pub struct Watchdog {
     stop: Arc<AtomicBool>,
-    handle: Option<std::thread::JoinHandle<bool>>,
+    handle: Option<std::thread::JoinHandle<Option<Result<(), String>>>>,
 }
 
 impl Watchdog {
@@ -31,7 +31,7 @@ impl Watchdog {
             while !thread_stop.load(Ordering::Acquire) {
                 std::thread::sleep(poll);
                 if shared.control_done.load(Ordering::Acquire) {
-                    return false;
+                    return None;
                 }
                 let now = shared.heartbeat.load(Ordering::Relaxed);
                 if now != last {
@@ -39,7 +39,8 @@ impl Watchdog {
                     since = Instant::now();
                 } else if since.elapsed() >= timeout {
                     shared.watchdog_tripped.store(true, Ordering::Release);
-                    match make_safe() {
+                    let res = make_safe();
+                    match &res {
                         Ok(()) => tracing::error!(
                             stalled_s = since.elapsed().as_secs_f64(),
                             "watchdog: the control thread stalled; drive made safe"
@@ -48,10 +49,10 @@ impl Watchdog {
                             "watchdog: the control thread stalled; making the drive safe FAILED: {e}"
                         ),
                     }
-                    return true;
+                    return Some(res);
                 }
             }
-            false
+            None
         })?;
         Ok(Watchdog {
             stop,
@@ -59,12 +60,16 @@ impl Watchdog {
         })
     }
 
-    /// Stop watching; returns whether the watchdog had tripped.
-    pub fn stop(mut self) -> bool {
+    /// Stop watching; returns, if the watchdog had tripped, what its make-safe returned.
+    pub fn stop(mut self) -> Option<Result<(), String>> {
         self.stop.store(true, Ordering::Release);
-        self.handle
-            .take()
-            .is_some_and(|h| h.join().unwrap_or(false))
+        self.handle.take().and_then(|h| h.join().ok().flatten())
+    }
+
+    /// The control thread died without saying it was done: let the watchdog trip (its
+    /// heartbeat stands still) and return what its make-safe returned.
+    pub fn trip_after_death(mut self) -> Option<Result<(), String>> {
+        self.handle.take().and_then(|h| h.join().ok().flatten())
     }
 }
 
@@ -92,7 +97,8 @@ mod tests {
         let calls = Arc::new(AtomicU64::new(0));
         let c = calls.clone();
         let mut wd_drive = shared_plant.drive();
-        let wd = Watchdog::spawn(shared.clone(), Duration::from_millis(50), move || {
+        // 5 ms beats against a 1 s timeout: a loaded machine does not trip it early.
+        let wd = Watchdog::spawn(shared.clone(), Duration::from_secs(1), move || {
             c.fetch_add(1, Ordering::Relaxed);
             wd_drive.make_safe().map_err(|e| e.to_string())
         })
@@ -107,7 +113,7 @@ mod tests {
         while !shared.watchdog_tripped.load(Ordering::Acquire) {
             std::thread::sleep(Duration::from_millis(5));
         }
-        assert!(wd.stop());
+        assert_eq!(wd.stop(), Some(Ok(())));
         assert_eq!(calls.load(Ordering::Relaxed), 1);
         // The generator takes a new amplitude at its next zero crossing: run the plant past it.
         let mut p = shared_plant.lock();

@@ -157,8 +157,7 @@ pub struct Shared {
     pub heartbeat: AtomicU64,
     /// Set by a signal or the API: soft stop.
     pub stop_requested: AtomicBool,
-    /// Set by a second SIGINT, or by the runtime when it cannot go on (an error on the main
-    /// thread): drive safe at once.
+    /// Set by a second SIGINT: drive safe at once.
     pub abort_requested: AtomicBool,
     /// Set by the watchdog: the drive was made safe behind the control thread's back; the
     /// controller must not drive again.
@@ -307,6 +306,8 @@ pub struct Controller {
     final_off: Option<Result<(), String>>,
     /// The recorder reported a write failure: events go to stderr directly.
     recorder_failed: bool,
+    /// Its message, for the status.
+    recorder_error: Option<String>,
     /// The last event logged (kind, severity, message), for command replies.
     last_event: Option<(&'static str, Severity, String)>,
     /// Device time at which an operator setpoint suspended the protocol.
@@ -442,6 +443,7 @@ impl Controller {
             end_fault: None,
             final_off: None,
             recorder_failed: false,
+            recorder_error: None,
             last_event: None,
             suspended_at_s: None,
             resume_at_s: None,
@@ -490,6 +492,9 @@ impl Controller {
     /// recorded as the event `drive_off`. Its result decides [`Ending::DriveUnknown`].
     pub fn drive_off_at_exit<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
         let res = rig.drive().make_safe().map_err(|e| e.to_string());
+        // No video outlives the run (after a panic nothing else stopped it).
+        let camera = self.camera.stop(rig.trigger());
+        self.camera_outcome(sink, camera, "disarm at exit failed");
         self.phase = Phase::Safe;
         self.drive_v = 0.0;
         self.stop_t_s.get_or_insert(self.t_now_s);
@@ -729,6 +734,11 @@ impl Controller {
         while self.phase == Phase::Stopping && guard < 100_000 {
             std::thread::sleep(std::time::Duration::from_secs_f64(step));
             self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            // A second SIGINT during this ramp (Γ unmeasured) aborts it.
+            self.abort_if_requested(rig, sink);
+            if self.phase != Phase::Stopping {
+                break;
+            }
             self.ramp_down(rig, sink, step);
             guard += 1;
         }
@@ -838,9 +848,7 @@ impl Controller {
         }
         let Some(err) = sink.failure() else { return };
         self.recorder_failed = true;
-        if let Ok(mut s) = self.shared.status.lock() {
-            s.recorder_error = Some(err.clone());
-        }
+        self.recorder_error = Some(err.clone());
         let msg = format!("the recorder stopped writing: {err}");
         if self.cfg.recorder.stop_on_failure {
             self.soft_stop(
@@ -867,7 +875,7 @@ impl Controller {
                 rig,
                 sink,
                 "abort_requested",
-                "abort requested (second SIGINT, or the daemon cannot go on)".into(),
+                "abort requested (second SIGINT)".into(),
             );
         }
     }
@@ -1118,6 +1126,12 @@ impl Controller {
                 "operator_stop",
                 Severity::Info,
                 "operator stop".into(),
+            ),
+            Command::Abort if self.phase == Phase::Safe => self.event(
+                sink,
+                "command_refused",
+                Severity::Warning,
+                "abort: the drive is already safe".into(),
             ),
             Command::Abort => self.make_safe(rig, sink, "operator_abort", "operator abort".into()),
         }
@@ -1427,6 +1441,7 @@ impl Controller {
             s.dropped_records = sink.dropped();
             s.video_active = self.camera.active().is_some();
             s.protocol_suspended = self.suspended_at_s.is_some();
+            s.recorder_error.clone_from(&self.recorder_error);
         }
     }
 

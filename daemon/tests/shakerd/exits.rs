@@ -74,12 +74,16 @@ fn a_socket_path_that_is_a_file_is_left_alone() {
     std::fs::write(&path, "my notes\n").unwrap();
     let text = config_text("", &[], "");
     let cfg = daemon::config::Config::parse(&text, "t").unwrap();
-    let err = runtime::run(&cfg, &text, &opts("socket_is_file_run", &path)).unwrap_err();
+    let o = opts("socket_is_file_run", &path);
+    let err = runtime::run(&cfg, &text, &o).unwrap_err();
     let msg = format!("{err:#}");
     assert!(
         msg.contains("not a socket") && msg.contains("notes.txt"),
         "{msg}"
     );
+    // A refused run leaves no log behind.
+    let logs = std::fs::read_dir(o.out_dir.unwrap()).map_or(0, |d| d.count());
+    assert_eq!(logs, 0, "a refused run wrote a log");
     assert_eq!(std::fs::read_to_string(&path).unwrap(), "my notes\n");
 }
 
@@ -135,6 +139,10 @@ impl Drop for Tmpfs {
 fn a_full_disk_stops_the_run_safely_and_says_so() {
     let root = Command::new("id").arg("-u").output().unwrap();
     if String::from_utf8_lossy(&root.stdout).trim() != "0" {
+        assert!(
+            std::env::var_os("SHAKERD_REQUIRE_ROOT").is_none(),
+            "SHAKERD_REQUIRE_ROOT is set but the tests do not run as root"
+        );
         eprintln!("SKIPPED: mounting a tmpfs (a real full disk) needs root");
         return;
     }

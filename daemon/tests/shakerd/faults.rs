@@ -210,6 +210,8 @@ fn stalled_control_thread_trips_the_watchdog() {
     );
     let s = util::run("watchdog", &text, 100.0, None);
     assert_ends_safe(&s, "watchdog_tripped");
+    // The watchdog's own make-safe reached the plant and succeeded.
+    assert_eq!(s.watchdog_make_safe.as_deref(), Some("ok"));
     // It tripped during the first batch: nothing after it was driven.
     assert!(s.device_s <= 60.0 + 1e-6, "{}", s.device_s);
 }

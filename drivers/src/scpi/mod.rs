@@ -262,8 +262,10 @@ impl<P: Read + Write> FunctionGenerator<P> {
         let vpp = self.programmed_vpp(volts_peak);
         self.command(&format!("VOLT {vpp:.6}"))?;
         if !self.output_on {
-            self.command("OUTP ON")?;
+            // On from the moment it is asked: a reply lost after the instrument switched on
+            // must not leave `Drop` thinking it is off.
             self.output_on = true;
+            self.command("OUTP ON")?;
         }
         self.amplitude = volts_peak;
         Ok(())
