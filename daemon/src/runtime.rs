@@ -638,7 +638,16 @@ where
         reopener,
     );
     let drive_stats = drive_thread.stop().map(|(_, s)| s);
-    let (mut summary, _ctl, rig, daq) = run?;
+    let (mut summary, _ctl, rig, daq) = match run {
+        Ok(r) => r,
+        Err(e) => {
+            // The trigger box disarmed even when the run failed.
+            if let Some(mut tb) = trigger_thread.stop() {
+                let _ = drivers::TriggerOutput::disarm(&mut tb);
+            }
+            return Err(e);
+        }
+    };
     let mut report = DevicesReport {
         generator_identity: identity,
         ..DevicesReport::default()

@@ -15,7 +15,7 @@ use anyhow::{Context, Result};
 use mcap::records::{Channel, MessageHeader, Record};
 use mcap::{Attachment, McapError, WriteOptions, Writer};
 
-use super::{End, Item, LogError, LogReader};
+use super::{End, Item, LogReader};
 
 /// What [`recover`] found.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -93,7 +93,8 @@ fn copy(reader: &mut LogReader<File>, file: File, output: &Path) -> Result<Recov
                 break;
             }
             Ok(Some(Err(Fault::Output(e)))) => return Err(e).with_context(writing),
-            Err(e @ LogError::Io { .. }) => return Err(e.into()),
+            // A read error (a bad sector, after a power cut) ends the input like a cut: what
+            // was recovered up to it is kept.
             Err(e) => {
                 report.stopped_by = Some(e.to_string());
                 break;
