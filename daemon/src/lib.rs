@@ -14,21 +14,20 @@
 //! it from a separate source thread through a ring, as a DAQ would be read. Logging:
 //! `RUST_LOG` (default `warn`; `RUST_LOG=daemon=info` shows every supervisor event).
 //!
-//! One run writes `{out}/{name}_{NNN}.mcap` (see [`records`] for the topics, encodings and
+//! One run writes `{out}/{name}_{NNN}.mcap` (see [`record::records`] for the topics, encodings and
 //! schemas): metadata `config` (the TOML text) and `run`, attachment `config.toml`.
 //!
 //! - [`config`]: the TOML configuration, documented key by key.
-//! - [`gamma`]: per-cycle Γ by synchronous demodulation against the phase reference.
-//! - [`control`]: the control path: supervisor, PID, drive, camera, per batch and cycle.
-//! - [`drive`]: the instruments' drive output on its own thread, behind a mailbox.
-//! - [`protocol`]: the setpoint schedule built from the config's protocol.
-//! - [`camera`]: the camera trigger scheduler.
-//! - [`records`]: what is recorded on which topic, and the encodings and schemas.
-//! - [`recorder`]: the MCAP recorder thread (durable: create-new files, fsync per flush).
+//! - [`control`]: the control path: supervisor, PID, drive limiter, commands, per batch and
+//!   cycle; with the per-cycle Γ estimator ([`control::gamma`]), the setpoint schedule
+//!   ([`control::schedule`]) and the camera trigger scheduler ([`control::camera`]).
+//! - [`io`]: the instruments' drive output and trigger box on their own threads, behind
+//!   mailboxes, and the watchdog that makes the drive safe if the control thread stalls.
+//! - [`record`]: what is recorded on which topic ([`record::records`]: encodings and
+//!   schemas) and the MCAP recorder thread ([`record::recorder`]: durable, create-new files,
+//!   fsync per flush).
 //! - [`log`](mod@log): reading the logs: the one cut-tolerant, streaming reader, and
 //!   `recover`.
-//! - [`trigger_thread`]: the trigger box's I/O on its own thread, behind a mailbox.
-//! - [`watchdog`]: makes the drive safe if the control thread stalls.
 //! - [`api`]: the control socket (JSON lines) and its client.
 //! - [`runtime`]: `shakerd run`: threads, plant, signals, summary.
 //! - [`replay`]: `shakerd replay`: a log's messages in order, and re-control.
@@ -37,16 +36,10 @@
 
 pub mod analyze;
 pub mod api;
-pub mod camera;
 pub mod config;
 pub mod control;
-pub mod drive;
-pub mod gamma;
+pub mod io;
 pub mod log;
-pub mod protocol;
-pub mod recorder;
-pub mod records;
+pub mod record;
 pub mod replay;
 pub mod runtime;
-pub mod trigger_thread;
-pub mod watchdog;

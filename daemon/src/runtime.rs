@@ -5,7 +5,7 @@
 //! thread that reads the sample source and hands batches over an SPSC ring (in virtual time
 //! the control thread reads the plant itself, in lock step, so a run is deterministic for a
 //! seed); with `[devices]`, a `drive` thread that owns the function generator and takes the
-//! control thread's amplitudes through a mailbox ([`crate::drive`]); `recorder`; `watchdog`;
+//! control thread's amplitudes through a mailbox ([`crate::io::drive`]); `recorder`; `watchdog`;
 //! and the main thread running tokio for signals and the API.
 
 use std::path::PathBuf;
@@ -26,10 +26,10 @@ use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
 
 use crate::config::{Config, RigKind};
 use crate::control::{Command, CommandReply, Controller, Ending, Phase, Rig, Shared};
-use crate::drive::{DriveMailbox, DriveThread, ReconnectReport, Reopen};
-use crate::recorder::{self, FileHeader, RecorderReport, RecorderSink};
-use crate::records::TruthRecord;
-use crate::watchdog::Watchdog;
+use crate::io::drive::{DriveMailbox, DriveThread, ReconnectReport, Reopen};
+use crate::record::recorder::{self, FileHeader, RecorderReport, RecorderSink};
+use crate::record::records::TruthRecord;
+use crate::io::watchdog::Watchdog;
 
 /// Everything `shakerd run` needs besides the config.
 #[derive(Debug, Clone, Default)]
@@ -338,7 +338,7 @@ impl<T: TriggerOutput> Rig for DevicesRig<T> {
         }
         self.drive_reopens
     }
-    fn poll_drive_reconnect(&mut self) -> Option<crate::drive::ReconnectReport> {
+    fn poll_drive_reconnect(&mut self) -> Option<crate::io::drive::ReconnectReport> {
         self.drive.poll_reconnect()
     }
 }
@@ -590,7 +590,7 @@ where
     let stream = daq.stream_info().clone();
     // The trigger box's serial I/O on its own thread: arming it never holds up the control
     // path.
-    let (trigger_thread, trigger) = crate::trigger_thread::TriggerThread::spawn(trigger)
+    let (trigger_thread, trigger) = crate::io::trigger::TriggerThread::spawn(trigger)
         .context("starting the trigger thread")?;
     // The generator's I/O on its own thread: a slow reply never holds up the control path.
     // `make_safe` waits for its confirmation: an amplitude command in flight, then

@@ -9,7 +9,7 @@ use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 use daemon::config::{Config, EMBEDDED_DEFAULT};
-use daemon::records::SamplesRecord;
+use daemon::record::records::SamplesRecord;
 use daemon::runtime::{self, RunOptions};
 use serde_json::Value;
 

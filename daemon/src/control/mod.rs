@@ -25,9 +25,12 @@
 //! a flat acceleration, a lost reference, lost samples, an open loop or an operator stop go to
 //! `stopping`. Every transition is an [`Event`] with its reason.
 
+pub mod camera;
 mod command;
+pub mod gamma;
 mod latency;
 mod limiter;
+pub mod schedule;
 
 pub use command::{Command, CommandReply};
 pub use latency::LatencyHistogram;
@@ -41,12 +44,12 @@ use drivers::{ChannelRole, DriveOutput, SampleBatch, StreamInfo, TriggerOutput};
 use pid::{Gains, Mode, Pid};
 use serde::Serialize;
 
-use crate::camera::{CameraScheduler, VideoOutcome};
+use crate::control::camera::{CameraScheduler, VideoOutcome};
 use crate::config::Config;
-use crate::gamma::{CycleMeasurement, GammaEstimator};
-use crate::protocol::Schedule;
-use crate::recorder::RecorderSink;
-use crate::records::{
+use crate::control::gamma::{CycleMeasurement, GammaEstimator};
+use crate::control::schedule::Schedule;
+use crate::record::recorder::RecorderSink;
+use crate::record::records::{
     CycleState, Event, Record, SamplesRecord, Severity, TriggerRecord, TruthRecord,
 };
 
@@ -78,7 +81,7 @@ pub trait Rig {
         false
     }
     /// What became of the reopening, polled by the control loop.
-    fn poll_drive_reconnect(&mut self) -> Option<crate::drive::ReconnectReport> {
+    fn poll_drive_reconnect(&mut self) -> Option<crate::io::drive::ReconnectReport> {
         None
     }
 }
@@ -1339,7 +1342,7 @@ impl Controller {
         sink.push(Record::Samples(SamplesRecord {
             first_index: batch.first_index,
             dt_s: self.dt,
-            host_time_ns: crate::recorder::now_ns(),
+            host_time_ns: crate::record::recorder::now_ns(),
             lost_before: batch.lost_before,
             accel,
             reference,

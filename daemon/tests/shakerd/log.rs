@@ -45,7 +45,7 @@ fn finished_file_decodes_in_rust_and_python() {
         .unwrap()
         .expect("a summary section");
     let topics: Vec<_> = summary.channels.values().map(|c| c.topic.clone()).collect();
-    for t in daemon::recorder::TOPICS {
+    for t in daemon::record::recorder::TOPICS {
         assert!(topics.iter().any(|x| x == t), "no channel {t}");
     }
     for c in summary.channels.values() {
@@ -283,7 +283,7 @@ fn rotation_splits_the_run_into_valid_files() {
     for f in &s.recorder.files {
         let buf = std::fs::read(f).unwrap();
         let summary = mcap::Summary::read(&buf).unwrap().expect("a summary");
-        assert_eq!(summary.channels.len(), daemon::recorder::TOPICS.len());
+        assert_eq!(summary.channels.len(), daemon::record::recorder::TOPICS.len());
         assert!(summary.metadata_indexes.iter().any(|m| m.name == "config"));
         let msgs = util::read_mcap(f, false);
         for (t, v) in &msgs {

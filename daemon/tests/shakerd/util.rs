@@ -6,7 +6,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use daemon::config::{Config, EMBEDDED_DEFAULT};
-use daemon::records::SamplesRecord;
+use daemon::record::records::SamplesRecord;
 use daemon::runtime::{self, RunOptions, Summary};
 
 /// The embedded default without its quick-start run: the plant and the daemon's defaults.

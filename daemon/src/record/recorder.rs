@@ -1,12 +1,12 @@
 //! The MCAP recorder: a thread that drains the control thread's ring into chunked,
 //! zstd-compressed MCAP files, rotated by size or duration. Files whose writer was killed are
-//! rewritten by [`crate::log::recover`].
+//! rewritten by [`crate::log::recover()`].
 //!
 //! Durability: the open chunk is closed and the file flushed to the OS at least every
 //! `recorder.flush_interval_s` (wall clock) and, with `recorder.fsync` (the default),
 //! fsynced, so a SIGKILL or a power cut loses at most that much (measured: at most 0.26 s at
 //! a 0.25 s interval, the test `sigkill_loses_at_most_one_flush_interval`); every
-//! completed chunk is readable by a linear reader and [`crate::log::recover`] rewrites them
+//! completed chunk is readable by a linear reader and [`crate::log::recover()`] rewrites them
 //! into a valid file.
 //!
 //! Log time and publish time of every message are the device time (sample index × sample
@@ -27,7 +27,7 @@ use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 
 use crate::config::RecorderConfig;
-use crate::records::{self, Record, SamplesRecord, Severity};
+use crate::record::records::{self, Record, SamplesRecord, Severity};
 
 /// The topics written, in channel order.
 pub const TOPICS: [&str; 5] = ["/samples", "/control", "/events", "/triggers", "/truth"];

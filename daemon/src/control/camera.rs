@@ -5,7 +5,7 @@
 use drivers::{FiredTrigger, TriggerOutput, TriggerPattern};
 
 use crate::config::{CameraConfig, VideoWindow};
-use crate::records::TriggerRecord;
+use crate::record::records::TriggerRecord;
 
 /// A video in progress.
 #[derive(Debug, Clone, Copy, PartialEq)]
