@@ -1,0 +1,366 @@
+//! `[devices]`: the rig's instruments on serial ports or TCP, and what the daemon does
+//! when one is lost mid-run (`[devices.reconnect]`).
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+/// What drives a run, from the tables present ([`Config::rig_kind`]).
+///
+/// [`Config::rig_kind`]: super::Config::rig_kind
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RigKind {
+    /// `[plant]` without `[devices]`: the in-process simulated plant.
+    Plant,
+    /// `[devices]` (with or without `[plant]`): instruments through the serial/TCP drivers.
+    Devices,
+}
+
+/// `[devices]`: the three instruments of the rig. All three are required when the table is
+/// present.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DevicesConfig {
+    /// `[devices.generator]`: the SCPI function generator that drives the amplifier.
+    pub generator: GeneratorDevice,
+    /// `[devices.daq]`: the ADC streamer (acceleration and phase reference).
+    pub daq: DaqDevice,
+    /// `[devices.trigger]`: the camera trigger box.
+    pub trigger: TriggerDevice,
+    /// `[devices.reconnect]`: what the daemon does when the DAQ or the generator is lost
+    /// mid-run. Default: disabled (the run ends cleanly, drive safe if it can be reached).
+    #[serde(default)]
+    pub reconnect: ReconnectConfig,
+}
+
+/// `[devices.reconnect]`: reopening a lost DAQ or generator with exponential backoff.
+///
+/// When the DAQ is lost (`sensor_lost`, `sensor_timeout`, `stream_ended`) the drive is ramped
+/// down and made safe as always. Disabled, the run then ends. Enabled, the daemon waits in
+/// the `reconnecting` phase (drive safe, generator output off) and reopens the DAQ after
+/// `initial_backoff_s`, then after waits multiplied by `backoff_factor` up to
+/// `max_backoff_s`, until it answers (`reconnected`: the supervisor starts again from
+/// `starting`, with a soft start to the setpoint the schedule had at the loss; the
+/// protocol's clock is paused for the outage) or until `max_attempts` or
+/// `give_up_after_s` (`reconnect_gave_up`: the run ends). Every attempt is an event.
+/// A signal, an operator stop or the run's duration end the run during the outage too.
+///
+/// When the generator is lost and cannot be switched off (`drive_error` with "making the
+/// drive safe FAILED"), its output state is unknown: enabled, the daemon reopens it the same
+/// way (its set-up, `*RST` and `OUTP OFF`, is the first thing it gets), recording the DAQ's
+/// samples meanwhile (phase `reconnecting`), then starts again from `starting`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReconnectConfig {
+    /// Reconnect at all. Default false.
+    pub enabled: bool,
+    /// Wait before the first attempt (from the drive being safe, or from the generator's
+    /// failure), in s. Default 0.5 s.
+    pub initial_backoff_s: f64,
+    /// Factor between successive waits (≥ 1). Default 2.
+    pub backoff_factor: f64,
+    /// Longest wait between attempts, in s (≥ `initial_backoff_s`). Default 8 s.
+    pub max_backoff_s: f64,
+    /// Attempts per outage before giving up; 0 = no limit but `give_up_after_s`.
+    /// Default 0.
+    pub max_attempts: u32,
+    /// Give up when the outage has lasted this long (from the loss, wall clock), in s.
+    /// Default 60 s.
+    pub give_up_after_s: f64,
+}
+
+impl Default for ReconnectConfig {
+    fn default() -> Self {
+        ReconnectConfig {
+            enabled: false,
+            initial_backoff_s: 0.5,
+            backoff_factor: 2.0,
+            max_backoff_s: 8.0,
+            max_attempts: 0,
+            give_up_after_s: 60.0,
+        }
+    }
+}
+
+impl ReconnectConfig {
+    /// The wait before attempt `n` (1-based), in s: `initial_backoff_s ×
+    /// backoff_factor^(n−1)`, capped at `max_backoff_s`.
+    pub fn backoff_s(&self, n: u32) -> f64 {
+        let exp = i32::try_from(n.saturating_sub(1)).unwrap_or(i32::MAX);
+        (self.initial_backoff_s * self.backoff_factor.powi(exp)).min(self.max_backoff_s)
+    }
+
+    /// After failed attempt `attempt` (1-based) to reopen `device`, `elapsed` into the
+    /// outage: the wait before the next attempt, in s, or (`Err`) the message giving up,
+    /// when `max_attempts` are made or the next attempt would come after
+    /// `give_up_after_s`. The one schedule of the DAQ's and the generator's reconnections.
+    pub fn after_failure(
+        &self,
+        device: &str,
+        attempt: u32,
+        elapsed: std::time::Duration,
+    ) -> Result<f64, String> {
+        let next = self.backoff_s(attempt + 1);
+        let elapsed = elapsed.as_secs_f64();
+        let why = if self.max_attempts > 0 && attempt >= self.max_attempts {
+            format!("{attempt} attempts made (devices.reconnect.max_attempts)")
+        } else if elapsed + next > self.give_up_after_s {
+            format!(
+                "the next attempt would come {:.3} s after the loss, past \
+                 devices.reconnect.give_up_after_s = {} s",
+                elapsed + next,
+                self.give_up_after_s
+            )
+        } else {
+            return Ok(next);
+        };
+        Err(format!("{device} not reopened after {elapsed:.3} s: {why}"))
+    }
+
+    /// The plan in words, for the log: "reopening `device` after …".
+    pub fn plan(&self, device: &str) -> String {
+        format!(
+            "reopening {device} after {} s, waits ×{} up to {} s, giving up after {} s{}",
+            self.initial_backoff_s,
+            self.backoff_factor,
+            self.max_backoff_s,
+            self.give_up_after_s,
+            if self.max_attempts > 0 {
+                format!(" or {} attempts", self.max_attempts)
+            } else {
+                String::new()
+            }
+        )
+    }
+}
+
+/// A generator's output-load setting (`OUTP:LOAD`), or what its output really drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoadSetting {
+    /// High impedance (`OUTP:LOAD INF`; an amplifier input).
+    HighZ,
+    /// 50 Ω (`OUTP:LOAD 50`; the instruments' power-on default).
+    FiftyOhm,
+}
+
+impl LoadSetting {
+    /// The driver's value.
+    pub fn to_driver(self) -> drivers::scpi::Load {
+        match self {
+            LoadSetting::HighZ => drivers::scpi::Load::HighZ,
+            LoadSetting::FiftyOhm => drivers::scpi::Load::Ohms50,
+        }
+    }
+}
+
+/// `[devices.generator]`: exactly one of `path` (RS-232) and `tcp` (LAN, raw SCPI socket).
+/// The drive frequency is `sensor.drive_frequency_hz`; the largest amplitude is
+/// `limits.amplitude_max_v` (real volts peak at the amplifier input).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GeneratorDevice {
+    /// Serial device of an RS-232 instrument (33120A/33250A class), e.g. `/dev/ttyUSB0`.
+    /// Default absent.
+    pub path: Option<PathBuf>,
+    /// Baud rate of the serial port (8N1). Default 9600 (the instruments' usual setting;
+    /// ignored by a pseudo-terminal).
+    pub baud: u32,
+    /// `host:port` of a LAN instrument's raw SCPI socket (33220A/33500B class: port 5025).
+    /// Default absent.
+    pub tcp: Option<String>,
+    /// The output-load setting programmed (`OUTP:LOAD`). Default `"high-z"`.
+    pub load_setting: LoadSetting,
+    /// What the output really drives; the driver corrects the programmed amplitude so the
+    /// daemon's volts are the real ones at this load. Default `"high-z"` (an amplifier
+    /// input).
+    pub actual_load: LoadSetting,
+    /// Smallest amplitude the instrument produces, in V peak; a smaller command switches
+    /// the output off. Default 0.005 V.
+    pub min_amplitude_v: f64,
+    /// Shortest interval between two amplitude commands, in s (later ones are held and
+    /// merged). Default 0.02 s.
+    pub min_update_interval_s: f64,
+    /// Send `*RST` before the set-up. Default true.
+    pub reset: bool,
+    /// Deadline of each reply, in s. The make-safe wait it implies
+    /// ([`GeneratorDevice::safe_wait_s`], 1.7 s at this default) must be shorter than
+    /// `supervisor.watchdog_timeout_s`, so a rig needs a watchdog above the default 1 s
+    /// (`configs/rig.toml`: 2 s). Default 0.5 s.
+    pub reply_timeout_s: f64,
+}
+
+impl GeneratorDevice {
+    /// How long making the drive safe waits for the generator's confirmation, in s:
+    /// `3 × reply_timeout_s + 0.2`, for an amplitude command in flight and then `OUTP OFF`,
+    /// each a command and its `SYST:ERR?` reply, plus a margin. The control thread makes no
+    /// heartbeat meanwhile, so this must stay below `supervisor.watchdog_timeout_s`.
+    pub fn safe_wait_s(&self) -> f64 {
+        3.0 * self.reply_timeout_s + 0.2
+    }
+}
+
+impl Default for GeneratorDevice {
+    fn default() -> Self {
+        GeneratorDevice {
+            path: None,
+            baud: 9600,
+            tcp: None,
+            load_setting: LoadSetting::HighZ,
+            actual_load: LoadSetting::HighZ,
+            min_amplitude_v: 0.005,
+            min_update_interval_s: 0.02,
+            reset: true,
+            reply_timeout_s: 0.5,
+        }
+    }
+}
+
+/// `[devices.daq]`: the ADC streamer (`drivers/PROTOCOLS.md`). It streams two channels, in
+/// this order: `accel` (acceleration, V) and `ref` (phase reference, V), as the simulated
+/// plant's DAQ.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DaqDevice {
+    /// Serial device, e.g. `/dev/ttyACM0`. Required.
+    pub path: PathBuf,
+    /// Baud rate (ignored by USB CDC devices and pseudo-terminals). Default 921600.
+    pub baud: u32,
+    /// Sample rate, in Hz; against `cellsim serve` it must equal `plant.daq.sample_rate_hz`.
+    /// Default 10240 Hz.
+    pub sample_rate_hz: f64,
+    /// Input range, ± V full scale. Default 5 V.
+    pub range_v: f64,
+    /// Frames per binary frame. Default 256 (25 ms at 10.24 kHz).
+    pub block_frames: u16,
+    /// Deadline of each command reply, in s. Default 1 s.
+    pub reply_timeout_s: f64,
+    /// Longest silence of the stream before the source reports the DAQ lost, in s; must be
+    /// below `supervisor.sensor_timeout_s`, so the driver's detector fires first (it says
+    /// why). Default 0.3 s.
+    pub data_timeout_s: f64,
+}
+
+impl Default for DaqDevice {
+    fn default() -> Self {
+        DaqDevice {
+            path: PathBuf::new(),
+            baud: 921_600,
+            sample_rate_hz: 10240.0,
+            range_v: 5.0,
+            block_frames: 256,
+            reply_timeout_s: 1.0,
+            data_timeout_s: 0.3,
+        }
+    }
+}
+
+/// `[devices.trigger]`: the camera trigger box (`drivers/PROTOCOLS.md`); it counts ticks
+/// at the DAQ's sample rate, on the DAQ's clock.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TriggerDevice {
+    /// Serial device, e.g. `/dev/ttyACM1`. Required.
+    pub path: PathBuf,
+    /// Baud rate. Default 115200.
+    pub baud: u32,
+    /// Deadline of each command reply, in s. Default 0.5 s.
+    pub reply_timeout_s: f64,
+}
+
+impl Default for TriggerDevice {
+    fn default() -> Self {
+        TriggerDevice {
+            path: PathBuf::new(),
+            baud: 115_200,
+            reply_timeout_s: 0.5,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::tests::DEVICES;
+    use crate::config::Config;
+
+    #[test]
+    fn reconnect_gives_up_at_the_attempt_limit_or_the_time_limit() {
+        use std::time::Duration;
+        let r = ReconnectConfig {
+            enabled: true,
+            initial_backoff_s: 1.0,
+            backoff_factor: 2.0,
+            max_backoff_s: 4.0,
+            max_attempts: 0,
+            give_up_after_s: 10.0,
+        };
+        // Attempts at 1, 3, 7 s: after the third fails the next would come at 11 s > 10 s.
+        assert_eq!(r.after_failure("daq", 1, Duration::from_secs(1)), Ok(2.0));
+        assert_eq!(r.after_failure("daq", 2, Duration::from_secs(3)), Ok(4.0));
+        let e = r
+            .after_failure("daq", 3, Duration::from_secs(7))
+            .unwrap_err();
+        assert!(e.starts_with("daq not reopened after 7.000 s"), "{e}");
+        assert!(e.contains("give_up_after_s = 10 s"), "{e}");
+        let r = ReconnectConfig {
+            max_attempts: 2,
+            give_up_after_s: 1e9,
+            ..r
+        };
+        assert_eq!(r.after_failure("gen", 1, Duration::ZERO), Ok(2.0));
+        let e = r.after_failure("gen", 2, Duration::ZERO).unwrap_err();
+        assert!(
+            e.contains("2 attempts made (devices.reconnect.max_attempts)"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn reconnect_is_off_by_default_and_validated() {
+        let c = Config::parse(DEVICES, "r.toml").unwrap();
+        let r = c.devices.unwrap().reconnect;
+        assert!(!r.enabled);
+        let on = format!(
+            "{DEVICES}\n[devices.reconnect]\nenabled = true\ninitial_backoff_s = 0.25\nmax_backoff_s = 1\n"
+        );
+        let r = Config::parse(&on, "r.toml")
+            .unwrap()
+            .devices
+            .unwrap()
+            .reconnect;
+        assert!(r.enabled);
+        let waits: Vec<f64> = (1..=5).map(|n| r.backoff_s(n)).collect();
+        assert_eq!(waits, [0.25, 0.5, 1.0, 1.0, 1.0]);
+        for (bad, key) in [
+            (
+                "initial_backoff_s = 0",
+                "devices.reconnect.initial_backoff_s",
+            ),
+            ("backoff_factor = 0.5", "devices.reconnect.backoff_factor"),
+            ("max_backoff_s = 0.1", "devices.reconnect.max_backoff_s"),
+            ("give_up_after_s = -1", "devices.reconnect.give_up_after_s"),
+        ] {
+            let text = format!("{DEVICES}\n[devices.reconnect]\nenabled = true\n{bad}\n");
+            let e = Config::parse(&text, "r.toml").unwrap_err();
+            assert!(e.to_string().contains(key), "{bad}: {e}");
+        }
+        let e = Config::parse(
+            &format!("{DEVICES}\n[devices.reconnect]\nretries = 3\n"),
+            "r.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("retries"), "{e}");
+    }
+
+    #[test]
+    fn generator_safe_wait_is_three_replies_and_a_margin() {
+        let g = GeneratorDevice::default();
+        assert_eq!(g.safe_wait_s(), 3.0 * 0.5 + 0.2);
+        let g = GeneratorDevice {
+            reply_timeout_s: 0.1,
+            ..g
+        };
+        assert_eq!(g.safe_wait_s(), 3.0 * 0.1 + 0.2);
+    }
+}

@@ -1,0 +1,621 @@
+//! The checks of a configuration: each key's range, then its relations to the keys it
+//! depends on, table by table in the file's order; the first refusal is the one reported.
+
+use super::{
+    Config, DaqDevice, DevicesConfig, GeneratorDevice, ReconnectConfig, Step, TriggerDevice,
+};
+
+/// `Err((key, reason))`: the dotted key refused and why.
+type Checked = Result<(), (String, String)>;
+
+impl Config {
+    /// Check ranges and the relations between keys; `Err((key, reason))`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        run(self)?;
+        sensor(self)?;
+        control(self)?;
+        limits(self)?;
+        supervisor(self)?;
+        recorder(self)?;
+        self.gains()
+            .validate()
+            .map_err(|e| ("control".to_string(), format!("PID gains refused: {e}")))?;
+        plant(self)?;
+        if let Some(d) = &self.devices {
+            devices(self, d)?;
+        }
+        camera(self)?;
+        protocol(self)
+    }
+}
+
+/// `v` must be finite and > 0.
+fn pos(key: &str, v: f64) -> Checked {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err((key.into(), format!("must be a finite number > 0 (got {v})")))
+    }
+}
+
+/// `v` must be finite and >= 0.
+fn nonneg(key: &str, v: f64) -> Checked {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err((
+            key.into(),
+            format!("must be a finite number >= 0 (got {v})"),
+        ))
+    }
+}
+
+/// `ok`, or `key` is refused for `reason`.
+fn check(ok: bool, key: &str, reason: String) -> Checked {
+    if ok {
+        Ok(())
+    } else {
+        Err((key.into(), reason))
+    }
+}
+
+fn run(c: &Config) -> Checked {
+    nonneg("run.duration_s", c.run.duration_s)?;
+    Ok(())
+}
+
+fn sensor(c: &Config) -> Checked {
+    pos(
+        "sensor.accel_sensitivity_v_per_g",
+        c.sensor.accel_sensitivity_v_per_g,
+    )?;
+    pos("sensor.drive_frequency_hz", c.sensor.drive_frequency_hz)?;
+    pos("sensor.frequency_tolerance", c.sensor.frequency_tolerance)?;
+    check(
+        c.sensor.frequency_tolerance < 1.0,
+        "sensor.frequency_tolerance",
+        format!("must be < 1 (got {})", c.sensor.frequency_tolerance),
+    )?;
+    nonneg(
+        "sensor.ref_hysteresis_fraction",
+        c.sensor.ref_hysteresis_fraction,
+    )?;
+    check(
+        c.sensor.ref_hysteresis_fraction < 1.0,
+        "sensor.ref_hysteresis_fraction",
+        format!("must be < 1 (got {})", c.sensor.ref_hysteresis_fraction),
+    )?;
+    pos("sensor.ref_min_hysteresis_v", c.sensor.ref_min_hysteresis_v)?;
+    Ok(())
+}
+
+fn control(c: &Config) -> Checked {
+    pos("control.setpoint_min", c.control.setpoint_min)?;
+    pos("control.setpoint_max", c.control.setpoint_max)?;
+    check(
+        c.control.setpoint_min <= c.control.setpoint_max,
+        "control.setpoint_min",
+        format!(
+            "must not exceed control.setpoint_max ({} > {})",
+            c.control.setpoint_min, c.control.setpoint_max
+        ),
+    )?;
+    check(
+        c.control.setpoint >= c.control.setpoint_min
+            && c.control.setpoint <= c.control.setpoint_max,
+        "control.setpoint",
+        format!(
+            "must lie in [control.setpoint_min, control.setpoint_max] = [{}, {}] (got {})",
+            c.control.setpoint_min, c.control.setpoint_max, c.control.setpoint
+        ),
+    )?;
+    check(
+        c.control.cycles_per_update >= 1,
+        "control.cycles_per_update",
+        "must be at least 1".into(),
+    )?;
+    pos("control.kp", c.control.kp)?;
+    nonneg("control.ti_s", c.control.ti_s)?;
+    nonneg("control.td_s", c.control.td_s)?;
+    pos("control.tf_s", c.control.tf_s)?;
+    check(
+        (0.0..=1.0).contains(&c.control.b),
+        "control.b",
+        format!("must lie in [0, 1] (got {})", c.control.b),
+    )?;
+    pos("control.tt_s", c.control.tt_s)?;
+    pos("control.setpoint_rate_per_s", c.control.setpoint_rate_per_s)?;
+    Ok(())
+}
+
+fn limits(c: &Config) -> Checked {
+    pos("limits.amplitude_max_v", c.limits.amplitude_max_v)?;
+    pos("limits.slew_rate_v_per_s", c.limits.slew_rate_v_per_s)?;
+    pos("limits.gamma_abort", c.limits.gamma_abort)?;
+    check(
+        c.control.setpoint_max < c.limits.gamma_abort,
+        "control.setpoint_max",
+        format!(
+            "must be below limits.gamma_abort ({} >= {})",
+            c.control.setpoint_max, c.limits.gamma_abort
+        ),
+    )?;
+    pos("limits.accel_peak_max_g", c.limits.accel_peak_max_g)?;
+    check(
+        c.limits.accel_peak_max_g > c.limits.gamma_abort,
+        "limits.accel_peak_max_g",
+        format!(
+            "must exceed limits.gamma_abort ({} g <= {}): a raw sample's peak is at least \
+             the fundamental's amplitude Γ, so a lower limit would abort below the Γ limit",
+            c.limits.accel_peak_max_g, c.limits.gamma_abort
+        ),
+    )?;
+    Ok(())
+}
+
+fn supervisor(c: &Config) -> Checked {
+    let s = &c.supervisor;
+    pos("supervisor.initial_amplitude_v", s.initial_amplitude_v)?;
+    check(
+        s.initial_amplitude_v <= c.limits.amplitude_max_v,
+        "supervisor.initial_amplitude_v",
+        format!(
+            "must not exceed limits.amplitude_max_v ({} > {})",
+            s.initial_amplitude_v, c.limits.amplitude_max_v
+        ),
+    )?;
+    pos("supervisor.soft_start_rate_per_s", s.soft_start_rate_per_s)?;
+    pos("supervisor.soft_start_timeout_s", s.soft_start_timeout_s)?;
+    pos(
+        "supervisor.soft_stop_rate_v_per_s",
+        s.soft_stop_rate_v_per_s,
+    )?;
+    check(
+        s.soft_stop_rate_v_per_s <= c.limits.slew_rate_v_per_s,
+        "supervisor.soft_stop_rate_v_per_s",
+        format!(
+            "must not exceed limits.slew_rate_v_per_s ({} V/s > {} V/s): a soft stop may \
+             not move the drive faster than the drive's slew limit",
+            s.soft_stop_rate_v_per_s, c.limits.slew_rate_v_per_s
+        ),
+    )?;
+    pos("supervisor.sensor_timeout_s", s.sensor_timeout_s)?;
+    pos("supervisor.reference_timeout_s", s.reference_timeout_s)?;
+    nonneg("supervisor.flat_accel_v", s.flat_accel_v)?;
+    check(
+        s.flat_cycles >= 1,
+        "supervisor.flat_cycles",
+        "must be at least 1".into(),
+    )?;
+    pos("supervisor.gamma_implausible", s.gamma_implausible)?;
+    check(
+        s.gamma_implausible > c.limits.gamma_abort,
+        "supervisor.gamma_implausible",
+        format!(
+            "must exceed limits.gamma_abort ({} <= {})",
+            s.gamma_implausible, c.limits.gamma_abort
+        ),
+    )?;
+    nonneg(
+        "supervisor.min_drive_for_checks_v",
+        s.min_drive_for_checks_v,
+    )?;
+    check(
+        s.open_loop_fraction > 0.0 && s.open_loop_fraction < 1.0,
+        "supervisor.open_loop_fraction",
+        format!("must lie in (0, 1) (got {})", s.open_loop_fraction),
+    )?;
+    pos("supervisor.open_loop_time_s", s.open_loop_time_s)?;
+    pos("supervisor.watchdog_timeout_s", s.watchdog_timeout_s)?;
+    Ok(())
+}
+
+fn recorder(c: &Config) -> Checked {
+    let r = &c.recorder;
+    check(
+        r.chunk_size_bytes >= 1024,
+        "recorder.chunk_size_bytes",
+        format!("must be at least 1024 (got {})", r.chunk_size_bytes),
+    )?;
+    check(
+        (1..=19).contains(&r.zstd_level),
+        "recorder.zstd_level",
+        format!("must lie in 1..=19 (got {})", r.zstd_level),
+    )?;
+    pos("recorder.flush_interval_s", r.flush_interval_s)?;
+    check(
+        r.rotate_size_bytes >= r.chunk_size_bytes,
+        "recorder.rotate_size_bytes",
+        format!(
+            "must be at least recorder.chunk_size_bytes ({} < {})",
+            r.rotate_size_bytes, r.chunk_size_bytes
+        ),
+    )?;
+    nonneg("recorder.rotate_duration_s", r.rotate_duration_s)?;
+    check(
+        r.ring_capacity >= 64,
+        "recorder.ring_capacity",
+        format!("must be at least 64 (got {})", r.ring_capacity),
+    )?;
+    check(
+        r.frames_per_message >= 1,
+        "recorder.frames_per_message",
+        "must be at least 1".into(),
+    )?;
+    Ok(())
+}
+
+fn plant(c: &Config) -> Checked {
+    if let Some(p) = &c.plant {
+        use sim_plant::plant::PlantError;
+        if let Err(e) = p.validate() {
+            return Err(match e {
+                PlantError::Config { field, reason } => (format!("plant.{field}"), reason),
+                other => ("plant".into(), other.to_string()),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn devices(c: &Config, d: &DevicesConfig) -> Checked {
+    generator(c, &d.generator)?;
+    daq(c, &d.daq)?;
+    trigger(&d.trigger)?;
+    reconnect(&d.reconnect)
+}
+
+fn generator(c: &Config, g: &GeneratorDevice) -> Checked {
+    let s = &c.supervisor;
+    match (&g.path, &g.tcp) {
+        (Some(_), Some(_)) | (None, None) => {
+            return Err((
+                "devices.generator".into(),
+                "give exactly one of `path` (serial port) and `tcp` (host:port)".into(),
+            ))
+        }
+        (None, Some(addr)) => {
+            check(
+                addr.parse::<std::net::SocketAddr>().is_ok(),
+                "devices.generator.tcp",
+                format!("must be an address like \"192.168.1.20:5025\" (got {addr:?})"),
+            )?;
+        }
+        (Some(_), None) => {}
+    }
+    check(g.baud > 0, "devices.generator.baud", "must be > 0".into())?;
+    nonneg("devices.generator.min_amplitude_v", g.min_amplitude_v)?;
+    nonneg(
+        "devices.generator.min_update_interval_s",
+        g.min_update_interval_s,
+    )?;
+    pos("devices.generator.reply_timeout_s", g.reply_timeout_s)?;
+    check(
+        g.safe_wait_s() < s.watchdog_timeout_s,
+        "devices.generator.reply_timeout_s",
+        format!(
+            "the make-safe wait it implies, 3 × devices.generator.reply_timeout_s + \
+             0.2 s with reply_timeout_s = {} s, must be below \
+             supervisor.watchdog_timeout_s ({} s >= {} s): a make-safe wait longer \
+             than the watchdog, which gets no heartbeat meanwhile, trips it; raise \
+             supervisor.watchdog_timeout_s or lower the reply timeout",
+            g.reply_timeout_s,
+            g.safe_wait_s(),
+            s.watchdog_timeout_s
+        ),
+    )?;
+    check(
+        s.initial_amplitude_v >= g.min_amplitude_v,
+        "supervisor.initial_amplitude_v",
+        format!(
+            "must be at least devices.generator.min_amplitude_v ({} V < {} V): the \
+             generator cannot output less, a smaller command switches its output off",
+            s.initial_amplitude_v, g.min_amplitude_v
+        ),
+    )?;
+    Ok(())
+}
+
+fn daq(c: &Config, q: &DaqDevice) -> Checked {
+    let s = &c.supervisor;
+    check(
+        !q.path.as_os_str().is_empty(),
+        "devices.daq.path",
+        "is required".into(),
+    )?;
+    check(q.baud > 0, "devices.daq.baud", "must be > 0".into())?;
+    pos("devices.daq.sample_rate_hz", q.sample_rate_hz)?;
+    check(
+        q.sample_rate_hz > 4.0 * c.sensor.drive_frequency_hz,
+        "devices.daq.sample_rate_hz",
+        format!(
+            "must exceed 4 × sensor.drive_frequency_hz ({} <= {})",
+            q.sample_rate_hz,
+            4.0 * c.sensor.drive_frequency_hz
+        ),
+    )?;
+    pos("devices.daq.range_v", q.range_v)?;
+    check(
+        q.block_frames >= 1,
+        "devices.daq.block_frames",
+        "must be at least 1".into(),
+    )?;
+    pos("devices.daq.reply_timeout_s", q.reply_timeout_s)?;
+    pos("devices.daq.data_timeout_s", q.data_timeout_s)?;
+    check(
+        q.data_timeout_s < s.sensor_timeout_s,
+        "devices.daq.data_timeout_s",
+        format!(
+            "must be below supervisor.sensor_timeout_s ({} s >= {} s): the driver's \
+             silence detector must fire before the supervisor's, so the loss is \
+             reported with the driver's reason",
+            q.data_timeout_s, s.sensor_timeout_s
+        ),
+    )?;
+    Ok(())
+}
+
+fn trigger(t: &TriggerDevice) -> Checked {
+    check(
+        !t.path.as_os_str().is_empty(),
+        "devices.trigger.path",
+        "is required".into(),
+    )?;
+    check(t.baud > 0, "devices.trigger.baud", "must be > 0".into())?;
+    pos("devices.trigger.reply_timeout_s", t.reply_timeout_s)?;
+    Ok(())
+}
+
+fn reconnect(r: &ReconnectConfig) -> Checked {
+    pos("devices.reconnect.initial_backoff_s", r.initial_backoff_s)?;
+    check(
+        r.backoff_factor.is_finite() && r.backoff_factor >= 1.0,
+        "devices.reconnect.backoff_factor",
+        format!("must be a finite number >= 1 (got {})", r.backoff_factor),
+    )?;
+    pos("devices.reconnect.max_backoff_s", r.max_backoff_s)?;
+    check(
+        r.max_backoff_s >= r.initial_backoff_s,
+        "devices.reconnect.max_backoff_s",
+        format!(
+            "must be at least devices.reconnect.initial_backoff_s ({} < {})",
+            r.max_backoff_s, r.initial_backoff_s
+        ),
+    )?;
+    pos("devices.reconnect.give_up_after_s", r.give_up_after_s)?;
+    Ok(())
+}
+
+fn camera(c: &Config) -> Checked {
+    let k = &c.camera;
+    pos("camera.pair_spacing_s", k.pair_spacing_s)?;
+    pos("camera.period_s", k.period_s)?;
+    check(
+        k.pair_spacing_s < k.period_s,
+        "camera.pair_spacing_s",
+        format!(
+            "must be smaller than camera.period_s ({} >= {})",
+            k.pair_spacing_s, k.period_s
+        ),
+    )?;
+    pos("camera.max_video_s", k.max_video_s)?;
+    nonneg("camera.lead_s", k.lead_s)?;
+    Ok(())
+}
+
+fn protocol(c: &Config) -> Checked {
+    let k = &c.camera;
+    let in_bounds = |key: String, g: f64| -> Checked {
+        check(
+            g.is_finite() && g >= c.control.setpoint_min && g <= c.control.setpoint_max,
+            &key,
+            format!(
+                "must lie in [control.setpoint_min, control.setpoint_max] = [{}, {}] (got {g})",
+                c.control.setpoint_min, c.control.setpoint_max
+            ),
+        )
+    };
+    for (i, step) in c.protocol.step.iter().enumerate() {
+        let key = |k: &str| format!("protocol.step[{i}].{k}");
+        match *step {
+            Step::Hold { gamma, duration_s } | Step::Ramp { gamma, duration_s } => {
+                in_bounds(key("gamma"), gamma)?;
+                pos(&key("duration_s"), duration_s)?;
+            }
+            Step::SettleThenJump {
+                settle_gamma,
+                settle_s,
+                gamma,
+                duration_s,
+            } => {
+                in_bounds(key("settle_gamma"), settle_gamma)?;
+                pos(&key("settle_s"), settle_s)?;
+                in_bounds(key("gamma"), gamma)?;
+                pos(&key("duration_s"), duration_s)?;
+            }
+        }
+    }
+    for (i, v) in c.protocol.video.iter().enumerate() {
+        nonneg(&format!("protocol.video[{i}].start_s"), v.start_s)?;
+        pos(&format!("protocol.video[{i}].duration_s"), v.duration_s)?;
+        check(
+            v.duration_s <= k.max_video_s,
+            &format!("protocol.video[{i}].duration_s"),
+            format!(
+                "exceeds the camera's memory, camera.max_video_s ({} > {})",
+                v.duration_s, k.max_video_s
+            ),
+        )?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::config::tests::{refused, DEVICES};
+    use crate::config::{Config, EMBEDDED_DEFAULT};
+
+    #[test]
+    fn out_of_range_names_key_and_reason() {
+        let e = Config::parse("[control]\nsetpoint = 3.5\n", "c.toml").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("c.toml: key `control.setpoint`"), "{msg}");
+        assert!(msg.contains("3.5"), "{msg}");
+
+        let e = Config::parse("[limits]\ngamma_abort = 2.0\n", "d.toml").unwrap_err();
+        assert!(e.to_string().contains("control.setpoint_max"), "{e}");
+    }
+
+    #[test]
+    fn generator_needs_exactly_one_transport() {
+        let both = DEVICES.replace(
+            "path = \"/dev/ttyUSB0\"",
+            "path = \"/dev/ttyUSB0\"\ntcp = \"127.0.0.1:5025\"",
+        );
+        let e = Config::parse(&both, "g.toml").unwrap_err();
+        assert!(e.to_string().contains("devices.generator"), "{e}");
+        let tcp = DEVICES.replace("path = \"/dev/ttyUSB0\"", "tcp = \"127.0.0.1:5025\"");
+        assert!(Config::parse(&tcp, "g.toml").is_ok());
+        let bad = DEVICES.replace("path = \"/dev/ttyUSB0\"", "tcp = \"localhost\"");
+        let e = Config::parse(&bad, "g.toml").unwrap_err();
+        assert!(e.to_string().contains("devices.generator.tcp"), "{e}");
+    }
+
+    #[test]
+    fn devices_need_their_paths_and_known_keys() {
+        let e =
+            Config::parse(&DEVICES.replace("path = \"/dev/ttyACM0\"", ""), "p.toml").unwrap_err();
+        assert!(e.to_string().contains("devices.daq.path"), "{e}");
+        let e = Config::parse(
+            &DEVICES.replace("[devices.trigger]", "[devices.trigger]\nbaudrate = 9600"),
+            "p.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("baudrate"), "{e}");
+        let e = Config::parse(
+            &DEVICES.replace(
+                "[devices.generator]",
+                "[devices.generator]\nload_setting = \"75-ohm\"",
+            ),
+            "p.toml",
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("load_setting") || e.to_string().contains("75-ohm"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn make_safe_wait_must_be_shorter_than_the_watchdog() {
+        // 3 × 0.5 s + 0.2 s = 1.7 s against the default 1 s watchdog.
+        let (key, reason) = refused(&DEVICES.replace("watchdog_timeout_s = 2.0", ""));
+        assert_eq!(key, "devices.generator.reply_timeout_s", "{reason}");
+        assert!(reason.contains("supervisor.watchdog_timeout_s"), "{reason}");
+        assert!(reason.contains("(1.7 s >= 1 s)"), "{reason}");
+        assert!(reason.contains("reply_timeout_s = 0.5 s"), "{reason}");
+        // 3 × 0.25 s + 0.2 s = 0.95 s < 1 s.
+        let short = DEVICES.replace("watchdog_timeout_s = 2.0", "").replace(
+            "[devices.generator]",
+            "[devices.generator]\nreply_timeout_s = 0.25",
+        );
+        assert!(Config::parse(&short, "x.toml").is_ok());
+        // Without instruments there is no make-safe wait: a short watchdog is fine.
+        let plant = format!("{EMBEDDED_DEFAULT}\n[supervisor]\nwatchdog_timeout_s = 0.02\n");
+        assert!(Config::parse(&plant, "x.toml").is_ok());
+    }
+
+    #[test]
+    fn daq_silence_must_be_detected_before_the_supervisors() {
+        let text = DEVICES.replace(
+            "watchdog_timeout_s = 2.0",
+            "watchdog_timeout_s = 2.0\nsensor_timeout_s = 0.3",
+        );
+        let (key, reason) = refused(&text);
+        assert_eq!(key, "devices.daq.data_timeout_s", "{reason}");
+        assert!(reason.contains("supervisor.sensor_timeout_s"), "{reason}");
+        assert!(reason.contains("(0.3 s >= 0.3 s)"), "{reason}");
+        let ok = text.replace("[devices.daq]", "[devices.daq]\ndata_timeout_s = 0.25");
+        assert!(Config::parse(&ok, "x.toml").is_ok());
+        let plant = format!("{EMBEDDED_DEFAULT}\n[supervisor]\nsensor_timeout_s = 0.3\n");
+        assert!(Config::parse(&plant, "x.toml").is_ok());
+    }
+
+    #[test]
+    fn initial_amplitude_must_be_one_the_generator_can_output() {
+        let text = DEVICES.replace(
+            "watchdog_timeout_s = 2.0",
+            "watchdog_timeout_s = 2.0\ninitial_amplitude_v = 0.001",
+        );
+        let (key, reason) = refused(&text);
+        assert_eq!(key, "supervisor.initial_amplitude_v", "{reason}");
+        assert!(
+            reason.contains("devices.generator.min_amplitude_v"),
+            "{reason}"
+        );
+        assert!(reason.contains("(0.001 V < 0.005 V)"), "{reason}");
+        let at_min = text.replace("initial_amplitude_v = 0.001", "initial_amplitude_v = 0.005");
+        assert!(Config::parse(&at_min, "x.toml").is_ok());
+        let plant = format!("{EMBEDDED_DEFAULT}\n[supervisor]\ninitial_amplitude_v = 0.001\n");
+        assert!(Config::parse(&plant, "x.toml").is_ok());
+    }
+
+    #[test]
+    fn soft_stop_must_not_be_faster_than_the_slew_limit() {
+        let (key, reason) = refused("[supervisor]\nsoft_stop_rate_v_per_s = 50.0\n");
+        assert_eq!(key, "supervisor.soft_stop_rate_v_per_s", "{reason}");
+        assert!(reason.contains("limits.slew_rate_v_per_s"), "{reason}");
+        assert!(reason.contains("(50 V/s > 5 V/s)"), "{reason}");
+        let equal = "[supervisor]\nsoft_stop_rate_v_per_s = 5.0\n";
+        assert!(Config::parse(equal, "x.toml").is_ok());
+        let both =
+            "[supervisor]\nsoft_stop_rate_v_per_s = 50.0\n[limits]\nslew_rate_v_per_s = 50.0\n";
+        assert!(Config::parse(both, "x.toml").is_ok());
+    }
+
+    #[test]
+    fn new_keys_are_range_checked() {
+        for (text, key) in [
+            (
+                "[supervisor]\nsoft_start_timeout_s = 0\n",
+                "supervisor.soft_start_timeout_s",
+            ),
+            (
+                "[supervisor]\nsoft_start_timeout_s = inf\n",
+                "supervisor.soft_start_timeout_s",
+            ),
+            (
+                "[limits]\naccel_peak_max_g = -1\n",
+                "limits.accel_peak_max_g",
+            ),
+            (
+                "[limits]\naccel_peak_max_g = nan\n",
+                "limits.accel_peak_max_g",
+            ),
+            (
+                "[control]\nsetpoint_rate_per_s = 0\n",
+                "control.setpoint_rate_per_s",
+            ),
+            (
+                "[control]\nsetpoint_rate_per_s = -0.5\n",
+                "control.setpoint_rate_per_s",
+            ),
+        ] {
+            let (k, reason) = refused(text);
+            assert_eq!(k, key, "{text}: {reason}");
+        }
+        let e = Config::parse("[recorder]\nfsync = 1\n", "x.toml").unwrap_err();
+        assert!(e.to_string().contains("fsync"), "{e}");
+    }
+
+    #[test]
+    fn accel_peak_limit_must_exceed_the_gamma_limit() {
+        let (key, reason) = refused("[limits]\naccel_peak_max_g = 3.5\n");
+        assert_eq!(key, "limits.accel_peak_max_g", "{reason}");
+        assert!(reason.contains("limits.gamma_abort"), "{reason}");
+        assert!(reason.contains("(3.5 g <= 4)"), "{reason}");
+        let (key, _) = refused("[limits]\naccel_peak_max_g = 4.0\n");
+        assert_eq!(key, "limits.accel_peak_max_g");
+        assert!(Config::parse("[limits]\naccel_peak_max_g = 4.01\n", "x.toml").is_ok());
+    }
+}
