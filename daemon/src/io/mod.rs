@@ -1,0 +1,7 @@
+//! The instruments' I/O off the control thread: the drive output and the trigger box each on
+//! their own thread behind a mailbox, and the watchdog that makes the drive safe when the
+//! control thread stalls.
+
+pub mod drive;
+pub mod trigger;
+pub mod watchdog;
