@@ -20,7 +20,12 @@ fn main() {
         if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"]) {
             println!("cargo:rerun-if-changed={dir}/{r}");
         }
-        println!("cargo:rerun-if-changed={dir}/packed-refs");
+        // A watched path that does not exist reruns the script on every build: watch
+        // packed-refs only where git has one.
+        let packed = format!("{dir}/packed-refs");
+        if std::path::Path::new(&packed).exists() {
+            println!("cargo:rerun-if-changed={packed}");
+        }
     }
     println!("cargo:rerun-if-changed=build.rs");
 }

@@ -51,12 +51,14 @@ pub mod fit;
 pub mod histogram;
 pub mod kinetic;
 pub mod lifetime;
+#[cfg(feature = "plots")]
 pub mod plots;
 pub mod savgol;
 pub mod series;
 pub mod stages;
 pub mod stats;
 pub mod sweep;
+#[cfg(feature = "plots")]
 pub mod sweep_plots;
 
 pub use analyze::{

@@ -27,6 +27,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+#[cfg(feature = "plots")]
 use analysis::plots::{write_plots, PlotFormat};
 use analysis::{
     analyze_with_traces, AnalysisConfig, Gamma, Report, Run, SmoothingWindow, TauUnit,
@@ -514,6 +515,9 @@ fn print_human(info: &InputInfo, report: &Report) {
 /// # Errors
 /// Bad arguments or configuration, an unreadable input, an analysis or plot failure.
 pub fn main(args: &AnalyzeArgs) -> anyhow::Result<ExitCode> {
+    if cfg!(not(feature = "plots")) && args.plots.is_some() {
+        anyhow::bail!("--plots: this shakerd is built without the figures (cargo feature `plots`)");
+    }
     let (mut cfg, freq_given) = config_from(args)?;
     let (run, info) = if let Some(csv) = &args.csv {
         let (Some(column), Some(rate)) = (&args.column, args.rate) else {
@@ -558,6 +562,7 @@ pub fn main(args: &AnalyzeArgs) -> anyhow::Result<ExitCode> {
     };
     let runs = [run];
     let analysis = analyze_with_traces(&runs, &cfg)?;
+    #[cfg(feature = "plots")]
     if let Some(dir) = &args.plots {
         let files = write_plots(&analysis, &runs, dir, &[PlotFormat::Png, PlotFormat::Svg])
             .with_context(|| format!("writing the plots into {}", dir.display()))?;

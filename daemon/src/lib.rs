@@ -21,15 +21,18 @@
 //! - [`control`]: the control path: supervisor, PID, drive limiter, commands, per batch and
 //!   cycle; with the per-cycle Γ estimator ([`control::gamma`]), the setpoint schedule
 //!   ([`control::schedule`]) and the camera trigger scheduler ([`control::camera`]).
-//! - [`io`]: the instruments' drive output and trigger box on their own threads, behind
-//!   mailboxes, and the watchdog that makes the drive safe if the control thread stalls.
+//! - [`rig`]: what the control thread commands: the in-process plant or the instruments of
+//!   `[devices]`, each with the run around it.
+//! - [`io`]: the I/O off the control thread: the sample source thread of a paced run, the
+//!   drive output and trigger box on their own threads behind mailboxes, and the watchdog
+//!   that makes the drive safe if the control thread stalls.
 //! - [`record`]: what is recorded on which topic ([`record::records`]: encodings and
 //!   schemas) and the MCAP recorder thread ([`record::recorder`]: durable, create-new files,
 //!   fsync per flush).
 //! - [`log`](mod@log): reading the logs: the one cut-tolerant, streaming reader, and
 //!   `recover`.
 //! - [`api`]: the control socket (JSON lines) and its client.
-//! - [`runtime`]: `shakerd run`: threads, plant, signals, summary.
+//! - [`runtime`]: `shakerd run`: wires the threads, signals and shutdown; the summary.
 //! - [`replay`]: `shakerd replay`: a log's messages in order, and re-control.
 //! - [`analyze`](mod@analyze): `shakerd analyze`: fluidization-time statistics of a log or CSV.
 #![warn(missing_docs)]
@@ -42,4 +45,5 @@ pub mod io;
 pub mod log;
 pub mod record;
 pub mod replay;
+pub mod rig;
 pub mod runtime;

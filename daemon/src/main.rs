@@ -9,6 +9,7 @@ use daemon::api::{self, Request};
 use daemon::config::{Config, EMBEDDED_DEFAULT, EMBEDDED_NAME};
 use daemon::control::Ending;
 use daemon::runtime::{self, RunOptions, Summary};
+#[cfg(feature = "sim")]
 use sim_plant::plant::stages::MeanSd;
 
 /// `println!` that never panics: a run's summary after its terminal hung up (SIGHUP) must
@@ -110,6 +111,42 @@ enum Cmd {
     },
 }
 
+/// What the grains did and what the drive did about it (the simulated plant's ground truth).
+#[cfg(feature = "sim")]
+fn print_stages(st: &daemon::rig::plant::StageReport) {
+    let state = |name: &str, g: &MeanSd, v: &MeanSd, seen: bool| {
+        if !seen {
+            out!("  {name:<10} never in this state");
+        } else if g.n == 0 || v.n == 0 {
+            out!(
+                "  {name:<10} no settled period (every stage shorter than its first {} periods)",
+                daemon::rig::plant::STAGE_SETTLE
+            );
+        } else {
+            out!(
+                "  {name:<10} Γ {:.4}, V_s {:.4} V over {} settled periods",
+                g.mean,
+                v.mean,
+                v.n
+            );
+        }
+    };
+    let f = st.absorbing_fraction;
+    state("fluid", &st.gamma_fluid, &st.drive_fluid_v, f < 1.0);
+    state(
+        "absorbing",
+        &st.gamma_absorbing,
+        &st.drive_absorbing_v,
+        f > 0.0,
+    );
+    if let Some(r) = st.drive_rise_percent {
+        out!(
+            "  V_s absorbing / fluid {r:+.2} % ({:.1} % of the time absorbing)",
+            100.0 * st.absorbing_fraction
+        );
+    }
+}
+
 fn print_summary(s: &Summary) {
     let fault = s.ending_fault.as_deref().unwrap_or("");
     match s.ending {
@@ -129,38 +166,9 @@ fn print_summary(s: &Summary) {
     );
     out!("largest |error|      {:.4}", s.max_abs_error);
     out!("transitions seen     {}", s.transitions);
+    #[cfg(feature = "sim")]
     if let Some(st) = &s.stages {
-        let state = |name: &str, g: &MeanSd, v: &MeanSd, seen: bool| {
-            if !seen {
-                out!("  {name:<10} never in this state");
-            } else if g.n == 0 || v.n == 0 {
-                out!(
-                    "  {name:<10} no settled period (every stage shorter than its first {} periods)",
-                    runtime::STAGE_SETTLE
-                );
-            } else {
-                out!(
-                    "  {name:<10} Γ {:.4}, V_s {:.4} V over {} settled periods",
-                    g.mean,
-                    v.mean,
-                    v.n
-                );
-            }
-        };
-        let f = st.absorbing_fraction;
-        state("fluid", &st.gamma_fluid, &st.drive_fluid_v, f < 1.0);
-        state(
-            "absorbing",
-            &st.gamma_absorbing,
-            &st.drive_absorbing_v,
-            f > 0.0,
-        );
-        if let Some(r) = st.drive_rise_percent {
-            out!(
-                "  V_s absorbing / fluid {r:+.2} % ({:.1} % of the time absorbing)",
-                100.0 * st.absorbing_fraction
-            );
-        }
+        print_stages(st);
     }
     out!("dropped samples      {}", s.dropped_samples);
     out!("dropped records      {}", s.dropped_records);

@@ -152,6 +152,26 @@ fn config() -> DaqConfig {
 }
 
 #[test]
+fn a_stream_dropped_while_streaming_stops_the_device() {
+    let port = streamer(vec![encoded(&samples(0, 0, 100))]);
+    let log = port.log.clone();
+    let mut daq = DaqStream::new(port, "adc", config()).unwrap();
+    daq.start().unwrap();
+    drop(daq);
+    let sent = log.lock().unwrap().clone();
+    assert_eq!(sent.last().map(String::as_str), Some("STOP"), "{sent:?}");
+    // Stopped explicitly: nothing more is sent at the drop.
+    let port = streamer(Vec::new());
+    let log = port.log.clone();
+    let mut daq = DaqStream::new(port, "adc", config()).unwrap();
+    daq.start().unwrap();
+    daq.stop().unwrap();
+    let n = log.lock().unwrap().len();
+    drop(daq);
+    assert_eq!(log.lock().unwrap().len(), n);
+}
+
+#[test]
 fn the_stream_counts_a_sequence_gap_and_a_corrupt_frame_without_shifting_time() {
     let mut corrupt = encoded(&samples(2, 200, 100));
     corrupt[40] ^= 0xFF;

@@ -33,6 +33,16 @@ pub use run::RunConfig;
 pub use sensor::SensorConfig;
 pub use supervisor::SupervisorConfig;
 
+/// The `[plant]` table. With the simulated plant built in (cargo feature `sim`, on by
+/// default) it is the plant's typed, checked configuration; a rig build without it keeps the
+/// table as TOML, for `cellsim serve` to read from the same file.
+#[cfg(feature = "sim")]
+pub type PlantTable = sim_plant::plant::PlantConfig;
+/// The `[plant]` table, kept as TOML: this build has no simulated plant (cargo feature
+/// `sim`); `cellsim serve` reads the table from the same file.
+#[cfg(not(feature = "sim"))]
+pub type PlantTable = toml::Table;
+
 /// A whole `shakerd` configuration.
 #[derive(Debug, Clone, PartialEq, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
@@ -55,10 +65,10 @@ pub struct Config {
     pub protocol: ProtocolConfig,
     /// `[api]`: the control socket.
     pub api: ApiConfig,
-    /// `[plant]`: the in-process simulated plant (`sim_plant::plant::PlantConfig`, whose
-    /// keys are documented in `configs/sim.toml`). Absent means no in-process plant.
-    /// Ignored by the daemon when `[devices]` is present (see [`Config::rig_kind`]).
-    pub plant: Option<sim_plant::plant::PlantConfig>,
+    /// `[plant]`: the in-process simulated plant ([`PlantTable`], whose keys are
+    /// documented in `configs/sim.toml`). Absent means no in-process plant. Ignored by the
+    /// daemon when `[devices]` is present (see [`Config::rig_kind`]).
+    pub plant: Option<PlantTable>,
     /// `[devices]`: the rig's instruments on serial ports or TCP (a real rig, or `cellsim
     /// serve`'s virtual instruments). Present ⇒ the daemon drives these and ignores
     /// `[plant]`, which is then only read by `cellsim serve`. Default absent.
@@ -260,10 +270,13 @@ path = "/dev/ttyACM1"
             assert_eq!(c.rig_kind().unwrap(), RigKind::Devices, "{name}");
         }
         // The HIL config's DAQ rate is the virtual DAQ's, i.e. its plant's.
-        let c = Config::parse(include_str!("../../../configs/hil-pty.toml"), "hil").unwrap();
-        let (plant, devices) = (c.plant.unwrap(), c.devices.unwrap());
-        assert_eq!(plant.daq.sample_rate_hz, devices.daq.sample_rate_hz);
-        assert_eq!(plant.daq.range_v, devices.daq.range_v);
+        #[cfg(feature = "sim")]
+        {
+            let c = Config::parse(include_str!("../../../configs/hil-pty.toml"), "hil").unwrap();
+            let (plant, devices) = (c.plant.unwrap(), c.devices.unwrap());
+            assert_eq!(plant.daq.sample_rate_hz, devices.daq.sample_rate_hz);
+            assert_eq!(plant.daq.range_v, devices.daq.range_v);
+        }
     }
 
     /// The key and reason of a configuration refused by its checks.

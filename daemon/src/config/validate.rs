@@ -245,6 +245,13 @@ fn recorder(c: &Config) -> Checked {
     Ok(())
 }
 
+/// Without the simulated plant built in, `[plant]` is `cellsim serve`'s to check.
+#[cfg(not(feature = "sim"))]
+fn plant(_: &Config) -> Checked {
+    Ok(())
+}
+
+#[cfg(feature = "sim")]
 fn plant(c: &Config) -> Checked {
     if let Some(p) = &c.plant {
         use sim_plant::plant::PlantError;

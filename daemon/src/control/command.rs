@@ -1,6 +1,14 @@
-//! The operator's commands to the control thread, and its replies.
+//! The operator's commands to the control thread, the queue they travel on, and the
+//! control thread's replies: the one vocabulary every interface that commands the rig uses
+//! (the socket API's JSON lines and `shakerd ctl` are this enum, serialised and parsed).
 
-use serde::Serialize;
+use std::sync::Mutex;
+
+use ringbuf::traits::{Producer, Split};
+use ringbuf::{HeapCons, HeapProd, HeapRb};
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
 
 /// What became of an operator command once the control thread handled it: the event it
 /// logged (`ok` false for a refusal).
@@ -14,41 +22,245 @@ pub struct CommandReply {
     pub message: String,
 }
 
-/// An operator command from the control API.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// An operator command. On the socket it is a JSON object whose `cmd` names the variant
+/// (`{"cmd":"ramp","gamma":2.5,"duration_s":10}`); on the command line, `shakerd ctl` takes
+/// it as a subcommand. The control thread checks it against the config's bounds (setpoint
+/// range, the camera's memory) and refuses with a `command_refused` event what is outside.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize, clap::Subcommand)]
+#[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Command {
-    /// Step the setpoint to `gamma` and hold it (cancels the protocol's steps).
+    /// Step the setpoint to GAMMA and hold it (ramped at `control.setpoint_rate_per_s`;
+    /// suspends the protocol).
+    #[command(name = "setpoint")]
     SetSetpoint {
-        /// New setpoint.
+        /// New setpoint Γ.
+        #[arg(allow_negative_numbers = true)]
         gamma: f64,
     },
-    /// Ramp the setpoint linearly to `gamma` over `duration_s`, then hold it.
+    /// Ramp the setpoint linearly to GAMMA over DURATION_S seconds of device time (at most
+    /// at the setpoint rate), then hold it.
     Ramp {
-        /// Final setpoint.
+        /// Final setpoint Γ.
+        #[arg(allow_negative_numbers = true)]
         gamma: f64,
-        /// Ramp duration, in s of device time.
+        /// Ramp duration, in s.
+        #[arg(allow_negative_numbers = true)]
         duration_s: f64,
     },
-    /// Start a video of `duration_s`.
+    /// Start a video of DURATION_S seconds.
     VideoStart {
         /// Length, in s.
+        #[arg(allow_negative_numbers = true)]
         duration_s: f64,
     },
     /// Stop the video in progress.
-    VideoStop,
-    /// Hold the drive at `volts` (PID in manual); limits and the supervisor still apply.
+    VideoStop {},
+    /// Hold the drive at VOLTS (V peak; PID in manual); limits and the supervisor still
+    /// apply.
+    #[serde(rename = "manual")]
+    #[command(name = "manual")]
     ManualDrive {
         /// Drive amplitude, in V peak.
+        #[arg(allow_negative_numbers = true)]
         volts: f64,
     },
-    /// Back to closed loop after [`Command::ManualDrive`] (bumpless).
-    Automatic,
+    /// Back to closed loop after `manual` (bumpless).
+    #[command(name = "auto", alias = "automatic")]
+    Automatic {},
     /// Hand the setpoint back to the config's protocol after an operator setpoint or ramp
     /// suspended it: a ramp at `control.setpoint_rate_per_s` to where the protocol was
     /// suspended, then the protocol goes on from there (its videos with it).
-    Resume,
+    Resume {},
     /// Soft stop.
-    Stop,
+    Stop {},
     /// Drive safe at once.
-    Abort,
+    Abort {},
+}
+
+impl Command {
+    /// The one check of a command against the config's bounds, whichever interface sent
+    /// it: the setpoint within `[control.setpoint_min, control.setpoint_max]`, durations
+    /// finite and ≥ 0, a video within the camera's memory (`camera.max_video_s`), a manual
+    /// drive finite and within `[0, limits.amplitude_max_v]`. `Err` says what is wrong.
+    pub fn check(&self, cfg: &Config) -> Result<(), String> {
+        let c = &cfg.control;
+        let setpoint = |g: f64| {
+            if g.is_finite() && g >= c.setpoint_min && g <= c.setpoint_max {
+                Ok(())
+            } else {
+                Err(format!(
+                    "setpoint {g} outside the configured bounds [{}, {}] \
+                     (control.setpoint_min, control.setpoint_max)",
+                    c.setpoint_min, c.setpoint_max
+                ))
+            }
+        };
+        match *self {
+            Command::SetSetpoint { gamma } => setpoint(gamma),
+            Command::Ramp { gamma, duration_s } => {
+                setpoint(gamma)?;
+                if duration_s.is_finite() && duration_s >= 0.0 {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "ramp duration {duration_s} s must be a finite number >= 0"
+                    ))
+                }
+            }
+            Command::VideoStart { duration_s } => {
+                let max = cfg.camera.max_video_s;
+                if duration_s.is_finite() && duration_s > 0.0 && duration_s <= max {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "video of {duration_s} s: must be > 0 and at most the camera's \
+                         memory, {max} s (camera.max_video_s)"
+                    ))
+                }
+            }
+            Command::ManualDrive { volts } => {
+                let max = cfg.limits.amplitude_max_v;
+                if volts.is_finite() && (0.0..=max).contains(&volts) {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "manual drive {volts} V must be within [0, {max}] V \
+                         (limits.amplitude_max_v)"
+                    ))
+                }
+            }
+            Command::VideoStop {}
+            | Command::Automatic {}
+            | Command::Resume {}
+            | Command::Stop {}
+            | Command::Abort {} => Ok(()),
+        }
+    }
+}
+
+/// A command and where its reply goes.
+pub struct Queued {
+    /// The command.
+    pub cmd: Command,
+    /// Where the control thread's reply goes (`None`: nobody waits for it).
+    pub reply: Option<tokio::sync::oneshot::Sender<CommandReply>>,
+}
+
+/// Commands waiting for the control thread.
+const QUEUE_LEN: usize = 64;
+
+/// The control thread's command inbox, and the interfaces' end of it: every interface that
+/// commands the rig goes through here, and hears back what the control thread did.
+pub struct CommandQueue {
+    prod: Mutex<HeapProd<Queued>>,
+}
+
+impl CommandQueue {
+    /// A queue and the control thread's end of it.
+    pub fn new() -> (CommandQueue, HeapCons<Queued>) {
+        let (prod, cons) = HeapRb::<Queued>::new(QUEUE_LEN).split();
+        (
+            CommandQueue {
+                prod: Mutex::new(prod),
+            },
+            cons,
+        )
+    }
+
+    /// Queue a command for the control thread; its reply arrives on the receiver once the
+    /// control thread has applied or refused it (dropped unanswered if the run ends first).
+    /// `None` if the queue is full.
+    pub fn send(&self, cmd: Command) -> Option<tokio::sync::oneshot::Receiver<CommandReply>> {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let q = Queued {
+            cmd,
+            reply: Some(tx),
+        };
+        match self.prod.lock() {
+            Ok(mut p) => p.try_push(q).is_ok().then_some(rx),
+            Err(_) => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> Config {
+        Config::embedded().unwrap()
+    }
+
+    #[test]
+    fn commands_outside_the_configs_bounds_are_refused() {
+        let c = cfg();
+        let (lo, hi) = (c.control.setpoint_min, c.control.setpoint_max);
+        let max_video = c.camera.max_video_s;
+        let max_v = c.limits.amplitude_max_v;
+        let ok = [
+            Command::SetSetpoint { gamma: lo },
+            Command::SetSetpoint { gamma: hi },
+            Command::Ramp {
+                gamma: hi,
+                duration_s: 0.0,
+            },
+            Command::VideoStart {
+                duration_s: max_video,
+            },
+            Command::ManualDrive { volts: 0.0 },
+            Command::ManualDrive { volts: max_v },
+            Command::Abort {},
+        ];
+        for cmd in ok {
+            assert_eq!(cmd.check(&c), Ok(()), "{cmd:?}");
+        }
+        let refused = [
+            Command::SetSetpoint { gamma: hi + 0.01 },
+            Command::SetSetpoint { gamma: lo - 0.01 },
+            Command::SetSetpoint { gamma: f64::NAN },
+            Command::Ramp {
+                gamma: 2.2,
+                duration_s: -1.0,
+            },
+            Command::Ramp {
+                gamma: 2.2,
+                duration_s: f64::INFINITY,
+            },
+            Command::VideoStart {
+                duration_s: max_video + 1.0,
+            },
+            Command::VideoStart { duration_s: 0.0 },
+            Command::ManualDrive { volts: -0.1 },
+            Command::ManualDrive { volts: max_v + 0.1 },
+            Command::ManualDrive { volts: f64::NAN },
+        ];
+        for cmd in refused {
+            let err = cmd.check(&c).expect_err(&format!("{cmd:?} accepted"));
+            assert!(err.contains("must") || err.contains("outside"), "{err}");
+        }
+    }
+
+    #[test]
+    fn commands_read_and_write_as_json_lines() {
+        let r: Command =
+            serde_json::from_str(r#"{"cmd":"ramp","gamma":2.4,"duration_s":5}"#).unwrap();
+        assert_eq!(
+            r,
+            Command::Ramp {
+                gamma: 2.4,
+                duration_s: 5.0
+            }
+        );
+        let m: Command = serde_json::from_str(r#"{"cmd":"manual","volts":1.5}"#).unwrap();
+        assert_eq!(m, Command::ManualDrive { volts: 1.5 });
+        assert_eq!(
+            serde_json::to_string(&Command::VideoStop {}).unwrap(),
+            r#"{"cmd":"video_stop"}"#
+        );
+        assert!(serde_json::from_str::<Command>(r#"{"cmd":"ramp","gamma":2.4}"#).is_err());
+        assert!(
+            serde_json::from_str::<Command>(r#"{"cmd":"stop","x":1}"#).is_err(),
+            "unknown fields are refused"
+        );
+    }
 }

@@ -79,7 +79,8 @@ impl Drop for Watchdog {
     }
 }
 
-#[cfg(test)]
+// The test stalls a control thread against the simulated plant's drive.
+#[cfg(all(test, feature = "sim"))]
 mod tests {
     use super::*;
     use drivers::DriveOutput;

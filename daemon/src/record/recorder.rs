@@ -436,6 +436,10 @@ impl Recorder {
         })?;
         let mut run = self.header.run_metadata.clone();
         run.insert("file_index".into(), n.to_string());
+        // The name the files carry: `NAME-2` when NAME was taken.
+        if run.contains_key("name") {
+            run.insert("name".into(), self.run_name.clone());
+        }
         writer.write_metadata(&Metadata {
             name: "run".into(),
             metadata: run,

@@ -11,26 +11,40 @@
 //! Raw samples are protobuf because it is the one compact binary encoding that Foxglove,
 //! the Python `mcap` tools (`mcap-protobuf-support`) and any protobuf library decode from the
 //! schema stored in the file alone: packed `float` arrays cost 4 bytes a sample plus a few
-//! bytes a batch. The encoder and the schema's `FileDescriptorSet` are written out by hand
-//! below (a dozen fields do not justify a code generator).
+//! bytes a batch. [`SamplesRecord`] is the message itself (`prost` derives its codec, so
+//! encoding copies the sample buffers straight into the output); the schema's
+//! `FileDescriptorSet` is built from `prost-types` structs, with no `protoc` in the build. A
+//! test holds both to [`SAMPLE_BATCH_PROTO`] field by field.
 
+use prost::Message;
+use prost_types::field_descriptor_proto::{Label, Type};
+use prost_types::{DescriptorProto, FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
 use serde::Serialize;
 
-/// A batch of raw frames, deinterleaved, as recorded on `/samples`.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// A batch of raw frames, deinterleaved, as recorded on `/samples`: the protobuf message
+/// `shakerd.SampleBatch` ([`SAMPLE_BATCH_PROTO`]).
+///
+/// The `Message` derive implements `Debug` and `Default` too.
+#[derive(Clone, PartialEq, Message)]
 pub struct SamplesRecord {
     /// Device sample index of the first frame.
+    #[prost(uint64, tag = "1")]
     pub first_index: u64,
     /// Sample period, in s.
+    #[prost(double, tag = "2")]
     pub dt_s: f64,
     /// Host receive time of the source batch that completed this record, in ns since the
     /// Unix epoch.
+    #[prost(uint64, tag = "3")]
     pub host_time_ns: u64,
     /// Frames lost in the source just before this batch.
+    #[prost(uint64, tag = "4")]
     pub lost_before: u64,
-    /// Acceleration channel, in V.
+    /// Acceleration channel, in V (packed).
+    #[prost(float, repeated, tag = "5")]
     pub accel: Vec<f32>,
-    /// Phase-reference channel, in V.
+    /// Phase-reference channel, in V (packed; `ref` in the schema).
+    #[prost(float, repeated, tag = "6")]
     pub reference: Vec<f32>,
 }
 
@@ -188,143 +202,65 @@ message SampleBatch {
 /// Protobuf message name of the `/samples` schema.
 pub const SAMPLE_BATCH_NAME: &str = "shakerd.SampleBatch";
 
-fn put_varint(out: &mut Vec<u8>, mut v: u64) {
-    while v >= 0x80 {
-        out.push((v as u8) | 0x80);
-        v >>= 7;
-    }
-    out.push(v as u8);
-}
-
-fn put_key(out: &mut Vec<u8>, field: u32, wire: u8) {
-    put_varint(out, (u64::from(field) << 3) | u64::from(wire));
-}
-
-fn put_bytes(out: &mut Vec<u8>, field: u32, bytes: &[u8]) {
-    put_key(out, field, 2);
-    put_varint(out, bytes.len() as u64);
-    out.extend_from_slice(bytes);
-}
-
-fn put_packed_f32(out: &mut Vec<u8>, field: u32, values: &[f32]) {
-    if values.is_empty() {
-        return;
-    }
-    put_key(out, field, 2);
-    put_varint(out, 4 * values.len() as u64);
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-}
-
 impl SamplesRecord {
     /// Append the protobuf encoding of this batch to `out`.
+    ///
+    /// Fields at their proto3 default (0, empty) are left out, as every protobuf encoder
+    /// does; decoders read them back as the default.
     pub fn encode(&self, out: &mut Vec<u8>) {
-        put_key(out, 1, 0);
-        put_varint(out, self.first_index);
-        put_key(out, 2, 1);
-        out.extend_from_slice(&self.dt_s.to_le_bytes());
-        put_key(out, 3, 0);
-        put_varint(out, self.host_time_ns);
-        if self.lost_before != 0 {
-            put_key(out, 4, 0);
-            put_varint(out, self.lost_before);
-        }
-        put_packed_f32(out, 5, &self.accel);
-        put_packed_f32(out, 6, &self.reference);
+        out.reserve(self.encoded_len());
+        Message::encode(self, out).expect("a Vec grows to fit the message");
     }
 
-    /// Decode what [`Self::encode`] wrote (the recorder's own tests and `recover` checks);
-    /// `None` on a malformed message.
-    pub fn decode(mut buf: &[u8]) -> Option<SamplesRecord> {
-        fn varint(buf: &mut &[u8]) -> Option<u64> {
-            let mut v = 0u64;
-            for shift in (0..64).step_by(7) {
-                let (&b, rest) = buf.split_first()?;
-                *buf = rest;
-                v |= u64::from(b & 0x7f) << shift;
-                if b & 0x80 == 0 {
-                    return Some(v);
-                }
-            }
-            None
-        }
-        fn floats(bytes: &[u8]) -> Vec<f32> {
-            bytes
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect()
-        }
-        let mut r = SamplesRecord::default();
-        while !buf.is_empty() {
-            let key = varint(&mut buf)?;
-            match (key >> 3, key & 7) {
-                (1, 0) => r.first_index = varint(&mut buf)?,
-                (3, 0) => r.host_time_ns = varint(&mut buf)?,
-                (4, 0) => r.lost_before = varint(&mut buf)?,
-                (2, 1) => {
-                    let (b, rest) = buf.split_at_checked(8)?;
-                    r.dt_s = f64::from_le_bytes(b.try_into().ok()?);
-                    buf = rest;
-                }
-                (f @ (5 | 6), 2) => {
-                    let len = usize::try_from(varint(&mut buf)?).ok()?;
-                    let (b, rest) = buf.split_at_checked(len)?;
-                    buf = rest;
-                    if f == 5 {
-                        r.accel = floats(b);
-                    } else {
-                        r.reference = floats(b);
-                    }
-                }
-                _ => return None,
-            }
-        }
-        Some(r)
+    /// Decode a `shakerd.SampleBatch` (what [`Self::encode`] or any protobuf encoder
+    /// wrote); the error says which field is malformed (truncated, wrong wire type, a
+    /// packed float array whose length is not a multiple of 4).
+    pub fn decode(buf: &[u8]) -> Result<SamplesRecord, prost::DecodeError> {
+        <SamplesRecord as Message>::decode(buf)
     }
 }
 
 /// The compiled `FileDescriptorSet` of [`SAMPLE_BATCH_PROTO`], as the MCAP protobuf profile
 /// wants it in the schema record.
 pub fn sample_batch_descriptor() -> Vec<u8> {
-    // FieldDescriptorProto: name = 1, number = 3, label = 4, type = 5, json_name = 10.
-    fn field(name: &str, number: u64, repeated: bool, ty: u64) -> Vec<u8> {
-        let mut f = Vec::new();
-        put_bytes(&mut f, 1, name.as_bytes());
-        put_key(&mut f, 3, 0);
-        put_varint(&mut f, number);
-        put_key(&mut f, 4, 0);
-        put_varint(&mut f, if repeated { 3 } else { 1 });
-        put_key(&mut f, 5, 0);
-        put_varint(&mut f, ty);
-        put_bytes(&mut f, 10, name.as_bytes());
-        f
+    sample_batch_file_set().encode_to_vec()
+}
+
+/// [`SAMPLE_BATCH_PROTO`] as `protoc --descriptor_set_out` would compile it, except that
+/// `json_name` is the field name itself (JSON views keep the names of the `.proto`).
+fn sample_batch_file_set() -> FileDescriptorSet {
+    fn field(name: &str, number: i32, label: Label, ty: Type) -> FieldDescriptorProto {
+        FieldDescriptorProto {
+            name: Some(name.into()),
+            number: Some(number),
+            label: Some(label.into()),
+            r#type: Some(ty.into()),
+            json_name: Some(name.into()),
+            ..Default::default()
+        }
     }
-    const DOUBLE: u64 = 1;
-    const FLOAT: u64 = 2;
-    const UINT64: u64 = 4;
-    let mut msg = Vec::new();
-    put_bytes(&mut msg, 1, b"SampleBatch");
-    for f in [
-        field("first_index", 1, false, UINT64),
-        field("dt_s", 2, false, DOUBLE),
-        field("host_time_ns", 3, false, UINT64),
-        field("lost_before", 4, false, UINT64),
-        field("accel", 5, true, FLOAT),
-        field("ref", 6, true, FLOAT),
-    ] {
-        put_bytes(&mut msg, 2, &f);
+    let message = DescriptorProto {
+        name: Some("SampleBatch".into()),
+        field: vec![
+            field("first_index", 1, Label::Optional, Type::Uint64),
+            field("dt_s", 2, Label::Optional, Type::Double),
+            field("host_time_ns", 3, Label::Optional, Type::Uint64),
+            field("lost_before", 4, Label::Optional, Type::Uint64),
+            // proto3 packs repeated scalars unless told otherwise: no `packed` option.
+            field("accel", 5, Label::Repeated, Type::Float),
+            field("ref", 6, Label::Repeated, Type::Float),
+        ],
+        ..Default::default()
+    };
+    FileDescriptorSet {
+        file: vec![FileDescriptorProto {
+            name: Some("shakerd/sample_batch.proto".into()),
+            package: Some("shakerd".into()),
+            message_type: vec![message],
+            syntax: Some("proto3".into()),
+            ..Default::default()
+        }],
     }
-    // FileDescriptorProto: name = 1, package = 2, message_type = 4, syntax = 12.
-    let mut file = Vec::new();
-    put_bytes(&mut file, 1, b"shakerd/sample_batch.proto");
-    put_bytes(&mut file, 2, b"shakerd");
-    put_bytes(&mut file, 4, &msg);
-    put_bytes(&mut file, 12, b"proto3");
-    // FileDescriptorSet: file = 1.
-    let mut set = Vec::new();
-    put_bytes(&mut set, 1, &file);
-    set
 }
 
 /// The JSON schema of `T` (draft 2020-12), derived from the struct and its doc comments.
@@ -370,8 +306,176 @@ mod tests {
         r.encode(&mut buf);
         // 3 + 3 floats → 24 bytes of payload plus a small header.
         assert!(buf.len() < 24 + 40, "{}", buf.len());
-        assert_eq!(SamplesRecord::decode(&buf), Some(r));
-        assert_eq!(SamplesRecord::decode(&buf[..buf.len() - 1]), None);
+        assert_eq!(SamplesRecord::decode(&buf).unwrap(), r);
+        let err = SamplesRecord::decode(&buf[..buf.len() - 1]).unwrap_err();
+        assert!(err.to_string().contains("reference"), "{err}");
+    }
+
+    /// The bytes on disk, pinned: the Python reader (`check_mcap.py`) decodes them by hand.
+    #[test]
+    fn samples_wire_bytes() {
+        let r = SamplesRecord {
+            first_index: 300,
+            dt_s: 0.5,
+            host_time_ns: 1,
+            lost_before: 2,
+            accel: vec![1.0],
+            reference: vec![-2.0],
+        };
+        let mut buf = vec![0xff];
+        r.encode(&mut buf);
+        #[rustfmt::skip]
+        let want = [
+            0xff, // what `out` held: appended to, not overwritten
+            0x08, 0xac, 0x02, // 1: varint 300
+            0x11, 0, 0, 0, 0, 0, 0, 0xe0, 0x3f, // 2: fixed64 0.5
+            0x18, 0x01, // 3: varint 1
+            0x20, 0x02, // 4: varint 2
+            0x2a, 0x04, 0, 0, 0x80, 0x3f, // 5: 4 bytes, packed 1.0
+            0x32, 0x04, 0, 0, 0, 0xc0, // 6: 4 bytes, packed -2.0
+        ];
+        assert_eq!(buf, want);
+        // proto3 leaves defaults out.
+        buf.clear();
+        SamplesRecord::default().encode(&mut buf);
+        assert!(buf.is_empty(), "{buf:02x?}");
+    }
+
+    /// One `[repeated] type name = number;` line of [`SAMPLE_BATCH_PROTO`].
+    #[derive(Debug, PartialEq)]
+    struct ProtoField {
+        name: String,
+        number: i32,
+        ty: Type,
+        label: Label,
+    }
+
+    /// The package, message name and fields that the `.proto` text declares.
+    fn parse_proto_text() -> (String, String, Vec<ProtoField>) {
+        let mut package = None;
+        let mut message = None;
+        let mut fields = Vec::new();
+        for line in SAMPLE_BATCH_PROTO.lines() {
+            let code = line.split("//").next().unwrap().trim();
+            let words: Vec<&str> = code
+                .split(|c: char| c.is_whitespace() || c == ';' || c == '=')
+                .filter(|w| !w.is_empty())
+                .collect();
+            match words.as_slice() {
+                [] | ["syntax", "\"proto3\""] | ["}"] => {}
+                ["package", p] => package = Some(p.to_string()),
+                ["message", m, "{"] => message = Some(m.to_string()),
+                [rest @ .., name, number] => {
+                    let (label, ty) = match rest {
+                        ["repeated", ty] => (Label::Repeated, ty),
+                        [ty] => (Label::Optional, ty),
+                        _ => panic!("unparsed line {line:?}"),
+                    };
+                    let ty = Type::from_str_name(&format!("TYPE_{}", ty.to_uppercase()))
+                        .unwrap_or_else(|| panic!("unknown type in {line:?}"));
+                    fields.push(ProtoField {
+                        name: name.to_string(),
+                        number: number.parse().unwrap(),
+                        ty,
+                        label,
+                    });
+                }
+                _ => panic!("unparsed line {line:?}"),
+            }
+        }
+        assert!(SAMPLE_BATCH_PROTO.starts_with("syntax = \"proto3\";"));
+        (package.unwrap(), message.unwrap(), fields)
+    }
+
+    #[test]
+    fn descriptor_matches_proto_text() {
+        let (package, message, want) = parse_proto_text();
+        assert_eq!(SAMPLE_BATCH_NAME, format!("{package}.{message}"));
+        let set = FileDescriptorSet::decode(sample_batch_descriptor().as_slice()).unwrap();
+        let [file] = set.file.as_slice() else {
+            panic!("one file: {set:?}")
+        };
+        assert_eq!(file.syntax(), "proto3");
+        assert_eq!(file.package(), package);
+        assert!(file.dependency.is_empty(), "{file:?}");
+        let [msg] = file.message_type.as_slice() else {
+            panic!("one message: {file:?}")
+        };
+        assert_eq!(msg.name(), message);
+        let got: Vec<ProtoField> = msg
+            .field
+            .iter()
+            .map(|f| ProtoField {
+                name: f.name().to_string(),
+                number: f.number(),
+                ty: f.r#type(),
+                label: f.label(),
+            })
+            .collect();
+        assert_eq!(got, want);
+        for f in &msg.field {
+            assert_eq!(f.json_name(), f.name());
+            // Packed: proto3 packs repeated numbers unless `[packed = false]` says not to.
+            assert_eq!(f.options, None, "{f:?}");
+            assert!(f.type_name.is_none() && f.oneof_index.is_none(), "{f:?}");
+        }
+    }
+
+    /// The derived codec writes each field with the number and wire type the descriptor
+    /// gives it, repeated floats packed.
+    #[test]
+    fn encoding_matches_descriptor() {
+        use prost::bytes::Buf;
+        use prost::encoding::{decode_key, decode_varint, WireType};
+        let set = FileDescriptorSet::decode(sample_batch_descriptor().as_slice()).unwrap();
+        let fields = &set.file[0].message_type[0].field;
+        let r = SamplesRecord {
+            first_index: 1,
+            dt_s: 1.0,
+            host_time_ns: 1,
+            lost_before: 1,
+            accel: vec![1.0, 2.0],
+            reference: vec![3.0, 4.0, 5.0],
+        };
+        let mut buf = Vec::new();
+        r.encode(&mut buf);
+        let mut buf = buf.as_slice();
+        let mut seen = Vec::new();
+        while buf.has_remaining() {
+            let (tag, wire) = decode_key(&mut buf).unwrap();
+            let f = fields
+                .iter()
+                .find(|f| f.number() == tag as i32)
+                .unwrap_or_else(|| panic!("field {tag} is not in the descriptor"));
+            let want = match (f.label(), f.r#type()) {
+                (Label::Repeated, Type::Float) => WireType::LengthDelimited,
+                (Label::Optional, Type::Uint64) => WireType::Varint,
+                (Label::Optional, Type::Double) => WireType::SixtyFourBit,
+                other => panic!("{}: no check for {other:?}", f.name()),
+            };
+            assert_eq!(wire, want, "{}", f.name());
+            match wire {
+                WireType::Varint => assert_eq!(decode_varint(&mut buf).unwrap(), 1),
+                WireType::SixtyFourBit => assert_eq!(buf.get_f64_le(), 1.0),
+                _ => {
+                    let n = if tag == 5 {
+                        r.accel.len()
+                    } else {
+                        r.reference.len()
+                    };
+                    assert_eq!(
+                        decode_varint(&mut buf).unwrap(),
+                        4 * n as u64,
+                        "{}",
+                        f.name()
+                    );
+                    buf.advance(4 * n);
+                }
+            }
+            seen.push(f.name().to_string());
+        }
+        let all: Vec<String> = fields.iter().map(|f| f.name().to_string()).collect();
+        assert_eq!(seen, all);
     }
 
     #[test]

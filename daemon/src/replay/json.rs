@@ -48,7 +48,7 @@ pub fn write_json_line(
         }
     } else if channel.message_encoding == "protobuf" && channel.schema_name == SAMPLE_BATCH_NAME {
         match SamplesRecord::decode(&msg.data) {
-            Some(r) => serde_json::to_writer(
+            Ok(r) => serde_json::to_writer(
                 &mut *out,
                 &SamplesJson {
                     first_index: r.first_index,
@@ -59,10 +59,10 @@ pub fn write_json_line(
                     reference: &r.reference,
                 },
             )?,
-            None => {
+            Err(e) => {
                 out.write_all(b"null")?;
                 error = Some(format!(
-                    "{} payload of {} bytes does not decode",
+                    "{} payload of {} bytes does not decode: {e}",
                     SAMPLE_BATCH_NAME,
                     msg.data.len()
                 ));

@@ -336,13 +336,13 @@ pub(super) fn recontrol_main(
             LogEvent::Message(ch, m) => {
                 if ch.topic == "/samples" {
                     match SamplesRecord::decode(&m.data) {
-                        Some(s) => {
+                        Ok(s) => {
                             batches += 1;
                             if let Err(e) = feed.push(&s) {
                                 feed_error.get_or_insert(e);
                             }
                         }
-                        None => bad += 1,
+                        Err(_) => bad += 1,
                     }
                 } else if ch.topic == "/control" {
                     match serde_json::from_slice::<RecordedCycle>(&m.data) {

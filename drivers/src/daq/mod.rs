@@ -54,7 +54,7 @@ pub struct StreamStats {
 
 /// The DAQ on a byte stream.
 #[derive(Debug)]
-pub struct DaqStream<P> {
+pub struct DaqStream<P: Write> {
     port: P,
     device: String,
     config: DaqConfig,
@@ -63,6 +63,20 @@ pub struct DaqStream<P> {
     next_index: u64,
     stats: StreamStats,
     streaming: bool,
+}
+
+/// A stream dropped while the device streams (a run that failed, a lost source retired)
+/// tells it to stop: `STOP` is written, its reply not waited for (nobody is left to read it,
+/// and a dead port must not hold up the drop).
+impl<P: Write> Drop for DaqStream<P> {
+    fn drop(&mut self) {
+        if self.streaming {
+            let _ = self
+                .port
+                .write_all(b"STOP\n")
+                .and_then(|()| self.port.flush());
+        }
+    }
 }
 
 impl DaqStream<Box<dyn serialport::SerialPort>> {

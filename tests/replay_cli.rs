@@ -13,8 +13,6 @@ use daemon::record::records::SamplesRecord;
 use daemon::runtime::{self, RunOptions};
 use serde_json::Value;
 
-const SHAKERD: &str = env!("CARGO_BIN_EXE_shakerd");
-
 fn tmp(name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
         .join("shakerd-replay-tests")
@@ -71,7 +69,10 @@ fn single() -> &'static Log {
 }
 
 fn shakerd(args: &[&str]) -> Output {
-    Command::new(SHAKERD).args(args).output().unwrap()
+    Command::new(system_tests::shakerd())
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 fn s(p: &Path) -> &str {
@@ -172,7 +173,10 @@ fn replay_returns_every_message_of_a_rotated_run_once_in_order() {
     assert_same(&by_first, &expected);
     let mut args = vec!["replay".to_string()];
     args.extend(log.files.iter().rev().map(|p| p.display().to_string()));
-    let out = Command::new(SHAKERD).args(&args).output().unwrap();
+    let out = Command::new(system_tests::shakerd())
+        .args(&args)
+        .output()
+        .unwrap();
     assert_same(&lines(&out), &expected);
 }
 

@@ -7,10 +7,10 @@ use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use daemon::api::{self, Request};
-use daemon::control::Ending;
+use daemon::control::{self, Ending};
 use daemon::runtime::{self, RunOptions};
 
-use crate::util::{self, config_text, signal, spawn_paced, BIN};
+use crate::util::{self, config_text, signal, spawn_paced};
 
 /// The drive is off where it counts: the plant's own amplitude after the daemon let go,
 /// the last event says so, and the log's events are the summary's.
@@ -122,6 +122,18 @@ fn a_second_run_of_the_same_name_never_overwrites_the_first() {
     assert_eq!(f2.file_name().unwrap(), "same-2_000.mcap");
     assert_eq!(std::fs::read(&f1).unwrap(), bytes, "the first log changed");
     util::read_mcap(&f2, false);
+    // The second log's run metadata names the run as its files do.
+    let buf = std::fs::read(&f2).unwrap();
+    let summary = mcap::Summary::read(&buf)
+        .unwrap()
+        .expect("a summary section");
+    let run = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "run")
+        .expect("run metadata");
+    let run = mcap::read::metadata(&buf, run).unwrap();
+    assert_eq!(run.metadata.get("name").map(String::as_str), Some("same-2"));
 }
 
 /// A small tmpfs, unmounted when dropped.
@@ -182,7 +194,10 @@ fn a_full_disk_stops_the_run_safely_and_says_so() {
 }
 
 fn shakerd(args: &[&str]) -> Output {
-    Command::new(BIN).args(args).output().unwrap()
+    Command::new(system_tests::shakerd())
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 /// Command-line overrides are checked like the config: a negative duration or a drive
@@ -268,7 +283,11 @@ fn sighup_soft_stops_and_a_setpoint_step_is_rate_limited() {
     let st = wait_running(&sock, &mut child);
     let from = st["setpoint"].as_f64().unwrap();
     let to = from - 0.5;
-    let r = api::client(&sock, &Request::SetSetpoint { gamma: to }).unwrap();
+    let r = api::client(
+        &sock,
+        &Request::Command(control::Command::SetSetpoint { gamma: to }),
+    )
+    .unwrap();
     assert_eq!(r["ok"], true, "{r}");
     // The ramp takes 1 s; wait for the setpoint to arrive (deadline), then hang up.
     wait_status(&sock, "at the new setpoint", |s| {
@@ -453,20 +472,24 @@ fn an_operator_setpoint_suspends_the_protocol_until_resume() {
         (st["setpoint"].as_f64().unwrap() - 2.4).abs() < 1e-9,
         "{st}"
     );
-    let r = api::client(&sock, &Request::SetSetpoint { gamma: 2.2 }).unwrap();
+    let r = api::client(
+        &sock,
+        &Request::Command(control::Command::SetSetpoint { gamma: 2.2 }),
+    )
+    .unwrap();
     assert_eq!(r["ok"], true, "{r}");
     assert!(r["message"].as_str().unwrap().contains("suspended"), "{r}");
     wait_status(&sock, "suspended", |s| s["protocol_suspended"] == true);
     wait_status(&sock, "at 2.2", |s| {
         (s["setpoint"].as_f64().unwrap() - 2.2).abs() < 1e-9
     });
-    let r = api::client(&sock, &Request::Resume {}).unwrap();
+    let r = api::client(&sock, &Request::Command(control::Command::Resume {})).unwrap();
     assert!(r["ok"] == true && r["event"] == "resume", "{r}");
     wait_status(&sock, "back at the protocol's 2.4", |s| {
         (s["setpoint"].as_f64().unwrap() - 2.4).abs() < 1e-9 && s["protocol_suspended"] == false
     });
     // Nothing to resume now.
-    let r = api::client(&sock, &Request::Resume {}).unwrap();
+    let r = api::client(&sock, &Request::Command(control::Command::Resume {})).unwrap();
     assert!(r["ok"] == false && r["event"] == "command_refused", "{r}");
     signal(&child, "-TERM");
     let out = child.wait_with_output().unwrap();

@@ -161,16 +161,13 @@ pub fn summary_events(s: &serde_json::Value) -> Vec<String> {
         .collect()
 }
 
-/// The `shakerd` binary under test.
-pub const BIN: &str = env!("CARGO_BIN_EXE_shakerd");
-
 /// A paced run of the daemon in the background. The cell is empty so that the plant keeps
 /// up with the wall clock on a loaded machine (these tests are about the process and its
 /// file, not the grains).
 pub fn spawn_paced(dir: &Path, name: &str, config_extra: &str, extra: &[&str]) -> Child {
     let cfg = dir.join(format!("{name}.toml"));
     std::fs::write(&cfg, empty_cell(&config_text("", &[], config_extra))).unwrap();
-    let mut cmd = Command::new(BIN);
+    let mut cmd = Command::new(system_tests::shakerd());
     cmd.args([
         "run",
         "--paced",

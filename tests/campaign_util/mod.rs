@@ -37,7 +37,7 @@ pub fn s(p: &Path) -> &str {
 }
 
 fn command(args: &[&str], env: &[(&str, &str)]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_cellsim"));
+    let mut c = Command::new(system_tests::cellsim());
     c.args(args);
     for (k, v) in env {
         c.env(k, v);

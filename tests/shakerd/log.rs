@@ -6,8 +6,6 @@ use std::time::{Duration, Instant};
 
 use crate::util::{self, config_text, signal, spawn_paced, wait_for_file};
 
-const BIN: &str = env!("CARGO_BIN_EXE_shakerd");
-
 /// Python with the `mcap` package, if present.
 fn python_mcap() -> Option<&'static str> {
     let ok = Command::new("python3")
@@ -23,7 +21,7 @@ fn python_check(args: &[&str]) -> Option<serde_json::Value> {
         eprintln!("SKIPPED the Python part: python3 with the `mcap` package is not installed (pip install mcap)");
         return None;
     };
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/shakerd/check_mcap.py");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("shakerd/check_mcap.py");
     let out = Command::new(py).arg(script).args(args).output().unwrap();
     assert!(
         out.status.success(),
@@ -162,7 +160,7 @@ fn sigkill_then_recover_gives_a_valid_file() {
     );
 
     let recovered: PathBuf = dir.join("recovered.mcap");
-    let out = Command::new(BIN)
+    let out = Command::new(system_tests::shakerd())
         .arg("recover")
         .arg(&file)
         .arg("-o")
@@ -215,7 +213,7 @@ fn control_api_over_the_socket() {
     let mode = std::fs::metadata(&sock).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode, 0o600);
     let ctl = |args: &[&str]| {
-        let out = Command::new(BIN)
+        let out = Command::new(system_tests::shakerd())
             .arg("ctl")
             .arg("--socket")
             .arg(&sock)
@@ -230,9 +228,11 @@ fn control_api_over_the_socket() {
     let (ok, st) = ctl(&["status"]);
     assert!(ok, "{st}");
     assert!(st["status"]["phase"].is_string());
+    // Out of bounds: refused by the control thread, the one check every interface meets,
+    // and logged as an event.
     let (ok, r) = ctl(&["setpoint", "9.0"]);
     assert!(
-        !ok && r["error"].as_str().unwrap().contains("bounds"),
+        !ok && r["event"] == "command_refused" && r["error"].as_str().unwrap().contains("bounds"),
         "{r}"
     );
     // Replies come once the control thread has applied the command, with its event.
@@ -283,7 +283,10 @@ fn rotation_splits_the_run_into_valid_files() {
     for f in &s.recorder.files {
         let buf = std::fs::read(f).unwrap();
         let summary = mcap::Summary::read(&buf).unwrap().expect("a summary");
-        assert_eq!(summary.channels.len(), daemon::record::recorder::TOPICS.len());
+        assert_eq!(
+            summary.channels.len(),
+            daemon::record::recorder::TOPICS.len()
+        );
         assert!(summary.metadata_indexes.iter().any(|m| m.name == "config"));
         let msgs = util::read_mcap(f, false);
         for (t, v) in &msgs {

@@ -2,10 +2,11 @@
 //! pseudo-terminals, through the serial drivers, with the instruments in a separate process.
 //!
 //! The instrument process is this test binary re-executed with `SHAKERD_HIL_SERVE=<config>`:
-//! it serves the same `InstrumentServer` on the same `Pty`s as `cellsim serve` (whose binary
-//! a daemon test cannot name reliably: `CARGO_BIN_EXE_*` only covers the daemon's own
-//! binaries), and the test kills it with SIGKILL for the unplugged case, so the kernel closes
-//! the instruments' pseudo-terminals exactly as when `cellsim serve` dies.
+//! it serves the same `InstrumentServer` on the same `Pty`s as `cellsim serve`, plus the
+//! test-only faults `cellsim serve` has no options for (a DAQ gone silent, a cut generator
+//! link, late generator replies, the generator's bytes and outage state logged to files), and
+//! the test kills it with SIGKILL for the unplugged case, so the kernel closes the
+//! instruments' pseudo-terminals exactly as when `cellsim serve` dies.
 //!
 //! For the reconnection runs the instrument process unplugs its DAQ on cue
 //! (`SHAKERD_HIL_UNPLUG_DAQ=<at>,<for>`, as `cellsim serve --unplug-daq-at/--unplug-daq-for`):
@@ -45,14 +46,17 @@ const GEN_DELAY_ENV: &str = "SHAKERD_HIL_GENERATOR_DELAY_MS";
 /// Set: the instrument process serves the generator on a loopback TCP port (the raw SCPI
 /// socket of LAN instruments) instead of a pty, and prints `ready <address>`.
 const SCPI_TCP_ENV: &str = "SHAKERD_HIL_SCPI_TCP";
-const HIL_PTY: &str = include_str!("../../configs/hil-pty.toml");
+const HIL_PTY: &str = include_str!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../configs/hil-pty.toml"
+));
 
 fn main() {
     if let Ok(config) = std::env::var(SERVE_ENV) {
         serve(Path::new(&config));
         return;
     }
-    // `cargo test --test hil -- WORD` runs the tests whose name contains WORD.
+    // `cargo test -p system-tests --test hil -- WORD` runs the tests whose name contains WORD.
     let filter: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with('-'))
@@ -404,7 +408,7 @@ fn start_cfg(test: &str, env: &[(&str, String)], edit: impl FnOnce(&mut toml::Ta
 }
 
 fn shakerd(hil: &Hil, duration_s: f64) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_shakerd"))
+    Command::new(system_tests::shakerd())
         .arg("run")
         .arg("--config")
         .arg(&hil.config)
@@ -957,7 +961,7 @@ fn daq_that_stays_away_is_given_up_cleanly() {
 /// The control path's latency with a generator that answers every command late (default
 /// 40 ms, or `SHAKERD_HIL_GENERATOR_DELAY_MS`; an RS-232 instrument at 9600 baud takes
 /// ≈ 15 ms per line each way): prints the summary's figures as JSON.
-/// `cargo test -p daemon --test hil -- measure_slow_generator`.
+/// `cargo test -p system-tests --test hil -- measure_slow_generator`.
 fn measure_slow_generator() {
     let delay_ms: f64 = std::env::var(GEN_DELAY_ENV)
         .ok()

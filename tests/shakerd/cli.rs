@@ -2,13 +2,11 @@
 
 use std::process::Command;
 
-const BIN: &str = env!("CARGO_BIN_EXE_shakerd");
-
 fn check_config(name: &str, text: &str) -> (i32, String) {
     let dir = crate::util::out_dir(&format!("cli_{name}"));
     let path = dir.join(name);
     std::fs::write(&path, text).unwrap();
-    let out = Command::new(BIN)
+    let out = Command::new(system_tests::shakerd())
         .arg("check-config")
         .arg(&path)
         .output()
@@ -61,7 +59,7 @@ fn run_without_a_plant_fails_clearly() {
     let dir = crate::util::out_dir("cli_noplant");
     let path = dir.join("noplant.toml");
     std::fs::write(&path, "[control]\nsetpoint = 2.0\n").unwrap();
-    let out = Command::new(BIN)
+    let out = Command::new(system_tests::shakerd())
         .args(["run", "--duration", "1", "--config"])
         .arg(&path)
         .arg("--out")

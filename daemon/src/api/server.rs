@@ -1,0 +1,138 @@
+//! The API server: one task per connection, one JSON response line per request line, each
+//! command answered after the control thread has applied or refused it.
+
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use futures_util::{SinkExt, StreamExt};
+use tokio_util::codec::{Framed, LinesCodec, LinesCodecError};
+use tokio_util::sync::CancellationToken;
+
+use super::{Listener, Request, MAX_LINE_BYTES};
+use crate::control::{CommandQueue, Shared};
+
+/// How long a request waits for the control thread's reply.
+const REPLY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Answer one request line: a command's answer comes after the control thread applied or
+/// refused it, with the event it logged.
+async fn answer(line: &str, shared: &Shared, commands: &CommandQueue) -> serde_json::Value {
+    let req: Request = match serde_json::from_str(line) {
+        Ok(r) => r,
+        Err(e) => return serde_json::json!({ "ok": false, "error": format!("bad request: {e}") }),
+    };
+    let cmd = match req {
+        Request::Status {} => {
+            let status = shared.status.lock().map(|s| s.clone()).unwrap_or_default();
+            return serde_json::json!({ "ok": true, "status": status });
+        }
+        Request::Command(cmd) => cmd,
+    };
+    let Some(rx) = commands.send(cmd) else {
+        return serde_json::json!({ "ok": false, "error": "command queue full" });
+    };
+    match tokio::time::timeout(REPLY_TIMEOUT, rx).await {
+        Ok(Ok(r)) if r.ok => {
+            serde_json::json!({ "ok": true, "event": r.event, "message": r.message })
+        }
+        Ok(Ok(r)) => serde_json::json!({ "ok": false, "event": r.event, "error": r.message }),
+        Ok(Err(_)) => serde_json::json!({
+            "ok": false,
+            "error": "the run ended before the command was handled"
+        }),
+        Err(_) => serde_json::json!({
+            "ok": false,
+            "error": format!(
+                "no reply from the control thread within {} s; the command is still queued \
+                 and its outcome will be in the events",
+                REPLY_TIMEOUT.as_secs()
+            )
+        }),
+    }
+}
+
+/// One connection, until the client closes it, sends a line the API refuses to read, or
+/// `shutdown` is cancelled.
+async fn connection(
+    stream: tokio::net::UnixStream,
+    shared: Arc<Shared>,
+    commands: Arc<CommandQueue>,
+    shutdown: CancellationToken,
+) {
+    let mut lines = Framed::new(stream, LinesCodec::new_with_max_length(MAX_LINE_BYTES));
+    loop {
+        let line = tokio::select! {
+            _ = shutdown.cancelled() => return,
+            l = lines.next() => l,
+        };
+        let (out, last) = match line {
+            None => return,
+            Some(Ok(line)) if line.trim().is_empty() => continue,
+            Some(Ok(line)) => (answer(line.trim(), &shared, &commands).await, false),
+            Some(Err(LinesCodecError::MaxLineLengthExceeded)) => (
+                serde_json::json!({
+                    "ok": false,
+                    "error": format!(
+                        "request line longer than {MAX_LINE_BYTES} bytes; closing the connection"
+                    )
+                }),
+                true,
+            ),
+            Some(Err(LinesCodecError::Io(e))) if e.kind() == std::io::ErrorKind::InvalidData => (
+                serde_json::json!({
+                    "ok": false,
+                    "error": "the request is not UTF-8; closing the connection"
+                }),
+                true,
+            ),
+            Some(Err(LinesCodecError::Io(e))) => {
+                tracing::debug!("control API: reading a request failed: {e}");
+                return;
+            }
+        };
+        if lines.send(out.to_string()).await.is_err() || last {
+            return;
+        }
+    }
+}
+
+/// Serve the API on `listener` until `shutdown` is cancelled; the socket is removed then
+/// (if still ours).
+pub async fn serve(
+    listener: Listener,
+    shared: Arc<Shared>,
+    commands: Arc<CommandQueue>,
+    shutdown: CancellationToken,
+) -> Result<()> {
+    listener
+        .listener
+        .set_nonblocking(true)
+        .context("setting the control socket non-blocking")?;
+    let accept = tokio::net::UnixListener::from_std(
+        listener
+            .listener
+            .try_clone()
+            .context("cloning the control socket")?,
+    )
+    .context("registering the control socket")?;
+    tracing::info!(socket = %listener.path().display(), "control API listening");
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => return Ok(()),
+            conn = accept.accept() => match conn {
+                Ok((stream, _)) => {
+                    tokio::spawn(connection(
+                        stream,
+                        shared.clone(),
+                        commands.clone(),
+                        shutdown.clone(),
+                    ));
+                }
+                Err(e) => {
+                    tracing::warn!("control API: accepting a connection failed: {e}");
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            },
+        }
+    }
+}

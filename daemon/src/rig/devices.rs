@@ -1,0 +1,333 @@
+//! The instruments of `[devices]` as the rig: the function generator on the drive thread,
+//! the trigger box on its thread, the DAQ read by the source thread, each reopened with
+//! backoff when `[devices.reconnect]` allows; and what their drivers counted.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use drivers::daq::{DaqConfig, DaqStream, StreamStats};
+use drivers::scpi::{FunctionGenerator, GeneratorConfig};
+use drivers::trigger_box::TriggerBox;
+use drivers::{ChannelInfo, DriveOutput, SampleSource, TriggerOutput};
+use serde::Serialize;
+
+use super::Rig;
+use crate::config::Config;
+use crate::io::drive::{DriveMailbox, DriveThread, Reopen};
+use crate::io::source::Reopener;
+use crate::runtime::{run_with, RunOptions, Summary};
+
+/// What the drivers counted in a run on `[devices]` (absent for the in-process plant).
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct DevicesReport {
+    /// The generator's `*IDN?` reply.
+    pub generator_identity: String,
+    /// Sample frames the DAQ driver received.
+    pub daq_samples: u64,
+    /// Sample frames lost in the DAQ's sequence gaps (must be 0).
+    pub daq_lost_samples: u64,
+    /// Duplicate binary frames dropped.
+    pub daq_stale_frames: u64,
+    /// Frames the DAQ flagged as following a buffer overflow.
+    pub daq_overflows: u64,
+    /// Corrupt frames skipped.
+    pub daq_corrupt_frames: u64,
+    /// Garbage bytes skipped.
+    pub daq_skipped_bytes: u64,
+    /// Pulses the trigger box reported fired.
+    pub triggers_fired: u64,
+    /// Lines from the trigger box that were not reports.
+    pub trigger_garbage_lines: u64,
+    /// Amplitudes the drive thread sent to the generator.
+    pub drive_commands: u64,
+    /// Amplitudes replaced by a newer one before the generator took them (the generator
+    /// was busy with the previous one).
+    pub drive_merged: u64,
+    /// From the control thread's post of an amplitude to the generator's acknowledgement,
+    /// median, in s (`host_latency_*` ends at the post).
+    pub drive_latency_p50_s: Option<f64>,
+    /// The same, 99th percentile, in s.
+    pub drive_latency_p99_s: Option<f64>,
+}
+
+/// A trigger box on the DAQ's clock, seen on the run's clock: after a reconnection the
+/// DAQ's (and so the box's) time 0 is `offset_s` into the run.
+struct ShiftedTrigger<T> {
+    inner: T,
+    offset_s: f64,
+}
+
+impl<T: TriggerOutput> TriggerOutput for ShiftedTrigger<T> {
+    type Error = T::Error;
+    fn arm(&mut self, pattern: &drivers::TriggerPattern) -> Result<(), T::Error> {
+        let mut p = *pattern;
+        p.start_s -= self.offset_s;
+        self.inner.arm(&p)
+    }
+    fn disarm(&mut self) -> Result<(), T::Error> {
+        self.inner.disarm()
+    }
+    fn poll_fired(&mut self, out: &mut Vec<drivers::FiredTrigger>) -> Result<(), T::Error> {
+        let from = out.len();
+        self.inner.poll_fired(out)?;
+        for f in &mut out[from..] {
+            f.device_time_s += self.offset_s;
+        }
+        Ok(())
+    }
+}
+
+/// The instruments of `[devices]` as the control thread's devices: the function generator
+/// (on the drive thread, behind its mailbox) and a trigger box (the DAQ is read by the
+/// source thread). No ground truth.
+struct DevicesRig<T> {
+    drive: DriveMailbox,
+    trigger: ShiftedTrigger<T>,
+    /// The drive thread can reopen the generator (`[devices.reconnect]`).
+    drive_reopens: bool,
+}
+
+impl<T: TriggerOutput> Rig for DevicesRig<T> {
+    type Drive = DriveMailbox;
+    type Trigger = ShiftedTrigger<T>;
+    fn drive(&mut self) -> &mut DriveMailbox {
+        &mut self.drive
+    }
+    fn trigger(&mut self) -> &mut ShiftedTrigger<T> {
+        &mut self.trigger
+    }
+    fn restart_clock(&mut self, offset_s: f64) {
+        self.trigger.offset_s = offset_s;
+    }
+    fn reconnect_drive(&mut self) -> bool {
+        if self.drive_reopens {
+            self.drive.reconnect();
+        }
+        self.drive_reopens
+    }
+    fn poll_drive_reconnect(&mut self) -> Option<crate::io::drive::ReconnectReport> {
+        self.drive.poll_reconnect()
+    }
+}
+
+/// `a + b`, counter by counter.
+fn add_stats(a: StreamStats, b: StreamStats) -> StreamStats {
+    StreamStats {
+        samples: a.samples + b.samples,
+        lost_samples: a.lost_samples + b.lost_samples,
+        stale_frames: a.stale_frames + b.stale_frames,
+        overflows: a.overflows + b.overflows,
+        corrupt_frames: a.corrupt_frames + b.corrupt_frames,
+        skipped_bytes: a.skipped_bytes + b.skipped_bytes,
+        unsolicited_replies: a.unsolicited_replies + b.unsolicited_replies,
+    }
+}
+
+/// `shakerd run` on the instruments of `[devices]`.
+pub(crate) fn run_devices(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
+    let Some(dev) = &cfg.devices else {
+        bail!("the config has no [devices] table");
+    };
+    if opts.paced == Some(false) {
+        tracing::warn!("--paced false ignored: the instruments run on their own clock");
+    }
+    let g = &dev.generator;
+    let gen_cfg = GeneratorConfig {
+        frequency_hz: cfg.sensor.drive_frequency_hz,
+        load_setting: g.load_setting.to_driver(),
+        actual_load: g.actual_load.to_driver(),
+        max_amplitude_v: cfg.limits.amplitude_max_v,
+        min_amplitude_v: g.min_amplitude_v,
+        min_update_interval: Duration::from_secs_f64(g.min_update_interval_s),
+        reset: g.reset,
+        reply_timeout: Duration::from_secs_f64(g.reply_timeout_s),
+    };
+    match (&g.path, &g.tcp) {
+        (Some(path), _) => {
+            let path = path.display().to_string();
+            let gen = FunctionGenerator::open_serial(&path, g.baud, gen_cfg.clone())
+                .with_context(|| format!("setting up the function generator on {path}"))?;
+            let (p, baud) = (path.clone(), g.baud);
+            let again = generator_reopen(
+                &dev.reconnect,
+                path,
+                Box::new(move || {
+                    FunctionGenerator::open_serial(&p, baud, gen_cfg.clone())
+                        .map_err(|e| e.to_string())
+                }),
+            );
+            run_devices_with(cfg, config_text, opts, gen, again)
+        }
+        (None, Some(addr)) => {
+            let sock: std::net::SocketAddr = addr
+                .parse()
+                .with_context(|| format!("devices.generator.tcp: {addr:?}"))?;
+            let gen = FunctionGenerator::open_tcp(sock, gen_cfg.clone())
+                .with_context(|| format!("setting up the function generator at {addr}"))?;
+            let again = generator_reopen(
+                &dev.reconnect,
+                addr.clone(),
+                Box::new(move || {
+                    FunctionGenerator::open_tcp(sock, gen_cfg.clone()).map_err(|e| e.to_string())
+                }),
+            );
+            run_devices_with(cfg, config_text, opts, gen, again)
+        }
+        (None, None) => bail!("devices.generator: neither `path` nor `tcp` given"),
+    }
+}
+
+/// With `[devices.reconnect] enabled`: how the drive thread reopens the generator.
+fn generator_reopen<D>(
+    r: &crate::config::ReconnectConfig,
+    device: String,
+    open: Box<dyn FnMut() -> std::result::Result<D, String> + Send>,
+) -> Option<Reopen<D>> {
+    r.enabled.then(|| Reopen {
+        cfg: r.clone(),
+        device,
+        open,
+    })
+}
+
+fn run_devices_with<P>(
+    cfg: &Config,
+    config_text: &str,
+    opts: &RunOptions,
+    mut generator: FunctionGenerator<P>,
+    reopen_generator: Option<Reopen<FunctionGenerator<P>>>,
+) -> Result<Summary>
+where
+    P: std::io::Read + std::io::Write + Send + 'static,
+{
+    let Some(dev) = &cfg.devices else {
+        bail!("the config has no [devices] table");
+    };
+    let identity = generator.identity().to_string();
+    let q = &dev.daq;
+    let daq_cfg = DaqConfig {
+        sample_rate_hz: q.sample_rate_hz,
+        channels: ChannelInfo::accel_and_reference(),
+        range_v: q.range_v,
+        block_frames: q.block_frames,
+        reply_timeout: Duration::from_secs_f64(q.reply_timeout_s),
+        data_timeout: Duration::from_secs_f64(q.data_timeout_s),
+    };
+    let t = &dev.trigger;
+    let trigger_path = t.path.display().to_string();
+    let trigger = match TriggerBox::open_serial(
+        &trigger_path,
+        t.baud,
+        q.sample_rate_hz,
+        Duration::from_secs_f64(t.reply_timeout_s),
+    ) {
+        Ok(t) => t,
+        Err(e) => {
+            let _ = generator.make_safe();
+            return Err(e).with_context(|| format!("setting up the trigger box on {trigger_path}"));
+        }
+    };
+    let daq_path = q.path.display().to_string();
+    let daq = match DaqStream::open_serial(&daq_path, q.baud, daq_cfg.clone()) {
+        Ok(d) => d,
+        Err(e) => {
+            let _ = generator.make_safe();
+            return Err(e).with_context(|| format!("setting up the DAQ on {daq_path}"));
+        }
+    };
+    let stream = daq.stream_info().clone();
+    // The trigger box's serial I/O on its own thread: arming it never holds up the control
+    // path.
+    let (trigger_thread, trigger) =
+        crate::io::trigger::TriggerThread::spawn(trigger).context("starting the trigger thread")?;
+    // The generator's I/O on its own thread: a slow reply never holds up the control path.
+    // `make_safe` waits for its confirmation: an amplitude command in flight, then
+    // `OUTP OFF`, each a command and its `SYST:ERR?` reply.
+    let safe_timeout = Duration::from_secs_f64(dev.generator.safe_wait_s());
+    let drive_reopens = reopen_generator.is_some();
+    let (drive_thread, mailbox, wd_drive) =
+        DriveThread::spawn(generator, safe_timeout, reopen_generator)
+            .context("starting the drive thread")?;
+    let rig = DevicesRig {
+        drive_reopens,
+        drive: mailbox,
+        trigger: ShiftedTrigger {
+            inner: trigger,
+            offset_s: 0.0,
+        },
+    };
+    // The counters of the DAQ streams lost during the run (with `[devices.reconnect]`).
+    let retired = Arc::new(Mutex::new(StreamStats::default()));
+    let reopener = dev.reconnect.enabled.then(|| {
+        let (path, baud, retired) = (daq_path.clone(), q.baud, retired.clone());
+        Reopener {
+            reopen: Reopen {
+                cfg: dev.reconnect.clone(),
+                device: daq_path.clone(),
+                open: Box::new(move || {
+                    DaqStream::open_serial(&path, baud, daq_cfg.clone()).map_err(|e| e.to_string())
+                }),
+            },
+            retire: Box::new(move |old: DaqStream<_>| {
+                let mut r = retired.lock().unwrap_or_else(|e| e.into_inner());
+                *r = add_stats(*r, old.stats());
+            }),
+        }
+    });
+    let run = run_with(
+        cfg,
+        config_text,
+        opts,
+        rig,
+        daq,
+        stream,
+        true,
+        Box::new(move || wd_drive.make_safe_latched().map_err(|e| e.to_string())),
+        reopener,
+    );
+    let drive_stats = drive_thread.stop().map(|(_, s)| s);
+    let (mut summary, _ctl, rig, daq) = match run {
+        Ok(r) => r,
+        Err(e) => {
+            // The trigger box disarmed even when the run failed.
+            if let Some(mut tb) = trigger_thread.stop() {
+                let _ = drivers::TriggerOutput::disarm(&mut tb);
+            }
+            return Err(e);
+        }
+    };
+    let mut report = DevicesReport {
+        generator_identity: identity,
+        ..DevicesReport::default()
+    };
+    if let Some(d) = drive_stats {
+        report.drive_commands = d.sent;
+        report.drive_merged = d.merged;
+        report.drive_latency_p50_s = d.latency.quantile(0.5);
+        report.drive_latency_p99_s = d.latency.quantile(0.99);
+    }
+    let mut s = *retired.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(mut daq) = daq {
+        // Before `STOP`, whose reply wait drops (and counts) the frames still streaming.
+        s = add_stats(s, daq.stats());
+        let _ = daq.stop();
+    }
+    {
+        report.daq_samples = s.samples;
+        report.daq_lost_samples = s.lost_samples;
+        report.daq_stale_frames = s.stale_frames;
+        report.daq_overflows = s.overflows;
+        report.daq_corrupt_frames = s.corrupt_frames;
+        report.daq_skipped_bytes = s.skipped_bytes;
+        summary.dropped_samples = summary.dropped_samples.max(s.lost_samples);
+    }
+    drop(rig);
+    if let Some(tb) = trigger_thread.stop() {
+        let ts = tb.stats();
+        report.triggers_fired = ts.fired;
+        report.trigger_garbage_lines = ts.garbage_lines;
+    }
+    summary.devices = Some(report);
+    Ok(summary)
+}

@@ -1,0 +1,38 @@
+//! The rigs the control thread can command: the in-process simulated plant (`plant`, with
+//! the cargo feature `sim`) or
+//! the instruments of `[devices]` ([`devices`]), each as a [`Rig`] with the run around it.
+
+pub mod devices;
+#[cfg(feature = "sim")]
+pub mod plant;
+
+use drivers::{DriveOutput, TriggerOutput};
+
+use crate::record::records::TruthRecord;
+
+/// The devices the control thread commands.
+pub trait Rig {
+    /// The drive output.
+    type Drive: DriveOutput;
+    /// The camera trigger box.
+    type Trigger: TriggerOutput;
+    /// The drive output.
+    fn drive(&mut self) -> &mut Self::Drive;
+    /// The trigger box.
+    fn trigger(&mut self) -> &mut Self::Trigger;
+    /// Append the ground truth produced since the last call (simulated plants only).
+    fn drain_truth(&mut self, _out: &mut Vec<TruthRecord>) {}
+    /// The sample stream was reopened and its device clock restarted: its time 0 is
+    /// `offset_s` on the run's clock. Devices on the DAQ's clock (the trigger box) shift
+    /// their times by it.
+    fn restart_clock(&mut self, _offset_s: f64) {}
+    /// Start reopening the drive output after it failed (`[devices.reconnect]`); `false`
+    /// if this rig cannot.
+    fn reconnect_drive(&mut self) -> bool {
+        false
+    }
+    /// What became of the reopening, polled by the control loop.
+    fn poll_drive_reconnect(&mut self) -> Option<crate::io::drive::ReconnectReport> {
+        None
+    }
+}

@@ -1,0 +1,193 @@
+//! The in-process simulated plant as the rig: built from `[plant]`, its drive and trigger
+//! box commanded in process, its ground truth recorded on `/truth`, and after the run the
+//! stage analysis of what the grains did.
+
+use anyhow::{bail, Context, Result};
+use drivers::{DriveOutput, SampleSource};
+use serde::Serialize;
+use sim_plant::plant::stages::MeanSd;
+use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
+
+use super::Rig;
+use crate::config::Config;
+use crate::record::records::TruthRecord;
+use crate::runtime::{run_with, RunOptions, Summary};
+
+/// The in-process plant as the control thread's devices.
+struct PlantRig {
+    plant: SharedPlant,
+    drive: PlantDrive,
+    trigger: PlantTrigger,
+    truth: Vec<sim_plant::plant::GroundTruth>,
+    /// Every period's ground truth, for the stage analysis of the summary (simulation only;
+    /// reserved for the run's length up front).
+    history: Vec<sim_plant::plant::GroundTruth>,
+}
+
+impl Rig for PlantRig {
+    type Drive = PlantDrive;
+    type Trigger = PlantTrigger;
+    fn drive(&mut self) -> &mut PlantDrive {
+        &mut self.drive
+    }
+    fn trigger(&mut self) -> &mut PlantTrigger {
+        &mut self.trigger
+    }
+    fn drain_truth(&mut self, out: &mut Vec<TruthRecord>) {
+        self.truth.clear();
+        self.plant.lock().drain_truth(&mut self.truth);
+        self.history.extend_from_slice(&self.truth);
+        out.extend(self.truth.iter().map(|g| TruthRecord {
+            t_s: g.end_time_s,
+            cycle: g.cycle,
+            gamma: g.gamma,
+            drive_v: g.drive_amplitude_v,
+            amplifier_gain: g.amplifier_gain,
+            electrical_power_w: g.electrical_power_w,
+            power_into_grains_w: g.power_into_grains_w,
+            k_n: g.kinetic_energy_normalised,
+            state: match g.state {
+                CellState::NoGrains => "no-grains",
+                CellState::Fluid => "fluid",
+                CellState::Absorbing => "absorbing",
+            },
+            absorbing: g.state == CellState::Absorbing,
+            has_grains: g.state != CellState::NoGrains,
+        }));
+    }
+}
+
+/// `shakerd run` on the plant of `[plant]`.
+pub(crate) fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
+    let Some(plant_cfg) = cfg.plant.clone() else {
+        bail!("the config has no [plant] table");
+    };
+    let mut plant_cfg = plant_cfg;
+    // The rig is at rest when the daemon starts: the generator at the daemon's first drive.
+    plant_cfg.initial_amplitude_v = cfg.supervisor.initial_amplitude_v;
+    if let Some(p) = opts.paced {
+        plant_cfg.pacing = if p {
+            sim_plant::plant::config::Pacing::WallClock
+        } else {
+            sim_plant::plant::config::Pacing::Virtual
+        };
+    }
+    let paced = plant_cfg.pacing == sim_plant::plant::config::Pacing::WallClock;
+    let plant =
+        Plant::from_config(&plant_cfg, cfg.run.seed).context("building the simulated plant")?;
+    let stream = plant.stream_info().clone();
+    let shared_plant = plant.into_shared();
+    let duration_s = opts.duration_s.unwrap_or(cfg.run.duration_s);
+    let history_capacity = if duration_s > 0.0 {
+        ((duration_s + 30.0) * cfg.sensor.drive_frequency_hz * 1.2) as usize
+    } else {
+        1 << 16
+    };
+    let truth_threshold = plant_cfg.truth.absorbing_below_kn;
+    let rig = PlantRig {
+        drive: shared_plant.drive(),
+        trigger: shared_plant.trigger(),
+        plant: shared_plant.clone(),
+        truth: Vec::with_capacity(1024),
+        history: Vec::with_capacity(history_capacity),
+    };
+    let mut wd_drive = shared_plant.drive();
+    let (mut summary, ctl, rig, _) = run_with(
+        cfg,
+        config_text,
+        opts,
+        rig,
+        shared_plant.samples(),
+        stream,
+        paced,
+        Box::new(move || wd_drive.make_safe().map_err(|e| e.to_string())),
+        None,
+    )?;
+    let stages = ctl
+        .running_window()
+        .map(|(t0, t1)| stage_report(&rig.history, t0, t1, truth_threshold))
+        .filter(|r| r.periods > 0);
+    summary.transitions = stages.as_ref().map_or(0, |r| {
+        (r.transitions_to_absorbing + r.refluidizations) as u64
+    });
+    summary.stages = stages;
+    summary.plant_drive_after_exit_v = {
+        let mut p = shared_plant.lock();
+        let t = p.time_s() + 2.0 / cfg.sensor.drive_frequency_hz;
+        match p.advance_to(t) {
+            Ok(()) => Some(p.drive_amplitude_v()),
+            Err(e) => {
+                tracing::warn!("advancing the plant after the run failed: {e}");
+                None
+            }
+        }
+    };
+    Ok(summary)
+}
+
+/// What the grains did during the `running` phase, and what the drive did about it.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageReport {
+    /// Drive periods analysed.
+    pub periods: usize,
+    /// Fluid → absorbing transitions.
+    pub transitions_to_absorbing: usize,
+    /// Absorbing → fluid refluidizations.
+    pub refluidizations: usize,
+    /// True Γ over settled fluid periods.
+    pub gamma_fluid: MeanSd,
+    /// True Γ over settled absorbing periods.
+    pub gamma_absorbing: MeanSd,
+    /// Drive amplitude V_s over settled fluid periods, in V.
+    pub drive_fluid_v: MeanSd,
+    /// Drive amplitude V_s over settled absorbing periods, in V.
+    pub drive_absorbing_v: MeanSd,
+    /// `drive_absorbing_v / drive_fluid_v − 1`, in %: the PID's answer to the grains'
+    /// extra dissipation (the paper's `fig.voltagePID`). `None` unless both states have
+    /// settled periods.
+    pub drive_rise_percent: Option<f64>,
+    /// Fraction of periods in absorbing stages.
+    pub absorbing_fraction: f64,
+}
+
+/// Smoothing window of the stage detection, in drive periods (as `cellsim plant`'s default).
+const STAGE_WINDOW: usize = 35;
+/// Periods at the start of each stage left out of the per-state statistics (as `cellsim
+/// plant`'s default).
+pub const STAGE_SETTLE: usize = 105;
+
+fn stage_report(
+    history: &[sim_plant::plant::GroundTruth],
+    t0: f64,
+    t1: f64,
+    threshold: f64,
+) -> StageReport {
+    let recs: Vec<_> = history
+        .iter()
+        .filter(|g| g.end_time_s >= t0 && g.end_time_s <= t1 && g.state != CellState::NoGrains)
+        .copied()
+        .collect();
+    let sum = sim_plant::plant::stages::stages(&recs, threshold, STAGE_WINDOW, STAGE_SETTLE);
+    let drive = |absorbing: bool| {
+        MeanSd::of(
+            sum.stages
+                .iter()
+                .filter(|s| s.absorbing == absorbing)
+                .flat_map(|s| recs[(s.start + STAGE_SETTLE).min(s.end)..s.end].iter())
+                .map(|g| g.drive_amplitude_v),
+        )
+    };
+    let (df, da) = (drive(false), drive(true));
+    StageReport {
+        periods: recs.len(),
+        transitions_to_absorbing: sum.transitions_to_absorbing,
+        refluidizations: sum.refluidizations,
+        gamma_fluid: sum.gamma_fluid,
+        gamma_absorbing: sum.gamma_absorbing,
+        drive_rise_percent: (df.n > 0 && da.n > 0 && df.mean > 0.0)
+            .then(|| 100.0 * (da.mean / df.mean - 1.0)),
+        drive_fluid_v: df,
+        drive_absorbing_v: da,
+        absorbing_fraction: sum.absorbing_fraction,
+    }
+}

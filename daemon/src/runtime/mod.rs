@@ -1,0 +1,385 @@
+//! `shakerd run`: wires the plant, the control thread, the recorder, the watchdog, the API
+//! and the signals together, and summarises the run.
+//!
+//! Threads: `control` (the control path, [`crate::control`]); in a paced run a `source`
+//! thread that reads the sample source and hands batches over an SPSC ring (in virtual time
+//! the control thread reads the plant itself, in lock step, so a run is deterministic for a
+//! seed); with `[devices]`, a `drive` thread that owns the function generator and takes the
+//! control thread's amplitudes through a mailbox ([`crate::io::drive`]); `recorder`; `watchdog`;
+//! and the main thread running tokio for signals and the API.
+
+mod loops;
+mod signals;
+mod summary;
+
+pub use summary::{process_cpu_s, Summary};
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use drivers::{SampleSource, StreamInfo};
+use tokio_util::sync::CancellationToken;
+
+use crate::config::{Config, RigKind};
+use crate::control::{CommandQueue, Controller, Shared};
+use crate::io::source::Reopener;
+use crate::io::watchdog::Watchdog;
+use crate::record::recorder::{self, FileHeader};
+#[cfg(feature = "sim")]
+use crate::rig::plant;
+use crate::rig::{devices, Rig};
+use loops::{inline_loop, threaded_loop};
+use signals::Signals;
+
+/// Everything `shakerd run` needs besides the config.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Device-time length of the run, in s (overrides `run.duration_s`).
+    pub duration_s: Option<f64>,
+    /// Output directory (overrides `run.out_dir`).
+    pub out_dir: Option<PathBuf>,
+    /// Control socket (overrides `api.socket`).
+    pub socket: Option<PathBuf>,
+    /// Hold this constant drive (V) after the soft start instead of closing the loop.
+    pub open_loop_v: Option<f64>,
+    /// Tie the plant to the wall clock (overrides `plant.pacing`).
+    pub paced: Option<bool>,
+    /// Run name (file prefix); default `run-<unix seconds>`.
+    pub name: Option<String>,
+}
+
+/// Run the daemon with `cfg` (whose original text is `config_text`) until its duration, its
+/// protocol's end, a fault or a signal; return the summary. `[devices]` present ⇒ the
+/// instruments through the serial/TCP drivers, paced by the DAQ (`[plant]` is ignored);
+/// otherwise the in-process plant of `[plant]`.
+pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary> {
+    check_options(cfg, opts)?;
+    match cfg
+        .rig_kind()
+        .map_err(|(key, reason)| anyhow::anyhow!("key `{key}`: {reason}"))?
+    {
+        #[cfg(feature = "sim")]
+        RigKind::Plant => plant::run_plant(cfg, config_text, opts),
+        #[cfg(not(feature = "sim"))]
+        RigKind::Plant => bail!(
+            "this shakerd is built without the simulated plant (cargo feature `sim`): the \
+             config needs a [devices] table (its [plant] table is for `cellsim serve`)"
+        ),
+        RigKind::Devices => devices::run_devices(cfg, config_text, opts),
+    }
+}
+
+/// The command line's overrides are checked like the config's own keys: applied to a copy
+/// of the config, which must still validate.
+pub fn check_options(cfg: &Config, opts: &RunOptions) -> Result<()> {
+    let mut c = cfg.clone();
+    let mut flags = Vec::new();
+    if let Some(d) = opts.duration_s {
+        c.run.duration_s = d;
+        flags.push(("run.duration_s", "--duration"));
+    }
+    if let Some(o) = &opts.out_dir {
+        c.run.out_dir = o.clone();
+        flags.push(("run.out_dir", "--out"));
+    }
+    if let Some(s) = &opts.socket {
+        c.api.socket = Some(s.clone());
+        flags.push(("api.socket", "--socket"));
+    }
+    if let Err((key, reason)) = c.validate() {
+        let flag = flags
+            .iter()
+            .find(|(k, _)| *k == key)
+            .map_or(String::new(), |(_, f)| format!("{f}: "));
+        bail!("{flag}{key} {reason}");
+    }
+    if let Some(v) = opts.open_loop_v {
+        let max = c.limits.amplitude_max_v;
+        if !(v.is_finite() && v >= 0.0 && v <= max) {
+            bail!("--open-loop: {v} V must be a finite drive within 0..={max} V (limits.amplitude_max_v)");
+        }
+    }
+    if let Some(name) = &opts.name {
+        if name.is_empty() || name.contains('/') || name == "." || name == ".." {
+            bail!("--name: {name:?} must be a non-empty file name without '/'");
+        }
+    }
+    Ok(())
+}
+
+/// The run proper, for any rig and sample source: recorder, watchdog (`make_safe` is its
+/// action), control thread, signals and API; returns the summary (without the plant's
+/// stage analysis), the controller, the rig and, in a paced run, the source.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn run_with<R, S>(
+    cfg: &Config,
+    config_text: &str,
+    opts: &RunOptions,
+    rig: R,
+    samples: S,
+    stream: StreamInfo,
+    paced: bool,
+    make_safe: Box<dyn FnMut() -> std::result::Result<(), String> + Send>,
+    reopener: Option<Reopener<S>>,
+) -> Result<(Summary, Controller, R, Option<S>)>
+where
+    R: Rig + Send + 'static,
+    S: SampleSource + Send + 'static,
+{
+    let wall0 = Instant::now();
+    let cpu0 = process_cpu_s();
+    let duration_s = opts.duration_s.unwrap_or(cfg.run.duration_s);
+    let out_dir = opts
+        .out_dir
+        .clone()
+        .unwrap_or_else(|| cfg.run.out_dir.clone());
+    let name = opts.name.clone().unwrap_or_else(|| {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        format!("run-{secs}")
+    });
+    let mut run_meta = std::collections::BTreeMap::new();
+    run_meta.insert("seed".into(), cfg.run.seed.to_string());
+    run_meta.insert("sample_rate_hz".into(), stream.sample_rate_hz.to_string());
+    run_meta.insert(
+        "channels".into(),
+        stream
+            .channels
+            .iter()
+            .map(|c| c.name.clone())
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    run_meta.insert("name".into(), name.clone());
+    run_meta.insert("paced".into(), paced.to_string());
+    run_meta.insert(
+        "rig".into(),
+        if cfg.devices.is_some() {
+            "devices"
+        } else {
+            "plant"
+        }
+        .into(),
+    );
+    run_meta.insert(
+        "open_loop_v".into(),
+        opts.open_loop_v.map(|v| v.to_string()).unwrap_or_default(),
+    );
+    run_meta.insert("shakerd_version".into(), env!("CARGO_PKG_VERSION").into());
+    // Everything that can fail on the main thread comes before the drive is first touched
+    // and before the log is created (a refused run leaves no file): the runtime, the signal
+    // handlers and the control socket.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal and API runtime")?;
+    let mut signals = rt.block_on(async { Signals::new() })?;
+    let socket = opts.socket.clone().or_else(|| cfg.api.socket.clone());
+    let listener = socket
+        .as_deref()
+        .map(crate::api::Listener::bind)
+        .transpose()?;
+
+    let (mut sink, rec_handle) = recorder::spawn(
+        &cfg.recorder,
+        &out_dir,
+        &name,
+        FileHeader {
+            config_toml: config_text.to_string(),
+            run_metadata: run_meta,
+        },
+    )?;
+
+    let shared = Arc::new(Shared::default());
+    let (commands, mut cmd_cons) = CommandQueue::new();
+    let commands = Arc::new(commands);
+
+    // Watchdog: makes the drive safe if the control thread stops making progress.
+    let watchdog = Watchdog::spawn(
+        shared.clone(),
+        Duration::from_secs_f64(cfg.supervisor.watchdog_timeout_s),
+        make_safe,
+    )?;
+
+    let mut ctl = Controller::new(cfg, &stream, duration_s, opts.open_loop_v, shared.clone())?;
+    let sensor_timeout = Duration::from_secs_f64(cfg.supervisor.sensor_timeout_s);
+    let control = std::thread::Builder::new()
+        .name("control".into())
+        .spawn(move || {
+            let mut rig = rig;
+            // A panic on the control path still ends with the drive off, said in the log.
+            let body = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                ctl.start(&mut rig, &mut sink);
+                if paced {
+                    threaded_loop(
+                        &mut ctl,
+                        &mut rig,
+                        samples,
+                        &mut sink,
+                        &mut cmd_cons,
+                        sensor_timeout,
+                        reopener,
+                    )
+                } else {
+                    inline_loop(&mut ctl, &mut rig, samples, &mut sink, &mut cmd_cons);
+                    None
+                }
+            }));
+            let source = match body {
+                Ok(source) => source,
+                Err(panic) => {
+                    ctl.panicked(&mut sink, &panic_message(&*panic));
+                    None
+                }
+            };
+            ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+            ctl.drive_off_at_exit(&mut rig, &mut sink);
+            ctl.shared.control_done.store(true, Ordering::Release);
+            let dropped = sink.dropped();
+            sink.close();
+            (ctl, dropped, rig, source)
+        })?;
+    // Signals and the API on tokio, until the control thread is done.
+    rt.block_on(async {
+        let api_shutdown = CancellationToken::new();
+        let mut api = listener.map(|l| {
+            tokio::spawn(crate::api::serve(
+                l,
+                shared.clone(),
+                commands.clone(),
+                api_shutdown.clone(),
+            ))
+        });
+        let mut tick = tokio::time::interval(Duration::from_millis(20));
+        let mut interrupts = 0u32;
+        while !control.is_finished() {
+            tokio::select! {
+                _ = signals.int.recv() => {
+                    interrupts += 1;
+                    if interrupts == 1 {
+                        tracing::warn!("SIGINT: soft stop (a second SIGINT aborts)");
+                        shared.stop_requested.store(true, Ordering::Release);
+                    } else {
+                        tracing::warn!("second SIGINT: abort, drive safe at once");
+                        shared.abort_requested.store(true, Ordering::Release);
+                    }
+                }
+                _ = signals.term.recv() => {
+                    tracing::warn!("SIGTERM: soft stop");
+                    shared.stop_requested.store(true, Ordering::Release);
+                }
+                _ = signals.hup.recv() => {
+                    tracing::warn!("SIGHUP: soft stop");
+                    shared.stop_requested.store(true, Ordering::Release);
+                }
+                _ = tick.tick() => {}
+                res = async { api.as_mut().expect("guarded").await }, if api.is_some() => {
+                    api = None;
+                    let why = match res {
+                        Ok(Ok(())) => "the control API ended".to_string(),
+                        Ok(Err(e)) => format!("the control API failed: {e:#}"),
+                        Err(e) => format!("the control API task failed: {e}"),
+                    };
+                    // The operator lost the way to stop the run: stop it.
+                    tracing::error!("{why}; stopping the run");
+                    shared.stop_requested.store(true, Ordering::Release);
+                }
+            }
+        }
+        // The server and its connections end at the cancellation; the socket is removed
+        // as the server drops its listener.
+        api_shutdown.cancel();
+        if let Some(a) = api {
+            let _ = a.await;
+        }
+    });
+    let (ctl, dropped_records, rig, source) = match control.join() {
+        Ok(done) => done,
+        Err(_) => {
+            // Died outside its own panic handling (making the drive safe or closing the
+            // log): the watchdog, whose heartbeat now stands still, makes the drive safe.
+            let safe = match watchdog.trip_after_death() {
+                Some(Ok(())) => "the watchdog made the drive safe".to_string(),
+                Some(Err(e)) => format!("the watchdog's make-safe FAILED: {e}"),
+                None => "the drive had been turned off at exit".to_string(),
+            };
+            let _ = rec_handle.join();
+            bail!("the control thread died: {safe}");
+        }
+    };
+    let watchdog = watchdog.stop();
+    let watchdog_tripped = watchdog.is_some();
+    let report = rec_handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))??;
+
+    let st = ctl.running_stats;
+    let setpoint = ctl.setpoint();
+    let (ending, ending_fault) = ctl.ending();
+    let summary = Summary {
+        ending,
+        ending_fault: ending_fault.map(str::to_string),
+        setpoint,
+        gamma_mean: st.mean,
+        gamma_std: st.std(),
+        gamma_std_percent: if setpoint > 0.0 {
+            100.0 * st.std() / setpoint
+        } else {
+            0.0
+        },
+        max_abs_error: st.max_abs_error,
+        running_cycles: st.n,
+        cycles: ctl.counters.cycles,
+        rejected_cycles: ctl.counters.rejected_cycles,
+        pid_updates: ctl.counters.pid_updates,
+        transitions: 0,
+        #[cfg(feature = "sim")]
+        stages: None,
+        dropped_samples: ctl.counters.dropped_samples,
+        dropped_records,
+        frames: ctl.counters.frames,
+        triggers: ctl.counters.triggers,
+        videos: ctl.counters.videos,
+        events: {
+            let mut e = ctl.counters.events.clone();
+            // The watchdog acts behind a stalled control thread, which logs the event only
+            // if it resumes; the summary says it either way.
+            if watchdog_tripped && !e.iter().any(|k| k == "watchdog_tripped") {
+                e.push("watchdog_tripped".into());
+            }
+            e
+        },
+        latency_p50_s: ctl.latency.quantile(0.5),
+        latency_p99_s: ctl.latency.quantile(0.99),
+        host_latency_p50_s: ctl.host_latency.quantile(0.5),
+        host_latency_p99_s: ctl.host_latency.quantile(0.99),
+        device_s: ctl.time_s(),
+        wall_s: wall0.elapsed().as_secs_f64(),
+        cpu_s: process_cpu_s() - cpu0,
+        paced,
+        plant_drive_after_exit_v: None,
+        open_loop: opts.open_loop_v.is_some(),
+        sample_rate_hz: stream.sample_rate_hz,
+        recorder: report,
+        devices: None,
+        watchdog_make_safe: watchdog.map(|r| r.err().unwrap_or_else(|| "ok".into())),
+        outages: ctl.counters.outages,
+        reconnects: ctl.counters.reconnects,
+        outage_s: ctl.counters.outage_s,
+    };
+    Ok((summary, ctl, rig, source))
+}
+
+/// The message of a caught panic.
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(a panic without a message)".into())
+}
