@@ -2,10 +2,7 @@
 //! control thread's replies: the one vocabulary every interface that commands the rig uses
 //! (the socket API's JSON lines and `shakerd ctl` are this enum, serialised and parsed).
 
-use std::sync::Mutex;
-
-use ringbuf::traits::{Producer, Split};
-use ringbuf::{HeapCons, HeapProd, HeapRb};
+use crossbeam_channel::{bounded, Receiver, Sender};
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
@@ -150,21 +147,17 @@ pub struct Queued {
 const QUEUE_LEN: usize = 64;
 
 /// The control thread's command inbox, and the interfaces' end of it: every interface that
-/// commands the rig goes through here, and hears back what the control thread did.
+/// commands the rig goes through here, and hears back what the control thread did. A
+/// command wakes a control thread waiting for samples.
 pub struct CommandQueue {
-    prod: Mutex<HeapProd<Queued>>,
+    tx: Sender<Queued>,
 }
 
 impl CommandQueue {
     /// A queue and the control thread's end of it.
-    pub fn new() -> (CommandQueue, HeapCons<Queued>) {
-        let (prod, cons) = HeapRb::<Queued>::new(QUEUE_LEN).split();
-        (
-            CommandQueue {
-                prod: Mutex::new(prod),
-            },
-            cons,
-        )
+    pub fn new() -> (CommandQueue, Receiver<Queued>) {
+        let (tx, rx) = bounded(QUEUE_LEN);
+        (CommandQueue { tx }, rx)
     }
 
     /// Queue a command for the control thread; its reply arrives on the receiver once the
@@ -176,10 +169,7 @@ impl CommandQueue {
             cmd,
             reply: Some(tx),
         };
-        match self.prod.lock() {
-            Ok(mut p) => p.try_push(q).is_ok().then_some(rx),
-            Err(_) => None,
-        }
+        self.tx.try_send(q).is_ok().then_some(rx)
     }
 }
 

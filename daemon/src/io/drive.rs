@@ -50,7 +50,8 @@ impl<D> std::fmt::Debug for Reopen<D> {
     }
 }
 
-/// What became of a reconnection asked for with [`DriveMailbox::reconnect`].
+/// What became of a reconnection: of the generator, asked for with
+/// [`DriveMailbox::reconnect`]; of the sample source, on the source thread.
 #[derive(Debug, Clone, PartialEq)]
 #[non_exhaustive]
 pub enum ReconnectReport {
@@ -68,6 +69,8 @@ pub enum ReconnectReport {
     Reconnected {
         /// The attempt that succeeded.
         attempt: u32,
+        /// When the device was open again (for a sample source: streaming from index 0).
+        started: Instant,
     },
     /// No more attempts.
     GaveUp {
@@ -444,7 +447,10 @@ where
                                 let report = match (r.open)() {
                                     Ok(d) => {
                                         device = d;
-                                        Some(ReconnectReport::Reconnected { attempt })
+                                        Some(ReconnectReport::Reconnected {
+                                            attempt,
+                                            started: Instant::now(),
+                                        })
                                     }
                                     Err(error) => {
                                         let next =

@@ -1,20 +1,23 @@
 //! The source thread of a paced run: reads the sample source (the DAQ, or the paced plant)
-//! batch by batch into an SPSC ring for the control thread, and around a loss reopens it
-//! with backoff (`[devices.reconnect]`), reporting every attempt in order with the batches.
+//! batch by batch and hands the batches to the control thread on a bounded channel; around
+//! a loss it reopens the source with backoff (`[devices.reconnect]`), reporting every
+//! attempt in order with the batches. The control thread talks back on a second channel
+//! (give the source up; the drive is safe, reopen it); dropping its end stops the thread.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::thread::{JoinHandle, Thread};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crossbeam_channel::{
+    bounded, Receiver, RecvTimeoutError, SendTimeoutError, Sender, TryRecvError,
+};
 use drivers::{SampleBatch, SampleSource};
-use ringbuf::traits::{Consumer, Producer, Split};
-use ringbuf::{HeapCons, HeapProd, HeapRb};
 
-use crate::io::drive::Reopen;
+use crate::io::drive::{ReconnectReport, Reopen};
 
 /// Batches (and messages) in flight between the source and the control thread.
-const RING_LEN: usize = 64;
+const QUEUE_LEN: usize = 64;
 
 /// What the source thread hands the control thread, in order: batches of the stream and,
 /// around a loss, what became of the source.
@@ -33,27 +36,19 @@ pub enum Incoming {
         /// What happened.
         message: String,
     },
-    /// A reopening attempt failed.
-    AttemptFailed {
-        /// Its number, from 1.
-        attempt: u32,
-        /// Why it failed.
-        error: String,
-        /// When the next follows, in s (`None`: no more attempts).
-        next_wait_s: Option<f64>,
-    },
-    /// The source is open again and streaming from its index 0.
-    Reconnected {
-        /// The attempt that succeeded.
-        attempt: u32,
-        /// When it started streaming.
-        started: Instant,
-    },
-    /// No more attempts.
-    GaveUp {
-        /// Why.
-        message: String,
-    },
+    /// How its reopening goes, as the drive thread reports the generator's
+    /// ([`ReconnectReport::Reconnected`]: streaming again from its index 0).
+    Reopen(ReconnectReport),
+}
+
+/// What the control thread tells the source thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ToSource {
+    /// Give up the current source: the control thread declared it lost (no samples within
+    /// the sensor timeout); what the read in progress returns belongs to the outage.
+    Abandon,
+    /// The drive is safe: reopen the source.
+    Safe,
 }
 
 /// How the source thread reopens a lost sample source (`[devices.reconnect]`): as the drive
@@ -66,57 +61,73 @@ pub struct Reopener<S> {
     pub retire: Box<dyn FnMut(S) + Send>,
 }
 
-/// The flags between the control thread and the source thread.
-#[derive(Debug, Default)]
-pub struct Links {
-    /// Control → source: the run is ending; stop reading.
-    pub stop: AtomicBool,
-    /// Frames of batches dropped because the ring was full.
-    pub overflow: AtomicU64,
-    /// Control → source: give up the current source (the control thread declared it lost).
-    pub abandon: AtomicBool,
-    /// Control → source: the drive is safe, reopen the source.
-    pub safe: AtomicBool,
-}
-
 /// The control thread's end of a running source thread.
 pub struct SourceThread<S> {
     /// Batches and messages, in order.
-    pub incoming: HeapCons<Incoming>,
+    pub incoming: Receiver<Incoming>,
     /// Emptied batches handed back for reuse.
-    pub free: HeapProd<SampleBatch>,
-    /// The flags both threads share.
-    pub links: Arc<Links>,
+    pub free: Sender<SampleBatch>,
+    /// Abandon the source, or let it be reopened; dropped, the thread stops.
+    pub to_source: Sender<ToSource>,
+    /// Frames of batches dropped because the control thread had not taken the previous
+    /// [`QUEUE_LEN`] yet.
+    pub overflow: Arc<AtomicU64>,
     handle: std::io::Result<JoinHandle<Option<S>>>,
 }
 
 impl<S: SampleSource + Send + 'static> SourceThread<S> {
-    /// Start reading `samples` on the `source` thread; it wakes `control` (the calling
-    /// thread) whenever something arrives. With a `reopener`, a lost source is reopened
-    /// once the control thread sets [`Links::safe`].
+    /// Start reading `samples` on the `source` thread. With a `reopener`, a lost source is
+    /// reopened once the control thread sends [`ToSource::Safe`].
     pub fn spawn(samples: S, reopener: Option<Reopener<S>>) -> SourceThread<S> {
-        let (out, incoming) = HeapRb::<Incoming>::new(RING_LEN).split();
-        let (free, free_cons) = HeapRb::<SampleBatch>::new(RING_LEN).split();
-        let links = Arc::new(Links::default());
-        let control = std::thread::current();
-        let l = links.clone();
+        let (out, incoming) = bounded(QUEUE_LEN);
+        let (free, free_rx) = bounded(QUEUE_LEN);
+        let (to_source, from_control) = bounded(QUEUE_LEN);
+        let overflow = Arc::new(AtomicU64::new(0));
+        let links = Links {
+            out,
+            free: free_rx,
+            control: from_control,
+            overflow: overflow.clone(),
+        };
         let handle = std::thread::Builder::new()
             .name("source".into())
-            .spawn(move || source_loop(samples, reopener, &l, out, free_cons, &control));
+            .spawn(move || source_loop(samples, reopener, &links));
         SourceThread {
             incoming,
             free,
-            links,
+            to_source,
+            overflow,
             handle,
         }
     }
 
     /// Stop the thread and take back the source it held (`None` if it was lost, or the
-    /// thread failed to start or panicked).
+    /// thread failed to start or panicked). It stops after the read in progress.
     pub fn stop(self) -> Option<S> {
-        self.links.stop.store(true, Ordering::Release);
-        self.handle.ok().and_then(|h| h.join().ok()).flatten()
+        let SourceThread {
+            incoming,
+            to_source,
+            handle,
+            ..
+        } = self;
+        drop(to_source);
+        // A thread waiting for room to report something sees the receiver gone.
+        drop(incoming);
+        handle.ok().and_then(|h| h.join().ok()).flatten()
     }
+}
+
+/// The source thread's ends of the channels.
+struct Links {
+    out: Sender<Incoming>,
+    free: Receiver<SampleBatch>,
+    control: Receiver<ToSource>,
+    overflow: Arc<AtomicU64>,
+}
+
+/// Whether the control thread is gone (the run is ending).
+fn stopping(control: &Receiver<ToSource>) -> bool {
+    matches!(control.try_recv(), Err(TryRecvError::Disconnected))
 }
 
 /// The source thread's work: read, hand over, and around a loss reopen.
@@ -124,39 +135,33 @@ fn source_loop<S: SampleSource>(
     samples: S,
     mut reopener: Option<Reopener<S>>,
     links: &Links,
-    mut out: HeapProd<Incoming>,
-    mut free: HeapCons<SampleBatch>,
-    control: &Thread,
 ) -> Option<S> {
     let mut current = Some(samples);
     let mut lost_at = Instant::now();
-    while !links.stop.load(Ordering::Acquire) {
+    loop {
         let Some(src) = current.as_mut() else {
             let Some(r) = reopener.as_mut() else { break };
-            current = reopen(
-                r,
-                lost_at,
-                &links.stop,
-                &links.safe,
-                &links.abandon,
-                &mut out,
-                control,
-            );
+            current = reopen(r, lost_at, links);
             if current.is_none() {
                 break;
             }
             continue;
         };
-        let mut batch = free.try_pop().unwrap_or_default();
+        let mut batch = links.free.try_recv().unwrap_or_default();
         let res = src.read_batch(&mut batch);
-        if links.abandon.swap(false, Ordering::AcqRel) {
-            // Declared lost by the control thread meanwhile: whatever came back
-            // belongs to the outage.
-            lost_at = Instant::now();
-            if let (Some(old), Some(r)) = (current.take(), reopener.as_mut()) {
-                (r.retire)(old);
+        match links.control.try_recv() {
+            Ok(ToSource::Abandon) => {
+                // Declared lost by the control thread meanwhile: whatever came back
+                // belongs to the outage.
+                lost_at = Instant::now();
+                if let (Some(old), Some(r)) = (current.take(), reopener.as_mut()) {
+                    (r.retire)(old);
+                }
+                continue;
             }
-            continue;
+            // `Safe` answers a loss this thread reported; it has no source to reopen now.
+            Ok(ToSource::Safe) | Err(TryRecvError::Empty) => {}
+            Err(TryRecvError::Disconnected) => break,
         }
         let lost = match res {
             Ok(true) => {
@@ -165,10 +170,9 @@ fn source_loop<S: SampleSource>(
                     batch,
                     received: Instant::now(),
                 };
-                if out.try_push(inc).is_err() {
+                if links.out.try_send(inc).is_err() {
                     links.overflow.fetch_add(frames, Ordering::Relaxed);
                 }
-                control.unpark();
                 continue;
             }
             Ok(false) => Incoming::Lost {
@@ -181,8 +185,9 @@ fn source_loop<S: SampleSource>(
             },
         };
         lost_at = Instant::now();
-        push_message(&mut out, lost, &links.stop);
-        control.unpark();
+        if !report(links, lost) {
+            break;
+        }
         match reopener.as_mut() {
             Some(r) => {
                 if let Some(old) = current.take() {
@@ -195,89 +200,75 @@ fn source_loop<S: SampleSource>(
     current
 }
 
-/// Push a message (not a batch) to the control thread: waits for room rather than drop it,
-/// unless the run is stopping.
-fn push_message(prod: &mut HeapProd<Incoming>, mut msg: Incoming, stop: &AtomicBool) {
+/// Hand a message (not a batch) to the control thread: waits for room rather than drop it.
+/// `false` if the run is ending.
+fn report(links: &Links, mut msg: Incoming) -> bool {
     loop {
-        match prod.try_push(msg) {
-            Ok(()) => return,
-            Err(m) if !stop.load(Ordering::Acquire) => {
-                msg = m;
-                std::thread::sleep(Duration::from_millis(1));
-            }
-            Err(_) => return,
+        match links.out.send_timeout(msg, Duration::from_millis(10)) {
+            Ok(()) => return true,
+            Err(SendTimeoutError::Timeout(m)) if !stopping(&links.control) => msg = m,
+            Err(_) => return false,
         }
     }
 }
 
-/// Sleep until `until`, in slices, returning `false` at once if `stop` is set.
-fn sleep_until(until: Instant, stop: &AtomicBool) -> bool {
+/// Wait `wait`; `false` at once if the run is ending. Messages meanwhile concern the lost
+/// source and are dropped.
+fn wait_or_stop(links: &Links, wait: Duration) -> bool {
+    let until = Instant::now() + wait;
     loop {
-        if stop.load(Ordering::Acquire) {
-            return false;
+        match links.control.recv_deadline(until) {
+            Ok(_) => continue,
+            Err(RecvTimeoutError::Timeout) => return true,
+            Err(RecvTimeoutError::Disconnected) => return false,
         }
-        let now = Instant::now();
-        if now >= until {
-            return true;
-        }
-        std::thread::sleep((until - now).min(Duration::from_millis(10)));
     }
 }
 
 /// The source thread's side of an outage: wait until the control thread has made the drive
-/// safe (`safe`), then reopen the source with backoff, reporting every attempt. `lost_at` is
-/// when the loss was seen. Returns the reopened source, or `None` (gave up, or stopping).
-fn reopen<S>(
-    r: &mut Reopener<S>,
-    lost_at: Instant,
-    stop: &AtomicBool,
-    safe: &AtomicBool,
-    abandon: &AtomicBool,
-    out: &mut HeapProd<Incoming>,
-    control: &std::thread::Thread,
-) -> Option<S> {
-    while !safe.swap(false, Ordering::AcqRel) {
-        if !sleep_until(Instant::now() + Duration::from_millis(5), stop) {
-            return None;
+/// safe ([`ToSource::Safe`]), then reopen the source with backoff, reporting every attempt.
+/// `lost_at` is when the loss was seen. Returns the reopened source, or `None` (gave up, or
+/// the run is ending).
+fn reopen<S>(r: &mut Reopener<S>, lost_at: Instant, links: &Links) -> Option<S> {
+    // An `Abandon` still queued was sent before the drive was made safe: it concerns the
+    // old source, not the one about to be opened.
+    loop {
+        match links.control.recv() {
+            Ok(ToSource::Safe) => break,
+            Ok(ToSource::Abandon) => continue,
+            Err(_) => return None,
         }
     }
-    // The control thread sets `abandon` only before it makes the drive safe: a request
-    // still pending concerns the old source, not the one about to be opened.
-    abandon.store(false, Ordering::Release);
     let mut attempt = 0u32;
     loop {
         attempt += 1;
         let wait = Duration::from_secs_f64(r.reopen.cfg.backoff_s(attempt));
-        if !sleep_until(Instant::now() + wait, stop) {
+        if !wait_or_stop(links, wait) {
             return None;
         }
         match (r.reopen.open)() {
             Ok(s) => {
                 let started = Instant::now();
-                push_message(out, Incoming::Reconnected { attempt, started }, stop);
-                control.unpark();
-                return Some(s);
+                let back = ReconnectReport::Reconnected { attempt, started };
+                return report(links, Incoming::Reopen(back)).then_some(s);
             }
             Err(error) => {
                 let next = r
                     .reopen
                     .cfg
                     .after_failure(&r.reopen.device, attempt, lost_at.elapsed());
-                push_message(
-                    out,
-                    Incoming::AttemptFailed {
-                        attempt,
-                        error,
-                        next_wait_s: next.as_ref().ok().copied(),
-                    },
-                    stop,
-                );
-                if let Err(message) = next {
-                    push_message(out, Incoming::GaveUp { message }, stop);
-                    control.unpark();
+                let failed = ReconnectReport::AttemptFailed {
+                    attempt,
+                    error,
+                    next_wait_s: next.as_ref().ok().copied(),
+                };
+                if !report(links, Incoming::Reopen(failed)) {
                     return None;
                 }
-                control.unpark();
+                if let Err(message) = next {
+                    report(links, Incoming::Reopen(ReconnectReport::GaveUp { message }));
+                    return None;
+                }
             }
         }
     }

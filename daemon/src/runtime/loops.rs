@@ -1,18 +1,17 @@
 //! The control thread's loops: in virtual time it reads the plant itself, batch by batch;
-//! paced, it waits on the source thread's ring ([`crate::io::source`]) and handles what
-//! arrives — batches, losses, reconnections — with the sensor timeout. Both drain the
-//! command queue between batches.
+//! paced, it waits on the source thread's channel ([`crate::io::source`]) and the command
+//! queue at once, and handles what arrives — batches, losses, reconnections, commands — with
+//! the sensor timeout. Both apply the queued commands between batches.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use crossbeam_channel::{never, select, Receiver, Sender};
 use drivers::{SampleBatch, SampleSource};
-use ringbuf::traits::{Consumer, Producer};
-use ringbuf::HeapCons;
 
 use crate::control::{Controller, Phase, Queued};
 use crate::io::drive::ReconnectReport;
-use crate::io::source::{Incoming, Reopener, SourceThread};
+use crate::io::source::{Incoming, Reopener, SourceThread, ToSource};
 use crate::record::recorder::RecorderSink;
 use crate::rig::Rig;
 
@@ -21,19 +20,28 @@ fn drain_commands<R: Rig>(
     ctl: &mut Controller,
     rig: &mut R,
     sink: &mut RecorderSink,
-    cmds: &mut HeapCons<Queued>,
+    cmds: &Receiver<Queued>,
 ) {
     ctl.abort_if_requested(rig, sink);
-    while let Some(q) = cmds.try_pop() {
-        // A command may wait on a device (an abort's make-safe): one beat per command.
-        ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
-        let reply = ctl.command(q.cmd, rig, sink);
-        if let Some(tx) = q.reply {
-            // The asker may have given up waiting; the event is in the log either way.
-            let _ = tx.send(reply);
-        }
+    while let Ok(q) = cmds.try_recv() {
+        apply_command(ctl, rig, sink, q);
     }
 }
+
+/// Apply one queued command and reply.
+fn apply_command<R: Rig>(ctl: &mut Controller, rig: &mut R, sink: &mut RecorderSink, q: Queued) {
+    // A command may wait on a device (an abort's make-safe): one beat per command.
+    ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+    let reply = ctl.command(q.cmd, rig, sink);
+    if let Some(tx) = q.reply {
+        // The asker may have given up waiting; the event is in the log either way.
+        let _ = tx.send(reply);
+    }
+}
+
+/// Longest wait for a batch, a message or a command before the loop looks at its clocks
+/// (sensor timeout, outage, drive reconnection).
+const TICK: Duration = Duration::from_millis(5);
 
 /// Virtual time: the control thread runs the plant itself, batch by batch.
 pub(super) fn inline_loop<R: Rig, S: SampleSource>(
@@ -41,7 +49,7 @@ pub(super) fn inline_loop<R: Rig, S: SampleSource>(
     rig: &mut R,
     mut samples: S,
     sink: &mut RecorderSink,
-    cmds: &mut HeapCons<Queued>,
+    cmds: &Receiver<Queued>,
 ) {
     let mut batch = SampleBatch::default();
     while !ctl.finished() {
@@ -64,7 +72,8 @@ pub(super) fn inline_loop<R: Rig, S: SampleSource>(
     }
 }
 
-/// Paced: a source thread reads batches into a ring; the control thread waits on it. With
+/// Paced: a source thread reads batches; the control thread waits on them and on the
+/// commands. With
 /// a `reopener`, a lost source is reopened ([`Controller::begin_outage`] and on). Returns the
 /// source when its thread ends normally.
 pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
@@ -72,15 +81,17 @@ pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     rig: &mut R,
     samples: S,
     sink: &mut RecorderSink,
-    cmds: &mut HeapCons<Queued>,
+    cmds: &Receiver<Queued>,
     sensor_timeout: Duration,
     reopener: Option<Reopener<S>>,
 ) -> Option<S> {
     let plan = reopener
         .as_ref()
         .map(|r| r.reopen.cfg.plan(&r.reopen.device));
-    let mut source = SourceThread::spawn(samples, reopener);
-    let links = source.links.clone();
+    let source = SourceThread::spawn(samples, reopener);
+    // Replaced by `never()` once closed, so a select does not spin on them.
+    let mut incoming = source.incoming.clone();
+    let mut commands = cmds.clone();
     let mut last_rx = Instant::now();
     // Added to the device indices of the current stream: its index 0 on the run's clock.
     let mut index_offset = 0u64;
@@ -95,13 +106,29 @@ pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
                     error,
                     next_wait_s,
                 } => ctl.reconnect_failed(sink, attempt, &error, next_wait_s),
-                ReconnectReport::Reconnected { attempt } => {
+                ReconnectReport::Reconnected { attempt, .. } => {
                     ctl.drive_reconnected(rig, sink, attempt)
                 }
                 ReconnectReport::GaveUp { message } => ctl.reconnect_gave_up(sink, message),
             }
         }
-        if let Some(inc) = source.incoming.try_pop() {
+        let next = select! {
+            recv(incoming) -> m => {
+                if m.is_err() {
+                    incoming = never();
+                }
+                m.ok()
+            }
+            recv(commands) -> q => {
+                match q {
+                    Ok(q) => apply_command(ctl, rig, sink, q),
+                    Err(_) => commands = never(),
+                }
+                continue;
+            }
+            default(TICK) => None,
+        };
+        if let Some(inc) = next {
             match inc {
                 Incoming::Batch {
                     mut batch,
@@ -115,20 +142,20 @@ pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
                         ctl.on_batch(&batch, received, rig, sink);
                         last_rx = Instant::now();
                     }
-                    let _ = source.free.try_push(batch);
+                    let _ = source.free.try_send(batch);
                 }
                 Incoming::Lost { kind, message } => {
                     if ctl.phase() != Phase::Reconnecting || ctl.waiting_for_drive() {
                         ctl.lost_samples_shutdown(rig, sink, kind, message);
-                        wait_out(ctl, sink, plan.as_deref(), last_rx, &links.safe);
+                        wait_out(ctl, sink, plan.as_deref(), last_rx, &source.to_source);
                     }
                 }
-                Incoming::AttemptFailed {
+                Incoming::Reopen(ReconnectReport::AttemptFailed {
                     attempt,
                     error,
                     next_wait_s,
-                } => ctl.reconnect_failed(sink, attempt, &error, next_wait_s),
-                Incoming::Reconnected { attempt, started } => {
+                }) => ctl.reconnect_failed(sink, attempt, &error, next_wait_s),
+                Incoming::Reopen(ReconnectReport::Reconnected { attempt, started }) => {
                     if ctl.phase() == Phase::Reconnecting {
                         let mut detail = format!("DAQ reopened at attempt {attempt}");
                         if outage_frames > 0 {
@@ -142,13 +169,14 @@ pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
                         last_rx = Instant::now();
                     }
                 }
-                Incoming::GaveUp { message } => ctl.reconnect_gave_up(sink, message),
+                Incoming::Reopen(ReconnectReport::GaveUp { message }) => {
+                    ctl.reconnect_gave_up(sink, message)
+                }
             }
             continue;
         }
         if ctl.phase() == Phase::Reconnecting && !ctl.waiting_for_drive() {
             ctl.outage_tick(sink);
-            std::thread::park_timeout(Duration::from_millis(5));
         } else if last_rx.elapsed() > sensor_timeout {
             let msg = format!(
                 "no samples for {:.3} s (limit {:.3} s)",
@@ -156,19 +184,19 @@ pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
                 sensor_timeout.as_secs_f64()
             );
             if plan.is_some() {
-                links.abandon.store(true, Ordering::Release);
+                let _ = source.to_source.try_send(ToSource::Abandon);
             }
             ctl.lost_samples_shutdown(rig, sink, "sensor_timeout", msg);
-            wait_out(ctl, sink, plan.as_deref(), last_rx, &links.safe);
-        } else {
-            std::thread::park_timeout(Duration::from_millis(5));
+            wait_out(ctl, sink, plan.as_deref(), last_rx, &source.to_source);
         }
     }
     ctl.shared.control_done.store(true, Ordering::Release);
+    let overflow = source.overflow.clone();
+    drop(incoming);
     let samples = source.stop();
-    // A batch dropped in the ring shows as an index gap to the controller unless it was the
-    // last one; count whichever is larger.
-    let overflow = links.overflow.load(Ordering::Relaxed);
+    // A batch dropped for want of room shows as an index gap to the controller unless it
+    // was the last one; count whichever is larger.
+    let overflow = overflow.load(Ordering::Relaxed);
     ctl.counters.dropped_samples = ctl.counters.dropped_samples.max(overflow);
     samples
 }
@@ -180,12 +208,12 @@ fn wait_out(
     sink: &mut RecorderSink,
     plan: Option<&str>,
     last_rx: Instant,
-    safe: &AtomicBool,
+    to_source: &Sender<ToSource>,
 ) {
     if let Some(plan) = plan {
         if ctl.can_wait_for_source() {
             ctl.begin_outage(sink, last_rx, plan);
-            safe.store(true, Ordering::Release);
+            let _ = to_source.try_send(ToSource::Safe);
         }
     }
 }

@@ -196,7 +196,7 @@ where
     )?;
 
     let shared = Arc::new(Shared::default());
-    let (commands, mut cmd_cons) = CommandQueue::new();
+    let (commands, cmd_cons) = CommandQueue::new();
     let commands = Arc::new(commands);
 
     // Watchdog: makes the drive safe if the control thread stops making progress.
@@ -221,12 +221,12 @@ where
                         &mut rig,
                         samples,
                         &mut sink,
-                        &mut cmd_cons,
+                        &cmd_cons,
                         sensor_timeout,
                         reopener,
                     )
                 } else {
-                    inline_loop(&mut ctl, &mut rig, samples, &mut sink, &mut cmd_cons);
+                    inline_loop(&mut ctl, &mut rig, samples, &mut sink, &cmd_cons);
                     None
                 }
             }));
