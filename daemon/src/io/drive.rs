@@ -347,6 +347,18 @@ fn nap_serving_safe<D: DriveOutput>(
     }
 }
 
+/// Marks the mailbox ended when the drive thread ends, by a panic too: a caller then hears
+/// [`DriveThreadError::Stopped`] at once instead of waiting out its timeout on a thread that
+/// is gone (the device, dropped in the unwinding, turns its output off if it can).
+struct Ended(Arc<Shared>);
+
+impl Drop for Ended {
+    fn drop(&mut self) {
+        self.0.lock().ended = true;
+        self.0.done.notify_all();
+    }
+}
+
 impl<D> DriveThread<D>
 where
     D: RateLimited + Send + 'static,
@@ -364,6 +376,7 @@ where
         let handle = std::thread::Builder::new()
             .name("drive".into())
             .spawn(move || {
+                let _ended = Ended(sh.clone());
                 let mut stats = DriveStats::default();
                 let failed = |e: &D::Error| DriveThreadError::Device {
                     kind: drivers::Error::kind(e),
@@ -619,6 +632,45 @@ mod tests {
         assert!(stats.merged > 0, "{stats:?}");
         assert!(stats.sent + stats.merged <= 20);
         assert_eq!(stats.latency.count(), stats.sent);
+    }
+
+    /// A device that panics on its first amplitude (a driver bug).
+    struct Panicking;
+
+    impl RateLimited for Panicking {}
+
+    impl DriveOutput for Panicking {
+        type Error = SlowError;
+        fn set_amplitude(&mut self, _: f64) -> Result<(), SlowError> {
+            panic!("driver bug");
+        }
+        fn make_safe(&mut self) -> Result<(), SlowError> {
+            Ok(())
+        }
+    }
+
+    /// A drive thread that died is said to have ended: make-safe fails at once with
+    /// `Stopped` (the drive state is unknown), never waits out its timeout.
+    #[test]
+    fn a_panicked_drive_thread_is_ended_not_waited_for() {
+        let (thread, mut mailbox, _) =
+            DriveThread::spawn(Panicking, Duration::from_secs(3600), None).unwrap();
+        mailbox.set_amplitude(1.0).unwrap();
+        // The thread takes the amplitude and panics: from then on every call says so.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !matches!(mailbox.set_amplitude(1.0), Err(DriveThreadError::Stopped)) {
+            assert!(
+                Instant::now() < deadline,
+                "the panicked thread is not marked ended"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        // At once, not after the hour-long safe timeout.
+        assert!(matches!(
+            mailbox.make_safe(),
+            Err(DriveThreadError::Stopped)
+        ));
+        assert!(thread.stop().is_none(), "the thread panicked");
     }
 
     #[test]

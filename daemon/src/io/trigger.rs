@@ -108,6 +108,22 @@ impl TriggerOutput for TriggerMailbox {
     }
 }
 
+/// Marks the mailbox ended when the trigger thread ends, by a panic too: requests then fail
+/// at once with [`TriggerThreadError::Stopped`] instead of queueing for a thread that is
+/// gone.
+struct Ended(Arc<Shared>);
+
+impl Drop for Ended {
+    fn drop(&mut self) {
+        let mut m = self.0.lock();
+        m.ended = true;
+        if !m.stop {
+            // Not asked to end: the next poll reports it (once), as a device error would be.
+            m.error.get_or_insert(TriggerThreadError::Stopped);
+        }
+    }
+}
+
 /// The trigger thread: owns the box until [`TriggerThread::stop`].
 pub struct TriggerThread<T> {
     shared: Arc<Shared>,
@@ -125,6 +141,7 @@ where
         let handle = std::thread::Builder::new()
             .name("trigger".into())
             .spawn(move || {
+                let _ended = Ended(sh.clone());
                 let mut fired = Vec::new();
                 loop {
                     let request = {
@@ -240,6 +257,50 @@ mod tests {
             }
             Ok(())
         }
+    }
+
+    /// A box whose driver panics when armed.
+    struct PanickingBox;
+
+    impl TriggerOutput for PanickingBox {
+        type Error = Refused;
+        fn arm(&mut self, _: &TriggerPattern) -> Result<(), Refused> {
+            panic!("driver bug");
+        }
+        fn disarm(&mut self) -> Result<(), Refused> {
+            Ok(())
+        }
+        fn poll_fired(&mut self, _: &mut Vec<FiredTrigger>) -> Result<(), Refused> {
+            Ok(())
+        }
+    }
+
+    /// A trigger thread that died is said to have ended: requests fail with `Stopped`
+    /// (the control thread logs a trigger error) instead of queueing for nobody.
+    #[test]
+    fn a_panicked_trigger_thread_is_ended() {
+        let (thread, mut mailbox) = TriggerThread::spawn(PanickingBox).unwrap();
+        mailbox.arm(&pattern(1.0)).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let mut fired = Vec::new();
+        while !matches!(
+            mailbox.poll_fired(&mut fired),
+            Err(TriggerThreadError::Stopped)
+        ) {
+            assert!(
+                Instant::now() < deadline,
+                "the poll never reports the dead thread"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        while !matches!(mailbox.disarm(), Err(TriggerThreadError::Stopped)) {
+            assert!(
+                Instant::now() < deadline,
+                "the panicked thread is not marked ended"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert!(thread.stop().is_none(), "the thread panicked");
     }
 
     fn pattern(start_s: f64) -> TriggerPattern {
