@@ -70,7 +70,7 @@ pub struct SourceThread<S> {
     /// Abandon the source, or let it be reopened; dropped, the thread stops.
     pub to_source: Sender<ToSource>,
     /// Frames of batches dropped because the control thread had not taken the previous
-    /// [`QUEUE_LEN`] yet.
+    /// `QUEUE_LEN` (64) yet.
     pub overflow: Arc<AtomicU64>,
     handle: std::io::Result<JoinHandle<Option<S>>>,
 }
