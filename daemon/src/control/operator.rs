@@ -208,10 +208,14 @@ impl Controller {
                 if let Some(o) = previous {
                     self.video_event(sink, o);
                 }
-                let msg = format!(
+                let mut msg = format!(
                     "video: {} pairs {} s apart, {} s between frames, from t = {:.4} s",
                     p.pairs, p.period_s, p.pair_spacing_s, p.start_s
                 );
+                if !rig.trigger_answers_at_once() {
+                    msg += "; sent to the trigger box, whose refusal would follow as a \
+                            trigger_error event";
+                }
                 self.event(sink, "video_start", Severity::Info, msg);
             }
             Err(e) => self.event(

@@ -109,6 +109,9 @@ impl<T: TriggerOutput> Rig for DevicesRig<T> {
     fn poll_drive_reconnect(&mut self) -> Option<crate::io::drive::ReconnectReport> {
         self.drive.poll_reconnect()
     }
+    fn trigger_answers_at_once(&self) -> bool {
+        false
+    }
 }
 
 /// `a + b`, counter by counter.

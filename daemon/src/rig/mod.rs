@@ -35,4 +35,9 @@ pub trait Rig {
     fn poll_drive_reconnect(&mut self) -> Option<crate::io::drive::ReconnectReport> {
         None
     }
+    /// Whether the trigger box has answered an `arm` by the time the call returns. A box on
+    /// its own thread has not: its refusal comes later, as a `trigger_error` event.
+    fn trigger_answers_at_once(&self) -> bool {
+        true
+    }
 }
