@@ -56,6 +56,9 @@ fn main() {
         serve(Path::new(&config));
         return;
     }
+    // The binaries are built before any instrument process starts (that process lives for a
+    // bounded time, and a first build takes a minute).
+    let _ = system_tests::shakerd();
     // `cargo test -p system-tests --test hil -- WORD` runs the tests whose name contains WORD.
     let filter: Vec<String> = std::env::args()
         .skip(1)

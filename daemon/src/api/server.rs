@@ -28,8 +28,9 @@ async fn answer(line: &str, shared: &Shared, commands: &CommandQueue) -> serde_j
         }
         Request::Command(cmd) => cmd,
     };
-    let Some(rx) = commands.send(cmd) else {
-        return serde_json::json!({ "ok": false, "error": "command queue full" });
+    let rx = match commands.send(cmd) {
+        Ok(rx) => rx,
+        Err(why) => return serde_json::json!({ "ok": false, "error": why }),
     };
     match tokio::time::timeout(REPLY_TIMEOUT, rx).await {
         Ok(Ok(r)) if r.ok => {

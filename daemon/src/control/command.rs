@@ -162,14 +162,23 @@ impl CommandQueue {
 
     /// Queue a command for the control thread; its reply arrives on the receiver once the
     /// control thread has applied or refused it (dropped unanswered if the run ends first).
-    /// `None` if the queue is full.
-    pub fn send(&self, cmd: Command) -> Option<tokio::sync::oneshot::Receiver<CommandReply>> {
+    /// `Err` says why it could not be queued.
+    pub fn send(
+        &self,
+        cmd: Command,
+    ) -> Result<tokio::sync::oneshot::Receiver<CommandReply>, &'static str> {
         let (tx, rx) = tokio::sync::oneshot::channel();
         let q = Queued {
             cmd,
             reply: Some(tx),
         };
-        self.tx.try_send(q).is_ok().then_some(rx)
+        match self.tx.try_send(q) {
+            Ok(()) => Ok(rx),
+            Err(crossbeam_channel::TrySendError::Full(_)) => Err("command queue full"),
+            Err(crossbeam_channel::TrySendError::Disconnected(_)) => {
+                Err("the run has ended: no control thread takes commands")
+            }
+        }
     }
 }
 

@@ -285,6 +285,13 @@ impl DriveMailbox {
         let mut m = self.shared.lock();
         m.target = None;
         m.error = None;
+        if m.ended {
+            // Nobody left to reopen it: say so at once rather than wait for attempts.
+            m.reports.push_back(ReconnectReport::GaveUp {
+                message: "the drive thread has ended: the generator cannot be reopened".into(),
+            });
+            return;
+        }
         m.reconnect_wanted = true;
         self.shared.work.notify_one();
     }
@@ -656,19 +663,27 @@ mod tests {
         let (thread, mut mailbox, _) =
             DriveThread::spawn(Panicking, Duration::from_secs(3600), None).unwrap();
         mailbox.set_amplitude(1.0).unwrap();
-        // The thread takes the amplitude and panics: from then on every call says so.
-        let deadline = Instant::now() + Duration::from_secs(30);
+        // The thread takes the amplitude and panics: from then on every call says so. A
+        // generous deadline: the panic's report (a backtrace, with RUST_BACKTRACE) may take
+        // seconds on a loaded machine.
+        let deadline = Instant::now() + Duration::from_secs(120);
         while !matches!(mailbox.set_amplitude(1.0), Err(DriveThreadError::Stopped)) {
             assert!(
                 Instant::now() < deadline,
                 "the panicked thread is not marked ended"
             );
-            std::thread::sleep(Duration::from_millis(1));
+            std::thread::sleep(Duration::from_millis(5));
         }
         // At once, not after the hour-long safe timeout.
         assert!(matches!(
             mailbox.make_safe(),
             Err(DriveThreadError::Stopped)
+        ));
+        // Reconnecting it gives up at once: nobody is left to make the attempts.
+        mailbox.reconnect();
+        assert!(matches!(
+            mailbox.poll_reconnect(),
+            Some(ReconnectReport::GaveUp { .. })
         ));
         assert!(thread.stop().is_none(), "the thread panicked");
     }
@@ -679,16 +694,16 @@ mod tests {
         let (thread, mut mailbox, _) =
             DriveThread::spawn(dev, Duration::from_secs(5), None).unwrap();
         mailbox.set_amplitude(0.5).unwrap();
-        // The failure surfaces on a later call (after the drive thread took the command).
-        let mut err = None;
-        for _ in 0..500 {
+        // The failure surfaces on a later call (after the drive thread took the command;
+        // the same refused amplitude is posted again, so a merge cannot hide it).
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let err = loop {
             std::thread::sleep(Duration::from_millis(2));
-            if let Err(e) = mailbox.set_amplitude(0.4) {
-                err = Some(e);
-                break;
+            if let Err(e) = mailbox.set_amplitude(0.5) {
+                break e;
             }
-        }
-        let err = err.expect("the failure was never reported");
+            assert!(Instant::now() < deadline, "the failure was never reported");
+        };
         assert_eq!(drivers::Error::kind(&err), ErrorKind::Rejected);
         assert!(err.to_string().contains("0.5 V refused"), "{err}");
         mailbox.make_safe().unwrap();

@@ -9,9 +9,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{
-    bounded, Receiver, RecvTimeoutError, SendTimeoutError, Sender, TryRecvError,
-};
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError};
 use drivers::{SampleBatch, SampleSource};
 
 use crate::io::drive::{ReconnectReport, Reopen};
@@ -125,11 +123,6 @@ struct Links {
     overflow: Arc<AtomicU64>,
 }
 
-/// Whether the control thread is gone (the run is ending).
-fn stopping(control: &Receiver<ToSource>) -> bool {
-    matches!(control.try_recv(), Err(TryRecvError::Disconnected))
-}
-
 /// The source thread's work: read, hand over, and around a loss reopen.
 fn source_loop<S: SampleSource>(
     samples: S,
@@ -170,10 +163,15 @@ fn source_loop<S: SampleSource>(
                     batch,
                     received: Instant::now(),
                 };
-                if links.out.try_send(inc).is_err() {
-                    links.overflow.fetch_add(frames, Ordering::Relaxed);
+                match links.out.try_send(inc) {
+                    Ok(()) => continue,
+                    Err(TrySendError::Full(_)) => {
+                        links.overflow.fetch_add(frames, Ordering::Relaxed);
+                        continue;
+                    }
+                    // The run is ending: the batch was read after the control thread's last.
+                    Err(TrySendError::Disconnected(_)) => break,
                 }
-                continue;
             }
             Ok(false) => Incoming::Lost {
                 kind: "stream_ended",
@@ -201,15 +199,9 @@ fn source_loop<S: SampleSource>(
 }
 
 /// Hand a message (not a batch) to the control thread: waits for room rather than drop it.
-/// `false` if the run is ending.
-fn report(links: &Links, mut msg: Incoming) -> bool {
-    loop {
-        match links.out.send_timeout(msg, Duration::from_millis(10)) {
-            Ok(()) => return true,
-            Err(SendTimeoutError::Timeout(m)) if !stopping(&links.control) => msg = m,
-            Err(_) => return false,
-        }
-    }
+/// `false` if the run is ending (the control thread's end is gone).
+fn report(links: &Links, msg: Incoming) -> bool {
+    links.out.send(msg).is_ok()
 }
 
 /// Wait `wait`; `false` at once if the run is ending. Messages meanwhile concern the lost
@@ -250,7 +242,9 @@ fn reopen<S>(r: &mut Reopener<S>, lost_at: Instant, links: &Links) -> Option<S> 
             Ok(s) => {
                 let started = Instant::now();
                 let back = ReconnectReport::Reconnected { attempt, started };
-                return report(links, Incoming::Reopen(back)).then_some(s);
+                // Kept even if the run is ending: the caller stops it and counts it.
+                report(links, Incoming::Reopen(back));
+                return Some(s);
             }
             Err(error) => {
                 let next = r

@@ -281,7 +281,8 @@ mod tests {
     fn a_panicked_trigger_thread_is_ended() {
         let (thread, mut mailbox) = TriggerThread::spawn(PanickingBox).unwrap();
         mailbox.arm(&pattern(1.0)).unwrap();
-        let deadline = Instant::now() + Duration::from_secs(30);
+        // Generous: the panic's report may take seconds on a loaded machine.
+        let deadline = Instant::now() + Duration::from_secs(120);
         let mut fired = Vec::new();
         while !matches!(
             mailbox.poll_fired(&mut fired),

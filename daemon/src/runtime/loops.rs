@@ -73,9 +73,8 @@ pub(super) fn inline_loop<R: Rig, S: SampleSource>(
 }
 
 /// Paced: a source thread reads batches; the control thread waits on them and on the
-/// commands. With
-/// a `reopener`, a lost source is reopened ([`Controller::begin_outage`] and on). Returns the
-/// source when its thread ends normally.
+/// commands. With a `reopener`, a lost source is reopened ([`Controller::begin_outage`] and
+/// on). Returns the source when its thread ends normally.
 pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     ctl: &mut Controller,
     rig: &mut R,
@@ -124,7 +123,9 @@ pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
                     Ok(q) => apply_command(ctl, rig, sink, q),
                     Err(_) => commands = never(),
                 }
-                continue;
+                // On to the clocks: a stream of commands must not hold off the sensor
+                // timeout or the outage's.
+                None
             }
             default(TICK) => None,
         };

@@ -71,10 +71,9 @@ pub struct DaqStream<P: Write> {
 impl<P: Write> Drop for DaqStream<P> {
     fn drop(&mut self) {
         if self.streaming {
-            let _ = self
-                .port
-                .write_all(b"STOP\n")
-                .and_then(|()| self.port.flush());
+            // No flush: on a serial port it waits for the line to drain, without a timeout;
+            // the port's write timeout bounds the write.
+            let _ = self.port.write_all(b"STOP\n");
         }
     }
 }
