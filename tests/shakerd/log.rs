@@ -33,15 +33,55 @@ fn python_check(args: &[&str]) -> Option<serde_json::Value> {
 
 /// The finished file decodes with the Rust reader and with Python's `mcap`, which agree
 /// with the recorder's counts, the summary statistics and the metadata.
+/// The wall clock, in ns since the Unix epoch.
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
+
 #[test]
 fn finished_file_decodes_in_rust_and_python() {
     let extra = "[[protocol.video]]\nstart_s = 0.5\nduration_s = 1.0\n[[protocol.step]]\nkind = \"hold\"\ngamma = 2.3\nduration_s = 2.0\n";
+    let before_ns = wall_ns();
     let s = util::run("finished_file", &config_text("", &[], extra), 0.0, None);
+    let after_ns = wall_ns();
     let file = &s.recorder.files[0];
     let buf = std::fs::read(file).unwrap();
     let summary = mcap::Summary::read(&buf)
         .unwrap()
         .expect("a summary section");
+    // Log times are on the wall clock: the run's start plus device time, which the messages
+    // keep. A viewer shows the run on its date, not on 1970-01-01.
+    let run = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "run")
+        .expect("run metadata");
+    let run = mcap::read::metadata(&buf, run).unwrap();
+    let zero: u64 = run.metadata["log_time_zero_ns"].parse().unwrap();
+    assert!(
+        (before_ns..=after_ns).contains(&zero),
+        "log time zero {zero} outside the run's wall-clock span {before_ns}..{after_ns}"
+    );
+    let stats = summary.stats.as_ref().expect("statistics");
+    assert!(stats.message_start_time >= zero, "{stats:?}");
+    for (topic, field) in [
+        ("/control", "t_s"),
+        ("/events", "t_s"),
+        ("/triggers", "acknowledged_s"),
+        ("/truth", "t_s"),
+    ] {
+        for (log_time, payload) in &util::read_mcap(file, false)[topic] {
+            let v: serde_json::Value = serde_json::from_slice(payload).unwrap();
+            let t = v[field]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{topic}: no {field}: {v}"));
+            let device_ns = (t * 1e9).round().max(0.0) as u64;
+            assert_eq!(*log_time, zero + device_ns, "{topic}: {v}");
+        }
+    }
     let topics: Vec<_> = summary.channels.values().map(|c| c.topic.clone()).collect();
     for t in daemon::record::recorder::TOPICS {
         assert!(topics.iter().any(|x| x == t), "no channel {t}");

@@ -122,6 +122,11 @@ pub struct FileHeader {
     pub config_toml: String,
     /// Further metadata (`run` record): seed, sample rate, start time, version.
     pub run_metadata: BTreeMap<String, String>,
+    /// The log time of device time 0: the wall clock at the run's start, in ns since the
+    /// Unix epoch (also in the `run` metadata as `log_time_zero_ns`). Every message's log
+    /// time is this plus its device time, so viewers show the run on its date while the
+    /// messages keep device time; 0 gives device time as log time, as logs before it had.
+    pub log_time_zero_ns: u64,
 }
 
 /// Start the recorder thread writing `{out_dir}/{name}_{NNN}.mcap`, where `name` is
@@ -158,7 +163,7 @@ pub fn spawn(
     // Open the first file before returning, so a bad directory fails the run at once. A
     // run of the same name started meanwhile takes the next free name, never its file.
     let mut k = 1u32;
-    while let Err(e) = rec.open_next(0) {
+    while let Err(e) = rec.open_next(rec.header.log_time_zero_ns) {
         let taken = e
             .downcast_ref::<std::io::Error>()
             .is_some_and(|io| io.kind() == std::io::ErrorKind::AlreadyExists);
@@ -436,6 +441,10 @@ impl Recorder {
         })?;
         let mut run = self.header.run_metadata.clone();
         run.insert("file_index".into(), n.to_string());
+        run.insert(
+            "log_time_zero_ns".into(),
+            self.header.log_time_zero_ns.to_string(),
+        );
         // The name the files carry: `NAME-2` when NAME was taken.
         if run.contains_key("name") {
             run.insert("name".into(), self.run_name.clone());
@@ -491,6 +500,11 @@ impl Recorder {
         Ok(())
     }
 
+    /// The log time of device time `t_s`.
+    fn log_ns(&self, t_s: f64) -> u64 {
+        self.header.log_time_zero_ns.saturating_add(secs_to_ns(t_s))
+    }
+
     fn write_message(&mut self, topic: usize, log_ns: u64) -> Result<()> {
         self.maybe_rotate(log_ns)?;
         let Some(f) = self.file.as_mut() else {
@@ -515,7 +529,7 @@ impl Recorder {
     fn write_json<T: serde::Serialize>(&mut self, topic: usize, t_s: f64, value: &T) -> Result<()> {
         self.scratch.clear();
         serde_json::to_writer(&mut self.scratch, value)?;
-        self.write_message(topic, secs_to_ns(t_s))
+        self.write_message(topic, self.log_ns(t_s))
     }
 
     fn write(&mut self, r: Record) -> Result<()> {
@@ -581,7 +595,7 @@ impl Recorder {
         }
         self.scratch.clear();
         self.pending.encode(&mut self.scratch);
-        let log_ns = secs_to_ns(self.pending.first_index as f64 * self.pending.dt_s);
+        let log_ns = self.log_ns(self.pending.first_index as f64 * self.pending.dt_s);
         self.report.frames += self.pending.accel.len() as u64;
         self.write_message(0, log_ns)?;
         self.pending.accel.clear();

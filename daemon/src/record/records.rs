@@ -8,6 +8,14 @@
 //! | `/triggers` | json | jsonschema of [`TriggerRecord`] | acknowledged camera trigger |
 //! | `/truth` | json | jsonschema of [`TruthRecord`] | drive cycle (simulated runs only) |
 //!
+//! **Times.** Every message carries its device time (`t_s`, or `first_index` × `dt_s`: the
+//! run's clock, 0 at its start). Its MCAP log time is the run's start on the wall clock (ns
+//! since the Unix epoch, the `run` metadata's `log_time_zero_ns`) plus that device time, so
+//! Foxglove and the `mcap` tools show a run at the date and hour it ran, in a real, paced or
+//! virtual-time run alike (a virtual-time run is as long in log time as on its device clock,
+//! however fast it computed). Logs written before this have `log_time_zero_ns` absent and
+//! log time = device time; the readers take both.
+//!
 //! Raw samples are protobuf because it is the one compact binary encoding that Foxglove,
 //! the Python `mcap` tools (`mcap-protobuf-support`) and any protobuf library decode from the
 //! schema stored in the file alone: packed `float` arrays cost 4 bytes a sample plus a few
@@ -188,7 +196,8 @@ pub enum Record {
 pub const SAMPLE_BATCH_PROTO: &str = r#"syntax = "proto3";
 package shakerd;
 // A run of consecutive DAQ frames. Frame k was sampled at (first_index + k) * dt_s on the
-// device clock; the MCAP log time of the message is first_index * dt_s in ns.
+// device clock; the MCAP log time of the message is the run's log_time_zero_ns plus
+// first_index * dt_s in ns.
 message SampleBatch {
   uint64 first_index = 1;   // device sample index of the first frame
   double dt_s = 2;          // sample period, s

@@ -22,8 +22,10 @@
 //!
 //! # Time window
 //! `--start`/`--end` are seconds from the start of the log (the earliest log time in the first
-//! file, which for shakerd's device clock is ≈ 0), or, with `--absolute`, log times in seconds
-//! (log time / 10⁹). The window is half open: start ≤ t < end, compared in integer ns.
+//! file: the run's start, device time ≈ 0), or, with `--absolute`, log times in seconds (log
+//! time / 10⁹: seconds since the Unix epoch for shakerd's logs, device seconds for logs written
+//! before log times were on the wall clock). The window is half open: start ≤ t < end,
+//! compared in integer ns.
 //!
 //! # Re-control
 //! [`recontrol`](fn@recontrol) feeds the recorded `/samples` through a fresh

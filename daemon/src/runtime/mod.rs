@@ -192,6 +192,8 @@ where
         FileHeader {
             config_toml: config_text.to_string(),
             run_metadata: run_meta,
+            // Device time starts with the control thread, a moment from now.
+            log_time_zero_ns: recorder::now_ns(),
         },
     )?;
 
