@@ -123,17 +123,8 @@ fn a_second_run_of_the_same_name_never_overwrites_the_first() {
     assert_eq!(std::fs::read(&f1).unwrap(), bytes, "the first log changed");
     util::read_mcap(&f2, false);
     // The second log's run metadata names the run as its files do.
-    let buf = std::fs::read(&f2).unwrap();
-    let summary = mcap::Summary::read(&buf)
-        .unwrap()
-        .expect("a summary section");
-    let run = summary
-        .metadata_indexes
-        .iter()
-        .find(|m| m.name == "run")
-        .expect("run metadata");
-    let run = mcap::read::metadata(&buf, run).unwrap();
-    assert_eq!(run.metadata.get("name").map(String::as_str), Some("same-2"));
+    let run = util::run_metadata(&f2);
+    assert_eq!(run.get("name").map(String::as_str), Some("same-2"));
 }
 
 /// A small tmpfs, unmounted when dropped.

@@ -54,13 +54,9 @@ fn finished_file_decodes_in_rust_and_python() {
         .expect("a summary section");
     // Log times are on the wall clock: the run's start plus device time, which the messages
     // keep. A viewer shows the run on its date, not on 1970-01-01.
-    let run = summary
-        .metadata_indexes
-        .iter()
-        .find(|m| m.name == "run")
-        .expect("run metadata");
-    let run = mcap::read::metadata(&buf, run).unwrap();
-    let zero: u64 = run.metadata["log_time_zero_ns"].parse().unwrap();
+    let zero: u64 = util::run_metadata(file)["log_time_zero_ns"]
+        .parse()
+        .unwrap();
     assert!(
         (before_ns..=after_ns).contains(&zero),
         "log time zero {zero} outside the run's wall-clock span {before_ns}..{after_ns}"

@@ -95,6 +95,20 @@ pub fn read_mcap(path: &Path, allow_cut: bool) -> Messages {
     out
 }
 
+/// The `run` metadata record of a finished file (name, seed, log time zero, ...).
+pub fn run_metadata(path: &Path) -> BTreeMap<String, String> {
+    let buf = std::fs::read(path).unwrap();
+    let summary = mcap::Summary::read(&buf)
+        .unwrap()
+        .unwrap_or_else(|| panic!("{}: no summary section", path.display()));
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "run")
+        .unwrap_or_else(|| panic!("{}: no run metadata", path.display()));
+    mcap::read::metadata(&buf, index).unwrap().metadata
+}
+
 /// JSON payloads of `topic`.
 pub fn json(msgs: &Messages, topic: &str) -> Vec<serde_json::Value> {
     msgs.get(topic)
