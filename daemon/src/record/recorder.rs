@@ -120,7 +120,8 @@ pub struct FileHeader {
     /// The run's configuration as TOML text (metadata `config` and attachment
     /// `config.toml`).
     pub config_toml: String,
-    /// Further metadata (`run` record): seed, sample rate, start time, version.
+    /// Further metadata (`run` record): seed, sample rate, version; the recorder adds the
+    /// run's `name` (as its files have it), `file_index` and `log_time_zero_ns`.
     pub run_metadata: BTreeMap<String, String>,
     /// The log time of device time 0: the wall clock at the run's start, in ns since the
     /// Unix epoch (also in the `run` metadata as `log_time_zero_ns`). Every message's log
@@ -445,10 +446,8 @@ impl Recorder {
             "log_time_zero_ns".into(),
             self.header.log_time_zero_ns.to_string(),
         );
-        // The name the files carry: `NAME-2` when NAME was taken.
-        if run.contains_key("name") {
-            run.insert("name".into(), self.run_name.clone());
-        }
+        // The name the files carry (`NAME-2` when NAME was taken): the recorder chose it.
+        run.insert("name".into(), self.run_name.clone());
         writer.write_metadata(&Metadata {
             name: "run".into(),
             metadata: run,

@@ -91,13 +91,15 @@ pub(super) fn threaded_loop<R: Rig, S: SampleSource + Send + 'static>(
     // Replaced by `never()` once closed, so a select does not spin on them.
     let mut incoming = source.incoming.clone();
     let mut commands = cmds.clone();
+    // The control thread heeds what arrives first: a batch or message, or a command.
     let mut last_rx = Instant::now();
     // Added to the device indices of the current stream: its index 0 on the run's clock.
     let mut index_offset = 0u64;
     let mut outage_frames = 0u64;
     while !ctl.finished() {
         ctl.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
-        drain_commands(ctl, rig, sink, cmds);
+        // Commands come through the select below, the one place they are taken here.
+        ctl.abort_if_requested(rig, sink);
         while let Some(r) = rig.poll_drive_reconnect() {
             match r {
                 ReconnectReport::AttemptFailed {

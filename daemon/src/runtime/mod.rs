@@ -155,7 +155,6 @@ where
             .collect::<Vec<_>>()
             .join(","),
     );
-    run_meta.insert("name".into(), name.clone());
     run_meta.insert("paced".into(), paced.to_string());
     run_meta.insert(
         "rig".into(),
