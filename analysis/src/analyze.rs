@@ -63,7 +63,7 @@ impl SmoothingConfig {
                     });
                 }
                 let n = (s * rate_hz).round().max(1.0) as usize;
-                let n = if n % 2 == 0 { n + 1 } else { n };
+                let n = if n.is_multiple_of(2) { n + 1 } else { n };
                 n.max(self.order + 1 + (self.order % 2 == 1) as usize)
             }
         };

@@ -39,7 +39,7 @@ impl SavGol {
     /// # Errors
     /// [`AnalysisError::InvalidConfig`] for an even or zero window, or an order ≥ window.
     pub fn validate(&self) -> Result<(), AnalysisError> {
-        if self.window % 2 == 0 {
+        if self.window.is_multiple_of(2) {
             return Err(AnalysisError::InvalidConfig {
                 field: "smoothing.window",
                 value: self.window.to_string(),

@@ -42,6 +42,7 @@ pub mod api;
 pub mod config;
 pub mod control;
 pub mod io;
+pub mod live;
 pub mod log;
 pub mod record;
 pub mod replay;

@@ -77,6 +77,10 @@ enum Cmd {
         /// Run name, the prefix of the files (default `run-<unix seconds>`).
         #[arg(long)]
         name: Option<String>,
+        /// Serve the live view: Foxglove WebSocket and the dashboard (overrides
+        /// `live.enabled`; addresses and token in `[live]`).
+        #[arg(long)]
+        live: bool,
         /// Print the summary as JSON.
         #[arg(long)]
         json: bool,
@@ -209,6 +213,7 @@ fn real_main() -> Result<ExitCode> {
             paced,
             open_loop,
             name,
+            live,
             json,
         } => {
             let (cfg, text) = match &config {
@@ -229,6 +234,7 @@ fn real_main() -> Result<ExitCode> {
                 open_loop_v: open_loop,
                 paced: paced.then_some(true),
                 name,
+                live: live.then_some(true),
             };
             let summary = runtime::run(&cfg, &text, &opts)?;
             if json {

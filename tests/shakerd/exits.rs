@@ -2,7 +2,7 @@
 //! it ended, the exit status tells scripts, and nothing of the user's is deleted or
 //! overwritten.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
@@ -10,7 +10,9 @@ use daemon::api::{self, Request};
 use daemon::control::{self, Ending};
 use daemon::runtime::{self, RunOptions};
 
-use crate::util::{self, config_text, signal, spawn_paced};
+use crate::util::{
+    self, config_text, finished, signal, spawn_paced, spawn_with_socket, summary_of, wait_running,
+};
 
 /// The drive is off where it counts: the plant's own amplitude after the daemon let go,
 /// the last event says so, and the log's events are the summary's.
@@ -216,52 +218,6 @@ fn bad_command_line_overrides_are_refused() {
         0,
         "a refused run wrote files"
     );
-}
-
-/// A paced run in the background with its control socket in `dir`.
-fn spawn_with_socket(dir: &Path, name: &str, config_extra: &str) -> (std::process::Child, PathBuf) {
-    let sock = dir.join("s.sock");
-    let child = spawn_paced(
-        dir,
-        name,
-        config_extra,
-        &["--socket", sock.to_str().unwrap()],
-    );
-    (child, sock)
-}
-
-/// Poll the run's status over its socket until it is `running` (deadline 60 s).
-fn wait_running(sock: &Path, child: &mut std::process::Child) -> serde_json::Value {
-    let t0 = Instant::now();
-    loop {
-        if let Ok(r) = api::client(sock, &Request::Status {}) {
-            if r["status"]["phase"] == "running" {
-                return r["status"].clone();
-            }
-        }
-        if let Some(st) = child.try_wait().unwrap() {
-            panic!("the run ended before running: {st}");
-        }
-        assert!(t0.elapsed() < Duration::from_secs(60), "never running");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// Wait for the run to end; its exit status must be `code`; its JSON summary.
-fn finished(child: std::process::Child, code: i32) -> serde_json::Value {
-    let out = child.wait_with_output().unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(code),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    summary_of(&out)
-}
-
-fn summary_of(out: &Output) -> serde_json::Value {
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)))
 }
 
 /// SIGHUP (its default would kill the process with the drive on) soft-stops the run: exit

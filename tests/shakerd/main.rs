@@ -5,10 +5,12 @@
 //! - `faults`: every supervisor path by fault injection on the plant.
 //! - `log`: the MCAP files (Rust reader, Python reader), SIGTERM, SIGKILL and recover.
 //! - `cli`: config errors and the command line.
+//! - `live`: the live view, from a Foxglove client, headless Chromium and raw HTTP.
 
 mod cli;
 mod exits;
 mod faults;
+mod live;
 mod log;
 mod run;
 mod util;

@@ -221,3 +221,53 @@ pub fn signal(child: &Child, sig: &str) {
         .unwrap();
     assert!(ok.success());
 }
+
+/// A paced run in the background with its control socket in `dir`.
+pub fn spawn_with_socket(
+    dir: &Path,
+    name: &str,
+    config_extra: &str,
+) -> (std::process::Child, PathBuf) {
+    let sock = dir.join("s.sock");
+    let child = spawn_paced(
+        dir,
+        name,
+        config_extra,
+        &["--socket", sock.to_str().unwrap()],
+    );
+    (child, sock)
+}
+
+/// Poll the run's status over its socket until it is `running` (deadline 60 s).
+pub fn wait_running(sock: &Path, child: &mut std::process::Child) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(r) = daemon::api::client(sock, &daemon::api::Request::Status {}) {
+            if r["status"]["phase"] == "running" {
+                return r["status"].clone();
+            }
+        }
+        if let Some(st) = child.try_wait().unwrap() {
+            panic!("the run ended before running: {st}");
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "never running");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Wait for the run to end; its exit status must be `code`; its JSON summary.
+pub fn finished(child: std::process::Child, code: i32) -> serde_json::Value {
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(code),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    summary_of(&out)
+}
+
+pub fn summary_of(out: &std::process::Output) -> serde_json::Value {
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)))
+}

@@ -1,5 +1,8 @@
 //! The control API: a Unix socket (mode 0600) speaking JSON lines, one request per line,
-//! one response per line. Nothing else listens.
+//! one response per line. The live view ([`crate::live`]: Foxglove services and parameters,
+//! the dashboard's `POST /api/command`) takes the same requests and answers them through the
+//! same function ([`server::answer_request`]), so every interface has the same bounds and
+//! replies.
 //!
 //! Requests ([`Request`]; `cmd` selects): `{"cmd":"status"}`, and the control thread's
 //! [`Command`](crate::control::Command)s: `{"cmd":"set_setpoint","gamma":2.3}`,

@@ -16,11 +16,30 @@ const REPLY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Answer one request line: a command's answer comes after the control thread applied or
 /// refused it, with the event it logged.
+/// The socket's `status` also says where the live view serves, with its token: the socket
+/// (mode 0600) is the operator's, the live view's own status never carries the token.
 async fn answer(line: &str, shared: &Shared, commands: &CommandQueue) -> serde_json::Value {
-    let req: Request = match serde_json::from_str(line) {
-        Ok(r) => r,
-        Err(e) => return serde_json::json!({ "ok": false, "error": format!("bad request: {e}") }),
-    };
+    match serde_json::from_str(line) {
+        Ok(Request::Status {}) => {
+            let mut reply = answer_request(Request::Status {}, shared, commands).await;
+            if let Some(live) = shared.live.get() {
+                reply["live"] = serde_json::to_value(live).unwrap_or_default();
+            }
+            reply
+        }
+        Ok(req) => answer_request(req, shared, commands).await,
+        Err(e) => serde_json::json!({ "ok": false, "error": format!("bad request: {e}") }),
+    }
+}
+
+/// Answer a request, whichever interface it came from (this socket, the live view's
+/// Foxglove services and dashboard): `status`, or a command answered after the control
+/// thread applied or refused it, with the event it logged.
+pub async fn answer_request(
+    req: Request,
+    shared: &Shared,
+    commands: &CommandQueue,
+) -> serde_json::Value {
     let cmd = match req {
         Request::Status {} => {
             let status = shared.status.lock().map(|s| s.clone()).unwrap_or_default();

@@ -9,6 +9,7 @@ mod camera;
 mod control;
 mod devices;
 mod limits;
+mod live;
 mod protocol;
 mod recorder;
 mod run;
@@ -27,6 +28,7 @@ pub use devices::{
     DaqDevice, DevicesConfig, GeneratorDevice, LoadSetting, ReconnectConfig, RigKind, TriggerDevice,
 };
 pub use limits::LimitsConfig;
+pub use live::LiveConfig;
 pub use protocol::{ProtocolConfig, Step, VideoWindow};
 pub use recorder::RecorderConfig;
 pub use run::RunConfig;
@@ -65,6 +67,8 @@ pub struct Config {
     pub protocol: ProtocolConfig,
     /// `[api]`: the control socket.
     pub api: ApiConfig,
+    /// `[live]`: the live view (Foxglove WebSocket server and dashboard).
+    pub live: LiveConfig,
     /// `[plant]`: the in-process simulated plant ([`PlantTable`], whose keys are
     /// documented in `configs/sim.toml`). Absent means no in-process plant. Ignored by the
     /// daemon when `[devices]` is present (see [`Config::rig_kind`]).

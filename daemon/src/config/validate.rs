@@ -25,6 +25,7 @@ impl Config {
             devices(self, d)?;
         }
         camera(self)?;
+        live(self)?;
         protocol(self)
     }
 }
@@ -410,6 +411,43 @@ fn camera(c: &Config) -> Checked {
     Ok(())
 }
 
+fn live(c: &Config) -> Checked {
+    let l = &c.live;
+    if let Some(t) = &l.token {
+        check(
+            t.chars().count() >= 16 && !t.chars().any(char::is_whitespace),
+            "live.token",
+            "must be at least 16 characters, without spaces".to_string(),
+        )?;
+        check(
+            l.token_file.is_none(),
+            "live.token_file",
+            "give the token once: live.token or live.token_file, not both".to_string(),
+        )?;
+    }
+    check(
+        l.address.is_loopback() || l.token.is_some() || l.token_file.is_some(),
+        "live.address",
+        format!(
+            "{} is not a loopback address: serving the live view there needs live.token or \
+             live.token_file",
+            l.address
+        ),
+    )?;
+    check(
+        l.foxglove_port == 0 || l.foxglove_port != l.http_port,
+        "live.http_port",
+        format!("must differ from live.foxglove_port (both {})", l.http_port),
+    )?;
+    check(
+        l.dashboard_rate_hz.is_finite()
+            && l.dashboard_rate_hz > 0.0
+            && l.dashboard_rate_hz <= 1000.0,
+        "live.dashboard_rate_hz",
+        format!("must lie in (0, 1000] Hz (got {})", l.dashboard_rate_hz),
+    )
+}
+
 fn protocol(c: &Config) -> Checked {
     let k = &c.camera;
     let in_bounds = |key: String, g: f64| -> Checked {
@@ -624,5 +662,27 @@ mod tests {
         let (key, _) = refused("[limits]\naccel_peak_max_g = 4.0\n");
         assert_eq!(key, "limits.accel_peak_max_g");
         assert!(Config::parse("[limits]\naccel_peak_max_g = 4.01\n", "x.toml").is_ok());
+    }
+
+    #[test]
+    fn the_live_view_off_loopback_needs_a_token() {
+        let (key, reason) = refused("[live]\nenabled = true\naddress = \"0.0.0.0\"\n");
+        assert_eq!(key, "live.address", "{reason}");
+        assert!(reason.contains("live.token"), "{reason}");
+        let token = "[live]\naddress = \"0.0.0.0\"\ntoken = \"0123456789abcdef0123\"\n";
+        assert!(Config::parse(token, "x.toml").is_ok());
+        assert!(Config::parse("[live]\naddress = \"::1\"\n", "x.toml").is_ok());
+        let (key, _) = refused("[live]\ntoken = \"short\"\n");
+        assert_eq!(key, "live.token");
+        let (key, _) = refused(
+            "[live]\ntoken = \"0123456789abcdef0123\"\ntoken_file = \"/etc/shakerd/token\"\n",
+        );
+        assert_eq!(key, "live.token_file");
+        let (key, _) = refused("[live]\nfoxglove_port = 9000\nhttp_port = 9000\n");
+        assert_eq!(key, "live.http_port");
+        let (key, _) = refused("[live]\ndashboard_rate_hz = 0\n");
+        assert_eq!(key, "live.dashboard_rate_hz");
+        let e = Config::parse("[live]\naddress = \"localhost:80\"\n", "x.toml").unwrap_err();
+        assert!(e.to_string().contains("address"), "{e}");
     }
 }

@@ -23,7 +23,9 @@ pub struct CommandReply {
 /// (`{"cmd":"ramp","gamma":2.5,"duration_s":10}`); on the command line, `shakerd ctl` takes
 /// it as a subcommand. The control thread checks it against the config's bounds (setpoint
 /// range, the camera's memory) and refuses with a `command_refused` event what is outside.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize, clap::Subcommand)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Deserialize, Serialize, clap::Subcommand, schemars::JsonSchema,
+)]
 #[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Command {
     /// Step the setpoint to GAMMA and hold it (ramped at `control.setpoint_rate_per_s`;
@@ -146,6 +148,40 @@ pub struct Queued {
 /// Commands waiting for the control thread.
 const QUEUE_LEN: usize = 64;
 
+impl Command {
+    /// Every command's `cmd` name with the JSON schema of its fields (the object without
+    /// `cmd`), derived from this enum: the live view's Foxglove services are these.
+    pub fn field_schemas() -> Vec<(String, serde_json::Value)> {
+        let root = serde_json::to_value(schemars::schema_for!(Command)).unwrap_or_default();
+        let defs = root.get("$defs").cloned();
+        let variants = root
+            .get("oneOf")
+            .and_then(serde_json::Value::as_array)
+            .cloned()
+            .unwrap_or_default();
+        variants
+            .into_iter()
+            .filter_map(|mut v| {
+                let obj = v.as_object_mut()?;
+                let props = obj.get_mut("properties")?.as_object_mut()?;
+                let name = props.remove("cmd")?.get("const")?.as_str()?.to_string();
+                if let Some(req) = obj.get_mut("required").and_then(|r| r.as_array_mut()) {
+                    req.retain(|k| k != "cmd");
+                }
+                obj.insert(
+                    "$schema".into(),
+                    "https://json-schema.org/draft/2020-12/schema".into(),
+                );
+                obj.insert("title".into(), format!("shakerd.{name}").into());
+                if let Some(d) = &defs {
+                    obj.insert("$defs".into(), d.clone());
+                }
+                Some((name, v))
+            })
+            .collect()
+    }
+}
+
 /// The control thread's command inbox, and the interfaces' end of it: every interface that
 /// commands the rig goes through here, and hears back what the control thread did. A
 /// command wakes a control thread waiting for samples.
@@ -188,6 +224,45 @@ mod tests {
 
     fn cfg() -> Config {
         Config::embedded().unwrap()
+    }
+
+    /// The live view's services are the commands: every `cmd` with its fields, and a
+    /// request built from a schema's fields parses as that command.
+    #[test]
+    fn every_command_has_a_field_schema() {
+        let schemas = Command::field_schemas();
+        let names: Vec<&str> = schemas.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "set_setpoint",
+                "ramp",
+                "video_start",
+                "video_stop",
+                "manual",
+                "automatic",
+                "resume",
+                "stop",
+                "abort"
+            ]
+        );
+        for (name, schema) in &schemas {
+            assert!(
+                schema["properties"].get("cmd").is_none(),
+                "{name}: {schema}"
+            );
+            let mut req = serde_json::json!({ "cmd": name });
+            for field in schema["required"].as_array().into_iter().flatten() {
+                assert_eq!(
+                    schema["properties"][field.as_str().unwrap()]["type"],
+                    "number"
+                );
+                req[field.as_str().unwrap()] = 1.0.into();
+            }
+            let cmd: Command = serde_json::from_value(req.clone())
+                .unwrap_or_else(|e| panic!("{name}: {req} does not parse: {e}"));
+            assert_eq!(serde_json::to_value(cmd).unwrap()["cmd"], *name);
+        }
     }
 
     #[test]

@@ -89,6 +89,8 @@ pub struct Shared {
     /// Set by the control thread once the drive is safe and it no longer drives: the
     /// watchdog stops watching (the thread may then wait on a slow source to close).
     pub control_done: AtomicBool,
+    /// Where the live view serves, once it does (the API's `status` reports it).
+    pub live: std::sync::OnceLock<crate::live::LiveInfo>,
 }
 
 /// Running mean and variance (Welford).

@@ -9,8 +9,10 @@
 //! completed chunk is readable by a linear reader and [`crate::log::recover()`] rewrites them
 //! into a valid file.
 //!
-//! Log time and publish time of every message are the device time (sample index × sample
-//! period) in ns; the host receive time of raw batches is inside their payload.
+//! Log time and publish time of every message are the run's start on the wall clock plus
+//! its device time (sample index × sample period), in ns; the host receive time of raw
+//! batches is inside their payload. Every message written goes to the live view too
+//! ([`crate::live::Tap`]), when there is one.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -138,6 +140,7 @@ pub fn spawn(
     out_dir: &Path,
     run_name: &str,
     header: FileHeader,
+    live: Option<crate::live::Tap>,
 ) -> Result<(
     RecorderSink,
     std::thread::JoinHandle<Result<RecorderReport>>,
@@ -160,6 +163,7 @@ pub fn spawn(
         pending: SamplesRecord::default(),
         scratch: Vec::with_capacity(16 * 1024),
         free: free_prod,
+        live,
     };
     // Open the first file before returning, so a bad directory fails the run at once. A
     // run of the same name started meanwhile takes the next free name, never its file.
@@ -279,6 +283,8 @@ struct Recorder {
     pending: SamplesRecord,
     scratch: Vec<u8>,
     free: HeapProd<Vec<f32>>,
+    /// The live view, which gets every message as written.
+    live: Option<crate::live::Tap>,
 }
 
 /// Wall-clock time now, ns since the Unix epoch (0 if the clock is before it).
@@ -402,38 +408,11 @@ impl Recorder {
             .create(sink)
             .with_context(|| format!("starting {}", path.display()))?;
         let none = BTreeMap::new();
-        let s_samples = writer.add_schema(
-            records::SAMPLE_BATCH_NAME,
-            "protobuf",
-            &records::sample_batch_descriptor(),
-        )?;
-        let s_cycle = writer.add_schema(
-            "shakerd.CycleState",
-            "jsonschema",
-            records::cycle_state_schema().as_bytes(),
-        )?;
-        let s_event = writer.add_schema(
-            "shakerd.Event",
-            "jsonschema",
-            records::event_schema().as_bytes(),
-        )?;
-        let s_trig = writer.add_schema(
-            "shakerd.Trigger",
-            "jsonschema",
-            records::trigger_schema().as_bytes(),
-        )?;
-        let s_truth = writer.add_schema(
-            "shakerd.Truth",
-            "jsonschema",
-            records::truth_schema().as_bytes(),
-        )?;
-        let channels = [
-            writer.add_channel(s_samples, TOPICS[0], "protobuf", &none)?,
-            writer.add_channel(s_cycle, TOPICS[1], "json", &none)?,
-            writer.add_channel(s_event, TOPICS[2], "json", &none)?,
-            writer.add_channel(s_trig, TOPICS[3], "json", &none)?,
-            writer.add_channel(s_truth, TOPICS[4], "json", &none)?,
-        ];
+        let mut channels = [0u16; 5];
+        for (slot, spec) in channels.iter_mut().zip(records::channel_specs()) {
+            let schema = writer.add_schema(spec.schema_name, spec.schema_encoding, &spec.schema)?;
+            *slot = writer.add_channel(schema, spec.topic, spec.message_encoding, &none)?;
+        }
         let mut meta = BTreeMap::new();
         meta.insert("toml".to_string(), self.header.config_toml.clone());
         writer.write_metadata(&Metadata {
@@ -517,6 +496,9 @@ impl Recorder {
         };
         f.seq = f.seq.wrapping_add(1);
         f.writer.write_to_known_channel(&header, &self.scratch)?;
+        if let Some(live) = self.live.as_mut() {
+            live.publish(topic, log_ns, &self.scratch);
+        }
         *self
             .report
             .messages

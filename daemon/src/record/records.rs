@@ -297,9 +297,57 @@ pub fn truth_schema() -> String {
     schema_of::<TruthRecord>()
 }
 
+/// One recorded topic as a viewer sees it: the MCAP channel and its schema, and the same for
+/// the live view ([`crate::live`]), so a message has one encoding wherever it goes.
+#[derive(Debug, Clone)]
+pub struct ChannelSpec {
+    /// The topic (`/samples`, `/control`, …).
+    pub topic: &'static str,
+    /// The schema's name (`shakerd.SampleBatch`, `shakerd.CycleState`, …).
+    pub schema_name: &'static str,
+    /// `protobuf` or `jsonschema`.
+    pub schema_encoding: &'static str,
+    /// The schema: a `FileDescriptorSet` or a JSON schema's text.
+    pub schema: Vec<u8>,
+    /// `protobuf` or `json`.
+    pub message_encoding: &'static str,
+}
+
+/// The recorded topics, in channel order (index = the recorder's topic number).
+pub fn channel_specs() -> [ChannelSpec; 5] {
+    let json = |topic, schema_name, schema: String| ChannelSpec {
+        topic,
+        schema_name,
+        schema_encoding: "jsonschema",
+        schema: schema.into_bytes(),
+        message_encoding: "json",
+    };
+    [
+        ChannelSpec {
+            topic: "/samples",
+            schema_name: SAMPLE_BATCH_NAME,
+            schema_encoding: "protobuf",
+            schema: sample_batch_descriptor(),
+            message_encoding: "protobuf",
+        },
+        json("/control", "shakerd.CycleState", cycle_state_schema()),
+        json("/events", "shakerd.Event", event_schema()),
+        json("/triggers", "shakerd.Trigger", trigger_schema()),
+        json("/truth", "shakerd.Truth", truth_schema()),
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The recorder numbers its topics as [`crate::record::recorder::TOPICS`] does; the
+    /// specs the log and the live view share are in that order.
+    #[test]
+    fn channel_specs_are_in_the_recorders_topic_order() {
+        let topics: Vec<&str> = channel_specs().iter().map(|c| c.topic).collect();
+        assert_eq!(topics, crate::record::recorder::TOPICS);
+    }
 
     #[test]
     fn samples_round_trip() {

@@ -6,6 +6,7 @@
 //! the control thread reads the plant itself, in lock step, so a run is deterministic for a
 //! seed); with `[devices]`, a `drive` thread that owns the function generator and takes the
 //! control thread's amplitudes through a mailbox ([`crate::io::drive`]); `recorder`; `watchdog`;
+//! with `--live`, `live`, the runtime of the live view ([`crate::live`]), fed by the recorder;
 //! and the main thread running tokio for signals and the API.
 
 mod loops;
@@ -27,6 +28,7 @@ use crate::config::{Config, RigKind};
 use crate::control::{CommandQueue, Controller, Shared};
 use crate::io::source::Reopener;
 use crate::io::watchdog::Watchdog;
+use crate::live::LiveServer;
 use crate::record::recorder::{self, FileHeader};
 #[cfg(feature = "sim")]
 use crate::rig::plant;
@@ -49,6 +51,8 @@ pub struct RunOptions {
     pub paced: Option<bool>,
     /// Run name (file prefix); default `run-<unix seconds>`.
     pub name: Option<String>,
+    /// Serve the live view (overrides `live.enabled`).
+    pub live: Option<bool>,
 }
 
 /// Run the daemon with `cfg` (whose original text is `config_text`) until its duration, its
@@ -183,6 +187,16 @@ where
         .as_deref()
         .map(crate::api::Listener::bind)
         .transpose()?;
+    let shared = Arc::new(Shared::default());
+    let (commands, cmd_cons) = CommandQueue::new();
+    let commands = Arc::new(commands);
+    // The live view's ports, like the socket, are taken before the log exists.
+    let (live, tap) = if opts.live.unwrap_or(cfg.live.enabled) {
+        let (server, tap) = LiveServer::start(&cfg.live, shared.clone(), commands.clone())?;
+        (Some(server), Some(tap))
+    } else {
+        (None, None)
+    };
 
     let (mut sink, rec_handle) = recorder::spawn(
         &cfg.recorder,
@@ -194,11 +208,8 @@ where
             // Device time starts with the control thread, a moment from now.
             log_time_zero_ns: recorder::now_ns(),
         },
+        tap,
     )?;
-
-    let shared = Arc::new(Shared::default());
-    let (commands, cmd_cons) = CommandQueue::new();
-    let commands = Arc::new(commands);
 
     // Watchdog: makes the drive safe if the control thread stops making progress.
     let watchdog = Watchdog::spawn(
@@ -318,6 +329,10 @@ where
     let report = rec_handle
         .join()
         .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))??;
+    // After the recorder, whose last messages it still serves.
+    if let Some(live) = live {
+        live.stop();
+    }
 
     let st = ctl.running_stats;
     let setpoint = ctl.setpoint();

@@ -192,7 +192,7 @@ pub const MAX_SAMPLES_PER_FRAME: usize = (u16::MAX as usize - SAMPLES_HEADER_LEN
 pub fn encode_samples(frame: &SamplesFrame, out: &mut Vec<u8>) -> bool {
     let channels = usize::from(frame.channels);
     if channels == 0
-        || frame.codes.len() % channels != 0
+        || !frame.codes.len().is_multiple_of(channels)
         || frame.codes.len() > MAX_SAMPLES_PER_FRAME
     {
         return false;

@@ -352,7 +352,7 @@ fn minimal_period(hist: &[(f64, f64)], q: usize, tol: f64) -> usize {
     let m = hist.len();
     let loose = (1e3 * tol).max(1e-7);
     (1..q)
-        .filter(|d| q % d == 0 && m > q + d)
+        .filter(|d| q.is_multiple_of(*d) && m > q + d)
         .find(|&d| {
             (0..q).all(|i| {
                 let (a, b) = (hist[m - 1 - i], hist[m - 1 - i - d]);

@@ -129,7 +129,7 @@ impl Spectral2d {
             // A real field's row transforms are real at k_x = 0 and at the Nyquist k_x;
             // only round-off sits in these imaginary parts.
             self.row_spec[0].im = 0.0;
-            if n % 2 == 0 {
+            if n.is_multiple_of(2) {
                 self.row_spec[nc - 1].im = 0.0;
             }
             self.c2r

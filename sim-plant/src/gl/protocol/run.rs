@@ -159,7 +159,7 @@ pub fn evolve(
         }
         solver.step();
         step += 1;
-        if step % every == 0 {
+        if step.is_multiple_of(every) {
             samples.push(Sample::of(solver.time(), solver.field()));
         }
         if step - reported >= PROGRESS_CHUNK {

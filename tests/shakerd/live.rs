@@ -1,0 +1,286 @@
+//! The live view of a paced run, from outside: a Foxglove WebSocket client in Python
+//! (`live_foxglove.py`, protocol `foxglove.sdk.v1`), headless Chromium on the dashboard
+//! (`live_dashboard.py`), and raw HTTP for the token and the Host checks. What they saw is
+//! checked against the run's MCAP file.
+//!
+//! The Python parts need `websockets`, `jsonschema`, `protobuf` and `selenium`, and Debian's
+//! `chromium` and `chromium-driver`; without them the test says SKIPPED, unless
+//! `SHAKERD_REQUIRE_LIVE=1` (CI), which makes a missing part a failure.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use daemon::api::{self, Request};
+
+use crate::util::{self, finished, spawn_with_socket, wait_running};
+
+/// The live view on any free ports, so that tests run side by side.
+const LIVE: &str = "[live]\nenabled = true\nfoxglove_port = 0\nhttp_port = 0\n";
+
+/// Whether `python3` imports `modules`; if not, SKIPPED (or a failure under
+/// `SHAKERD_REQUIRE_LIVE=1`).
+fn python_has(modules: &str, what: &str) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(
+            std::env::var("SHAKERD_REQUIRE_LIVE").as_deref() != Ok("1"),
+            "SHAKERD_REQUIRE_LIVE=1 but python3 cannot import {modules} ({what})"
+        );
+        eprintln!("SKIPPED {what}: python3 cannot import {modules}");
+    }
+    ok
+}
+
+fn script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("shakerd")
+        .join(name)
+}
+
+/// Run a checker script; its JSON report.
+fn run_script(name: &str, args: &[&str]) -> serde_json::Value {
+    let out = Command::new("python3")
+        .arg(script(name))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{name} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{name}: {e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+/// One HTTP/1.1 request on a fresh connection; the status code and the body.
+fn http(addr: &str, request: &str) -> (u16, String) {
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .unwrap();
+    s.write_all(request.as_bytes()).unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).unwrap();
+    let code = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("not an HTTP response: {text:?}"));
+    let body = text.split("\r\n\r\n").nth(1).unwrap_or("").to_string();
+    (code, body)
+}
+
+fn post_command(addr: &str, auth: Option<&str>, body: &str) -> (u16, String) {
+    let auth = auth.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
+    http(
+        addr,
+        &format!(
+            "POST /api/command HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}Content-Type: application/json\r\n\
+             Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            body.len()
+        ),
+    )
+}
+
+/// Where the live view of the run on `sock` serves (the socket's status).
+fn live_info(sock: &Path) -> serde_json::Value {
+    let r = api::client(sock, &Request::Status {}).unwrap();
+    assert!(r["live"].is_object(), "no live view in the status: {r}");
+    r["live"].clone()
+}
+
+/// The run's only MCAP file.
+fn the_log(dir: &Path, name: &str) -> util::Messages {
+    util::read_mcap(&dir.join(format!("{name}_000.mcap")), false)
+}
+
+/// A Foxglove client subscribes during a paced run: messages arrive on every channel and
+/// decode with the schemas the server advertised; over an interval their counts equal the
+/// MCAP's; control needs the token; a service call changes the setpoint and a `/control`
+/// record then carries it; a second client that never reads costs the run nothing (zero
+/// dropped samples and records). The dashboard's HTTP side refuses control without the
+/// token, and requests for another host name.
+#[test]
+fn a_foxglove_client_sees_the_log_live_and_commands_through_services() {
+    if !python_has(
+        "websockets, jsonschema, google.protobuf",
+        "the Foxglove client",
+    ) {
+        return;
+    }
+    let dir = util::out_dir("live_foxglove");
+    let (mut child, sock) = spawn_with_socket(&dir, "live_foxglove", LIVE);
+    wait_running(&sock, &mut child);
+    let live = live_info(&sock);
+    let token = live["token"].as_str().unwrap().to_string();
+    let http_addr = live["dashboard_url"]
+        .as_str()
+        .unwrap()
+        .trim_start_matches("http://")
+        .trim_end_matches('/')
+        .to_string();
+
+    // The token: none, a wrong one, then another host name (DNS rebinding).
+    let stop = r#"{"cmd":"stop"}"#;
+    let (code, body) = post_command(&http_addr, None, stop);
+    assert_eq!(code, 401, "control without the token: {body}");
+    let (code, body) = post_command(&http_addr, Some("not-the-token-at-all"), stop);
+    assert_eq!(code, 401, "control with a wrong token: {body}");
+    let (code, _) = http(
+        &http_addr,
+        "GET /api/status HTTP/1.1\r\nHost: attacker.example:80\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(code, 403, "a request for another host name was served");
+    let (code, body) = http(
+        &http_addr,
+        "GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(code, 200);
+    assert!(
+        !body.contains(&token),
+        "the live view's status gives the token away"
+    );
+
+    let setpoint = 2.6;
+    let report = run_script(
+        "live_foxglove.py",
+        &[
+            "--url",
+            live["foxglove_url"].as_str().unwrap(),
+            "--token",
+            &token,
+            "--setpoint",
+            &setpoint.to_string(),
+            "--seconds",
+            "3",
+            "--stall-client",
+            "--stop",
+        ],
+    );
+    let summary = finished(child, 0);
+    assert_eq!(summary["dropped_samples"], 0, "{summary}");
+    assert_eq!(summary["dropped_records"], 0, "{summary}");
+
+    let log = the_log(&dir, "live_foxglove");
+    let topics: Vec<&str> = report["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        topics,
+        ["/control", "/events", "/samples", "/triggers", "/truth"]
+    );
+    // Every channel delivered, and over the interval exactly what the log holds.
+    let (t1, t2) = (
+        report["window_ns"][0].as_u64().unwrap(),
+        report["window_ns"][1].as_u64().unwrap(),
+    );
+    assert!(t2 > t1 + 1_000_000_000, "a window under 1 s: {report}");
+    for topic in topics {
+        assert!(
+            report["totals"][topic].as_u64().unwrap() > 0,
+            "nothing on {topic}: {report}"
+        );
+        let in_log = log[topic]
+            .iter()
+            .filter(|(t, _)| (t1..=t2).contains(t))
+            .count() as u64;
+        assert_eq!(
+            report["counts"][topic].as_u64().unwrap(),
+            in_log,
+            "{topic}: the client and the MCAP disagree over [{t1}, {t2}]"
+        );
+    }
+    // The service's setpoint is in the log's /control record the client saw first with it.
+    let seen = report["setpoint_seen_log_time_ns"].as_u64().unwrap();
+    let (_, at_seen) = log["/control"]
+        .iter()
+        .find(|(t, _)| *t == seen)
+        .expect("the /control record the client saw is in the log");
+    let at_seen: serde_json::Value = serde_json::from_slice(at_seen).unwrap();
+    assert_eq!(at_seen["setpoint"], setpoint);
+    let kinds = util::event_kinds(&log);
+    for k in ["setpoint", "video_start", "operator_stop"] {
+        assert!(
+            kinds.iter().any(|e| e == k),
+            "no {k} event in the log: {kinds:?}"
+        );
+    }
+    assert_eq!(report["parameters"]["setpoint"], setpoint);
+}
+
+/// Headless Chromium opens the dashboard during a paced run: Γ updates, abort asks for a
+/// confirmation (dismissed: no abort), the setpoint form changes the setpoint, and the stop
+/// button ends the run; the log shows the setpoint, the stop and no abort.
+#[test]
+fn the_dashboard_in_headless_chromium_changes_the_setpoint() {
+    if !python_has("selenium", "the dashboard in Chromium") {
+        return;
+    }
+    let browser = ["chromium", "chromedriver"].iter().all(|b| {
+        Command::new("which")
+            .arg(b)
+            .stdout(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    });
+    if !browser {
+        assert!(
+            std::env::var("SHAKERD_REQUIRE_LIVE").as_deref() != Ok("1"),
+            "SHAKERD_REQUIRE_LIVE=1 but chromium or chromedriver is missing"
+        );
+        eprintln!("SKIPPED the dashboard in Chromium: chromium or chromedriver is missing");
+        return;
+    }
+    let dir = util::out_dir("live_dashboard");
+    let (mut child, sock) = spawn_with_socket(&dir, "live_dashboard", LIVE);
+    wait_running(&sock, &mut child);
+    let live = live_info(&sock);
+    // Kept where CI keeps its artifacts; beside the test's log otherwise.
+    let shots = std::env::var_os("SHAKERD_ARTIFACTS").map_or(dir.clone(), PathBuf::from);
+    std::fs::create_dir_all(&shots).unwrap();
+    let shot = shots.join("dashboard.png");
+    let setpoint = 2.62;
+    let report = run_script(
+        "live_dashboard.py",
+        &[
+            "--url",
+            live["dashboard_url"].as_str().unwrap(),
+            "--token",
+            live["token"].as_str().unwrap(),
+            "--setpoint",
+            &setpoint.to_string(),
+            "--screenshot",
+            shot.to_str().unwrap(),
+        ],
+    );
+    eprintln!("dashboard screenshot: {}", shot.display());
+    let summary = finished(child, 0);
+    assert_eq!(summary["dropped_samples"], 0, "{summary}");
+    assert!(
+        report["t_later"].as_f64() > report["t_first"].as_f64(),
+        "{report}"
+    );
+    assert!(std::fs::metadata(&shot).is_ok_and(|m| m.len() > 10_000));
+
+    let log = the_log(&dir, "live_dashboard");
+    let kinds = util::event_kinds(&log);
+    assert!(kinds.iter().any(|e| e == "setpoint"), "{kinds:?}");
+    assert!(kinds.iter().any(|e| e == "operator_stop"), "{kinds:?}");
+    assert!(
+        !kinds.iter().any(|e| e == "operator_abort"),
+        "the dismissed abort was sent: {kinds:?}"
+    );
+    let control = util::json(&log, "/control");
+    assert!(
+        control.iter().any(|c| c["setpoint"] == setpoint),
+        "no /control record at the page's setpoint {setpoint}"
+    );
+}
