@@ -216,8 +216,8 @@ fn a_foxglove_client_sees_the_log_live_and_commands_through_services() {
     assert_eq!(report["parameters"]["setpoint"], setpoint);
 }
 
-/// Headless Chromium opens the dashboard during a paced run: Γ updates, abort asks for a
-/// confirmation (dismissed: no abort), the setpoint form changes the setpoint, and the stop
+/// Headless Chromium opens the dashboard during a paced run: it shows the events from before
+/// it opened, Γ updates, abort asks for a confirmation (dismissed: no abort), the setpoint form changes the setpoint, and the stop
 /// button ends the run; the log shows the setpoint, the stop and no abort.
 #[test]
 fn the_dashboard_in_headless_chromium_changes_the_setpoint() {
@@ -264,11 +264,18 @@ fn the_dashboard_in_headless_chromium_changes_the_setpoint() {
     eprintln!("dashboard screenshot: {}", shot.display());
     let summary = finished(child, 0);
     assert_eq!(summary["dropped_samples"], 0, "{summary}");
-    assert!(
-        report["t_later"].as_f64() > report["t_first"].as_f64(),
-        "{report}"
-    );
+    let t = |k: &str| {
+        report[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no {k}: {report}"))
+    };
+    assert!(t("t_later") > t("t_first"), "Γ did not update: {report}");
     assert!(std::fs::metadata(&shot).is_ok_and(|m| m.len() > 10_000));
+    // The page opened on a running run shows the events of its soft start.
+    assert!(
+        t("earliest_event_t_s") < t("t_first"),
+        "the page lacks the events from before it opened: {report}"
+    );
 
     let log = the_log(&dir, "live_dashboard");
     let kinds = util::event_kinds(&log);
@@ -282,5 +289,37 @@ fn the_dashboard_in_headless_chromium_changes_the_setpoint() {
     assert!(
         control.iter().any(|c| c["setpoint"] == setpoint),
         "no /control record at the page's setpoint {setpoint}"
+    );
+}
+
+/// A live view whose port is taken refuses the run before it touches the drive or creates
+/// its log, and says which key.
+#[test]
+fn a_taken_live_port_refuses_the_run_before_the_log() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let dir = util::out_dir("live_port_taken");
+    let text = util::config_text(
+        "",
+        &[],
+        &format!("[live]\nenabled = true\nfoxglove_port = 0\nhttp_port = {port}\n"),
+    );
+    let cfg = daemon::config::Config::parse(&text, "live_port_taken").unwrap();
+    let opts = daemon::runtime::RunOptions {
+        duration_s: Some(5.0),
+        out_dir: Some(dir.clone()),
+        name: Some("live_port_taken".into()),
+        ..Default::default()
+    };
+    let err = daemon::runtime::run(&cfg, &text, &opts).unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains("live.http_port") && msg.contains(&port.to_string()),
+        "{msg}"
+    );
+    assert_eq!(
+        std::fs::read_dir(&dir).unwrap().count(),
+        0,
+        "a refused run wrote files"
     );
 }

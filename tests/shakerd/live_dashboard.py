@@ -10,6 +10,7 @@ Usage: live_dashboard.py --url http://127.0.0.1:PORT/ --token TOKEN --setpoint G
 """
 
 import argparse
+import contextlib
 import json
 import shutil
 import sys
@@ -105,7 +106,14 @@ def main():
         # Let the chart draw a little of the new setpoint before the picture.
         time.sleep(1.0)
         report["setpoint_shown"] = number(driver, "setpoint")
-        report["events_shown"] = driver.find_element(By.ID, "events").text.splitlines()[:10]
+        events = driver.find_element(By.ID, "events").find_elements(By.TAG_NAME, "div")
+        report["events_shown"] = [e.text for e in events[:10]]
+        # The run's events from before the page opened are there too (oldest last).
+        times = []
+        for e in events:
+            with contextlib.suppress(ValueError, IndexError):
+                times.append(float(e.text.split()[0]))
+        report["earliest_event_t_s"] = min(times) if times else None
         driver.save_screenshot(shot)
         report["screenshot"] = shot
 

@@ -22,7 +22,7 @@ use tokio::sync::broadcast;
 use tokio_util::sync::CancellationToken;
 
 use super::auth::Gate;
-use super::tap::PageMessage;
+use super::tap::{EventHistory, PageMessage};
 use crate::api::server::answer_request;
 use crate::api::{Request, MAX_LINE_BYTES};
 use crate::control::{CommandQueue, Shared};
@@ -36,6 +36,7 @@ struct App {
     shared: Arc<Shared>,
     commands: Arc<CommandQueue>,
     pages: broadcast::Sender<PageMessage>,
+    history: EventHistory,
     /// The bound address, for the Host check on loopback.
     local: SocketAddr,
     shutdown: CancellationToken,
@@ -155,8 +156,9 @@ async fn command(
 }
 
 /// The records as server-sent events named after their topic (`control`, `events`,
-/// `triggers`, `truth`), `status` every half second, and `lagged` with the count when this
-/// page fell behind and lost records. Ends when the run does.
+/// `triggers`, `truth`), after the run's last [`super::tap::EVENT_HISTORY`] events; `status`
+/// every half second; and `lagged` with the count when this page fell behind and lost
+/// records. Ends when the run does.
 async fn stream(
     State(app): State<App>,
     headers: HeaderMap,
@@ -165,7 +167,18 @@ async fn stream(
     if let Err(r) = app.may_view(&headers, &q) {
         return r;
     }
+    // Subscribed before the history is read: an event may come twice, never not at all.
     let rx = app.pages.subscribe();
+    let earlier: Vec<Arc<str>> = app
+        .history
+        .lock()
+        .map(|h| h.iter().cloned().collect())
+        .unwrap_or_default();
+    let earlier = futures_util::stream::iter(
+        earlier
+            .into_iter()
+            .map(|json| Ok::<_, Infallible>(Event::default().event("events").data(&*json))),
+    );
     let mut tick = tokio::time::interval(STATUS_EVERY);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let events =
@@ -188,7 +201,7 @@ async fn stream(
             };
             Some((Ok::<_, Infallible>(event), (rx, tick, app)))
         });
-    Sse::new(events)
+    Sse::new(futures_util::StreamExt::chain(earlier, events))
         .keep_alive(KeepAlive::default())
         .into_response()
 }
@@ -200,6 +213,7 @@ pub(super) async fn serve(
     shared: Arc<Shared>,
     commands: Arc<CommandQueue>,
     pages: broadcast::Sender<PageMessage>,
+    history: EventHistory,
     shutdown: CancellationToken,
 ) -> std::io::Result<()> {
     let local = listener.local_addr()?;
@@ -208,6 +222,7 @@ pub(super) async fn serve(
         shared,
         commands,
         pages,
+        history,
         local,
         shutdown: shutdown.clone(),
     };

@@ -23,7 +23,7 @@ use tokio_util::sync::CancellationToken;
 use crate::config::LiveConfig;
 use crate::control::{CommandQueue, Shared};
 use auth::Gate;
-pub use tap::{PageMessage, Tap};
+pub use tap::{EventHistory, PageMessage, Tap};
 
 /// Records a dashboard page may fall behind by before it loses the oldest.
 const PAGE_BACKLOG: usize = 1024;
@@ -70,6 +70,7 @@ impl LiveServer {
         let ctx = ::foxglove::Context::new();
         let channels = foxglove::channels(&ctx)?;
         let (pages, _) = tokio::sync::broadcast::channel(PAGE_BACKLOG);
+        let history = EventHistory::default();
         let shutdown = CancellationToken::new();
         let (fox, http, http_addr) = rt.block_on(async {
             let fox = foxglove::start(
@@ -92,6 +93,7 @@ impl LiveServer {
                 shared.clone(),
                 commands.clone(),
                 pages.clone(),
+                history.clone(),
                 shutdown.clone(),
             ));
             anyhow::Ok((fox, http, http_addr))
@@ -122,7 +124,7 @@ impl LiveServer {
             );
         }
         let _ = shared.live.set(info);
-        let tap = Tap::new(channels, pages, cfg.dashboard_rate_hz);
+        let tap = Tap::new(channels, pages, history, cfg.dashboard_rate_hz);
         Ok((
             LiveServer {
                 rt,

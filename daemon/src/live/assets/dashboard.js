@@ -76,7 +76,12 @@ function onStatus(r) {
   if (s.mode) $("mode").textContent = s.mode;
 }
 
+// The stream starts with the run's recent events; one that came in meanwhile may come twice.
+const seenEvents = new Set();
 function onEvent(e) {
+  const key = e.t_s + "|" + e.kind + "|" + e.message;
+  if (seenEvents.has(key)) return;
+  seenEvents.add(key);
   const div = document.createElement("div");
   div.className = e.severity;
   div.textContent = fmt(e.t_s, 2) + " s  " + e.kind + ": " + e.message;
