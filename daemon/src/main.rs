@@ -298,8 +298,9 @@ fn real_main() -> Result<ExitCode> {
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
+            // Warnings and up; and where the live view serves, which the operator needs.
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,daemon::live=info")),
         )
         .with_writer(std::io::stderr)
         .init();

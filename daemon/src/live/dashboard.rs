@@ -94,10 +94,21 @@ impl App {
     }
 }
 
-async fn page(State(app): State<App>, headers: HeaderMap, Query(q): Query<TokenQuery>) -> Response {
-    if let Err(r) = app.may_view(&headers, &q) {
-        return r;
+/// Every route passes here first: the Host check on loopback, the token for views off it.
+async fn view_guard(
+    State(app): State<App>,
+    headers: HeaderMap,
+    Query(q): Query<TokenQuery>,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    match app.may_view(&headers, &q) {
+        Ok(()) => next.run(request).await,
+        Err(r) => r,
     }
+}
+
+async fn page() -> Response {
     (
         [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
         include_str!("assets/index.html"),
@@ -105,8 +116,8 @@ async fn page(State(app): State<App>, headers: HeaderMap, Query(q): Query<TokenQ
         .into_response()
 }
 
-async fn asset(path: &str) -> Response {
-    let (kind, body) = match path {
+async fn asset(axum::extract::Path(name): axum::extract::Path<String>) -> Response {
+    let (kind, body) = match name.as_str() {
         "dashboard.js" => ("text/javascript", include_str!("assets/dashboard.js")),
         "uPlot.iife.min.js" => ("text/javascript", include_str!("assets/uPlot.iife.min.js")),
         "uPlot.min.css" => ("text/css", include_str!("assets/uPlot.min.css")),
@@ -115,28 +126,13 @@ async fn asset(path: &str) -> Response {
     ([(header::CONTENT_TYPE, kind)], body).into_response()
 }
 
-async fn status(
-    State(app): State<App>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-) -> Response {
-    if let Err(r) = app.may_view(&headers, &q) {
-        return r;
-    }
+async fn status(State(app): State<App>) -> Response {
     Json(answer_request(Request::Status {}, &app.shared, &app.commands).await).into_response()
 }
 
 /// `POST /api/command`: a request as on the Unix socket (`{"cmd":"ramp","gamma":2.5,
 /// "duration_s":10}`), with the token; the reply is the socket's.
-async fn command(
-    State(app): State<App>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-    body: axum::body::Bytes,
-) -> Response {
-    if let Err(r) = app.may_view(&headers, &q) {
-        return r;
-    }
+async fn command(State(app): State<App>, headers: HeaderMap, body: axum::body::Bytes) -> Response {
     let authorized = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
@@ -159,14 +155,7 @@ async fn command(
 /// `triggers`, `truth`), after the run's last [`super::tap::EVENT_HISTORY`] events; `status`
 /// every half second; and `lagged` with the count when this page fell behind and lost
 /// records. Ends when the run does.
-async fn stream(
-    State(app): State<App>,
-    headers: HeaderMap,
-    Query(q): Query<TokenQuery>,
-) -> Response {
-    if let Err(r) = app.may_view(&headers, &q) {
-        return r;
-    }
+async fn stream(State(app): State<App>) -> Response {
     // Subscribed before the history is read: an event may come twice, never not at all.
     let rx = app.pages.subscribe();
     let earlier: Vec<Arc<str>> = app
@@ -228,17 +217,14 @@ pub(super) async fn serve(
     };
     let router = Router::new()
         .route("/", get(page))
-        .route(
-            "/assets/{name}",
-            get(
-                |axum::extract::Path(name): axum::extract::Path<String>| async move {
-                    asset(&name).await
-                },
-            ),
-        )
+        .route("/assets/{name}", get(asset))
         .route("/api/status", get(status))
         .route("/api/stream", get(stream))
         .route("/api/command", post(command))
+        .route_layer(axum::middleware::from_fn_with_state(
+            app.clone(),
+            view_guard,
+        ))
         .layer(axum::extract::DefaultBodyLimit::max(MAX_LINE_BYTES))
         .with_state(app);
     axum::serve(listener, router)
