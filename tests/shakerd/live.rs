@@ -323,3 +323,46 @@ fn a_taken_live_port_refuses_the_run_before_the_log() {
         "a refused run wrote files"
     );
 }
+
+/// Off loopback (here 0.0.0.0) the config names the token; the dashboard then wants it for
+/// views too, and Foxglove, whose protocol has no authentication, is not served unless
+/// `live.foxglove_off_loopback` says so.
+#[test]
+fn off_loopback_views_need_the_token_and_foxglove_stays_off() {
+    let token = "lab-token-0123456789";
+    let dir = util::out_dir("live_off_loopback");
+    let (mut child, sock) = spawn_with_socket(
+        &dir,
+        "live_off_loopback",
+        &format!(
+            "[live]\nenabled = true\naddress = \"0.0.0.0\"\ntoken = \"{token}\"\n\
+             foxglove_port = 0\nhttp_port = 0\n"
+        ),
+    );
+    wait_running(&sock, &mut child);
+    let live = live_info(&sock);
+    assert!(live["foxglove_url"].is_null(), "{live}");
+    let port = live["dashboard_url"]
+        .as_str()
+        .unwrap()
+        .trim_end_matches('/')
+        .rsplit(':')
+        .next()
+        .unwrap()
+        .to_string();
+    let addr = format!("127.0.0.1:{port}");
+    let get = |path: &str| {
+        http(
+            &addr,
+            &format!("GET {path} HTTP/1.1\r\nHost: lab-pc.example\r\nConnection: close\r\n\r\n"),
+        )
+    };
+    assert_eq!(get("/api/status").0, 401, "a view without the token");
+    assert_eq!(get("/?token=wrong-token-0123456789").0, 401);
+    let (code, body) = get(&format!("/api/status?token={token}"));
+    assert_eq!(code, 200, "{body}");
+    let (code, body) = post_command(&addr, Some(token), r#"{"cmd":"stop"}"#);
+    assert_eq!(code, 200, "{body}");
+    assert!(body.contains("operator_stop"), "{body}");
+    finished(child, 0);
+}

@@ -28,6 +28,11 @@ pub struct LiveConfig {
     /// A file whose first line is the token (instead of `token`, to keep it out of a config
     /// that is recorded in every log). Default absent.
     pub token_file: Option<PathBuf>,
+    /// Serve Foxglove on a non-loopback `address` too. The Foxglove protocol has no
+    /// authentication: there, anyone who reaches the port sees the run (control still needs
+    /// the token). Without this, only the dashboard, which checks the token for views too,
+    /// serves off loopback. Default false.
+    pub foxglove_off_loopback: bool,
     /// Most `/control` and `/truth` records per second sent to a dashboard page (wall
     /// clock); events and triggers all go. Foxglove clients get every record. Default 20.
     pub dashboard_rate_hz: f64,
@@ -42,6 +47,7 @@ impl Default for LiveConfig {
             http_port: 8080,
             token: None,
             token_file: None,
+            foxglove_off_loopback: false,
             dashboard_rate_hz: 20.0,
         }
     }

@@ -72,8 +72,7 @@ impl App {
                 .get(header::HOST)
                 .and_then(|h| h.to_str().ok())
                 .unwrap_or("");
-            let name = host.rsplit_once(':').map_or(host, |(n, _)| n);
-            if !matches!(name, "localhost" | "127.0.0.1" | "[::1]") {
+            if !matches!(host_name(host), "localhost" | "127.0.0.1" | "[::1]") {
                 return Err(refuse(
                     StatusCode::FORBIDDEN,
                     "the dashboard on a loopback address answers only for localhost",
@@ -91,6 +90,14 @@ impl App {
             ));
         }
         Ok(())
+    }
+}
+
+/// The name of a `Host` header: `name:port`, `name`, `[v6]:port` or `[v6]`.
+fn host_name(host: &str) -> &str {
+    match host.rsplit_once(':') {
+        Some((name, port)) if !host.ends_with(']') && !port.is_empty() => name,
+        _ => host,
     }
 }
 
@@ -230,4 +237,22 @@ pub(super) async fn serve(
     axum::serve(listener, router)
         .with_graceful_shutdown(async move { shutdown.cancelled().await })
         .await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::host_name;
+
+    #[test]
+    fn host_names_with_and_without_ports() {
+        assert_eq!(host_name("localhost:8080"), "localhost");
+        assert_eq!(host_name("127.0.0.1"), "127.0.0.1");
+        assert_eq!(host_name("[::1]:8080"), "[::1]");
+        assert_eq!(host_name("[::1]"), "[::1]");
+        assert_eq!(host_name("evil.example:80"), "evil.example");
+        assert_eq!(
+            host_name("localhost.evil.example"),
+            "localhost.evil.example"
+        );
+    }
 }

@@ -31,8 +31,9 @@ const PAGE_BACKLOG: usize = 1024;
 /// Where the live view serves (the API's `status` reports it as `live`).
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct LiveInfo {
-    /// The Foxglove WebSocket server, `ws://ADDRESS:PORT`.
-    pub foxglove_url: String,
+    /// The Foxglove WebSocket server, `ws://ADDRESS:PORT` (absent off loopback without
+    /// `live.foxglove_off_loopback`).
+    pub foxglove_url: Option<String>,
     /// The dashboard page, `http://ADDRESS:PORT/`.
     pub dashboard_url: String,
     /// The token that control actions need.
@@ -72,16 +73,23 @@ impl LiveServer {
         let (pages, _) = tokio::sync::broadcast::channel(PAGE_BACKLOG);
         let history = EventHistory::default();
         let shutdown = CancellationToken::new();
+        let serve_foxglove = cfg.address.is_loopback() || cfg.foxglove_off_loopback;
         let (fox, http, http_addr) = rt.block_on(async {
-            let fox = foxglove::start(
-                &ctx,
-                cfg.address,
-                cfg.foxglove_port,
-                gate.clone(),
-                shared.clone(),
-                commands.clone(),
-            )
-            .await?;
+            let fox = if serve_foxglove {
+                Some(
+                    foxglove::start(
+                        &ctx,
+                        cfg.address,
+                        cfg.foxglove_port,
+                        gate.clone(),
+                        shared.clone(),
+                        commands.clone(),
+                    )
+                    .await?,
+                )
+            } else {
+                None
+            };
             let http_addr = SocketAddr::new(cfg.address, cfg.http_port);
             let listener = tokio::net::TcpListener::bind(http_addr)
                 .await
@@ -103,22 +111,33 @@ impl LiveServer {
             SocketAddr::V4(v4) => v4.to_string(),
         };
         let info = LiveInfo {
-            foxglove_url: format!("ws://{}", host(SocketAddr::new(cfg.address, fox.port()))),
+            foxglove_url: fox
+                .as_ref()
+                .map(|f| format!("ws://{}", host(SocketAddr::new(cfg.address, f.port())))),
             dashboard_url: format!("http://{}/", host(http_addr)),
             token: gate.token().to_string(),
             token_source: gate.source.clone(),
         };
+        let foxglove_at = info.foxglove_url.clone().map_or_else(
+            || {
+                format!(
+                    "not served on {} (live.foxglove_off_loopback = false: the protocol has \
+                     no authentication)",
+                    cfg.address
+                )
+            },
+            |u| format!("at {u}"),
+        );
         if cfg.token.is_none() && cfg.token_file.is_none() {
             tracing::info!(
-                "live view: Foxglove at {}; dashboard at {}?token={} (token generated for this run)",
-                info.foxglove_url,
+                "live view: Foxglove {foxglove_at}; dashboard at {}?token={} (token generated \
+                 for this run)",
                 info.dashboard_url,
                 info.token
             );
         } else {
             tracing::info!(
-                "live view: Foxglove at {}; dashboard at {} (token from {})",
-                info.foxglove_url,
+                "live view: Foxglove {foxglove_at}; dashboard at {} (token from {})",
                 info.dashboard_url,
                 info.token_source
             );
@@ -129,7 +148,7 @@ impl LiveServer {
             LiveServer {
                 rt,
                 _ctx: ctx,
-                foxglove: Some(fox),
+                foxglove: fox,
                 http: Some(http),
                 shutdown,
             },
