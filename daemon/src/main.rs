@@ -105,6 +105,8 @@ enum Cmd {
     Replay(daemon::replay::ReplayArgs),
     /// Fluidization-time statistics of a log (or a CSV time series).
     Analyze(daemon::analyze::AnalyzeArgs),
+    /// The dashboard page on a finished log: scrub through a recorded run in a browser.
+    View(daemon::live::view::ViewArgs),
     /// Talk to a running daemon through its control socket.
     Ctl {
         /// The socket.
@@ -281,6 +283,7 @@ fn real_main() -> Result<ExitCode> {
         }
         Cmd::Replay(args) => daemon::replay::main(&args),
         Cmd::Analyze(args) => daemon::analyze::main(&args),
+        Cmd::View(args) => daemon::live::view::main(&args),
         Cmd::Ctl { socket, request } => {
             let req = request;
             let resp = api::client(&socket, &req)?;

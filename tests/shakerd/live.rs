@@ -366,3 +366,79 @@ fn off_loopback_views_need_the_token_and_foxglove_stays_off() {
     assert!(body.contains("operator_stop"), "{body}");
     finished(child, 0);
 }
+
+/// `shakerd view` serves a finished log: the page's data holds every `/control` record,
+/// event and trigger of the MCAP file; other host names are refused; SIGTERM ends it
+/// cleanly. A file that is not a log is refused with its name.
+#[test]
+fn view_serves_a_finished_log() {
+    let name = "live_view";
+    let summary = util::run(name, &util::config_text("", &[], ""), 20.0, None);
+    let file = summary.recorder.files[0].clone();
+    let dir = file.parent().unwrap().to_path_buf();
+    let log = util::read_mcap(&file, false);
+    let mut child = Command::new(system_tests::shakerd())
+        .args(["view", "--port", "0"])
+        .arg(&file)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The URL is its first line; read it with a deadline (the reader thread may block).
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = std::io::BufRead::read_line(&mut std::io::BufReader::new(stdout), &mut line);
+        let _ = tx.send(line);
+    });
+    let url = rx
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .expect("shakerd view printed its URL");
+    let addr = url
+        .trim()
+        .trim_start_matches("http://")
+        .trim_end_matches('/')
+        .to_string();
+    let (code, body) = http(
+        &addr,
+        "GET /api/log HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(code, 200, "{body}");
+    let data: serde_json::Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(
+        data["records"].as_u64().unwrap() as usize,
+        log["/control"].len()
+    );
+    assert_eq!(data["stride"], 1);
+    assert_eq!(
+        data["control"]["gamma"].as_array().unwrap().len(),
+        log["/control"].len()
+    );
+    assert_eq!(
+        data["events"].as_array().unwrap().len(),
+        log["/events"].len()
+    );
+    assert_eq!(
+        data["triggers"].as_array().unwrap().len(),
+        log.get("/triggers").map_or(0, Vec::len)
+    );
+    let (code, _) = http(
+        &addr,
+        "GET /api/log HTTP/1.1\r\nHost: attacker.example\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(code, 403);
+    util::signal(&child, "-TERM");
+    assert!(child.wait().unwrap().success());
+
+    let not_a_log = dir.join("notes.txt");
+    std::fs::write(&not_a_log, "not an MCAP file\n").unwrap();
+    let out = Command::new(system_tests::shakerd())
+        .args(["view", "--port", "0"])
+        .arg(&not_a_log)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("notes.txt"), "{err}");
+}

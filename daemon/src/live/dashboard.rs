@@ -47,7 +47,7 @@ struct TokenQuery {
     token: Option<String>,
 }
 
-fn refuse(status: StatusCode, why: &str) -> Response {
+pub(super) fn refuse(status: StatusCode, why: &str) -> Response {
     (
         status,
         Json(serde_json::json!({ "ok": false, "error": why })),
@@ -94,7 +94,7 @@ impl App {
 }
 
 /// The name of a `Host` header: `name:port`, `name`, `[v6]:port` or `[v6]`.
-fn host_name(host: &str) -> &str {
+pub(super) fn host_name(host: &str) -> &str {
     match host.rsplit_once(':') {
         Some((name, port)) if !host.ends_with(']') && !port.is_empty() => name,
         _ => host,
@@ -115,7 +115,7 @@ async fn view_guard(
     }
 }
 
-async fn page() -> Response {
+pub(super) async fn page() -> Response {
     (
         [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
         include_str!("assets/index.html"),
@@ -123,7 +123,7 @@ async fn page() -> Response {
         .into_response()
 }
 
-async fn asset(axum::extract::Path(name): axum::extract::Path<String>) -> Response {
+pub(super) async fn asset(axum::extract::Path(name): axum::extract::Path<String>) -> Response {
     let (kind, body) = match name.as_str() {
         "dashboard.js" => ("text/javascript", include_str!("assets/dashboard.js")),
         "uPlot.iife.min.js" => ("text/javascript", include_str!("assets/uPlot.iife.min.js")),
@@ -225,6 +225,10 @@ pub(super) async fn serve(
     let router = Router::new()
         .route("/", get(page))
         .route("/assets/{name}", get(asset))
+        .route(
+            "/api/mode",
+            get(|| async { Json(serde_json::json!({ "mode": "live" })) }),
+        )
         .route("/api/status", get(status))
         .route("/api/stream", get(stream))
         .route("/api/command", post(command))

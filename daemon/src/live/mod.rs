@@ -12,6 +12,7 @@ pub mod auth;
 pub mod dashboard;
 pub mod foxglove;
 mod tap;
+pub mod view;
 
 use std::net::SocketAddr;
 use std::sync::Arc;

@@ -31,7 +31,9 @@ const latencyPlot = new uPlot(sized("control latency", [{}, { label: "latency (m
   [[], []], $("chart-latency"));
 
 let dirty = false;
+let logMode = false;
 function trim() {
+  if (logMode) return;
   const t = cols.t;
   if (!t.length) return;
   const cut = t[t.length - 1] - WINDOW_S;
@@ -89,6 +91,59 @@ function onEvent(e) {
   while ($("events").childElementCount > 500) $("events").lastChild.remove();
 }
 
+// A finished log (`shakerd view`): the whole run, a window of WINDOW_S s scrubbed through it.
+let full = null;
+function showWindow(t0) {
+  const t = full.control.t_s;
+  let a = 0, b = t.length;
+  while (a < t.length && t[a] < t0) a++;
+  b = a;
+  while (b < t.length && t[b] <= t0 + WINDOW_S) b++;
+  cols.t = t.slice(a, b);
+  cols.gamma = full.control.gamma.slice(a, b);
+  cols.setpoint = full.control.setpoint.slice(a, b);
+  cols.drive = full.control.drive_v.slice(a, b);
+  cols.latency = full.control.latency_s.slice(a, b).map((x) => 1e3 * x);
+  dirty = true;
+  const last = b > a ? b - 1 : a;
+  if (last < t.length) {
+    $("t").textContent = fmt(t[last], 1);
+    $("gamma").textContent = fmt(full.control.gamma[last], 4);
+    $("setpoint").textContent = fmt(full.control.setpoint[last], 4);
+    $("drive").textContent = fmt(full.control.drive_v[last], 4);
+  }
+  $("scrub-at").textContent = fmt(t0, 1) + " – " + fmt(t0 + WINDOW_S, 1) + " s";
+}
+
+async function openLog() {
+  logMode = true;
+  $("controls").style.display = "none";
+  $("title").textContent = "shakerd — recorded run";
+  document.title = "shakerd — recorded run";
+  const r = await fetch("/api/log");
+  full = await r.json();
+  const t = full.control.t_s;
+  $("link").textContent = "log: " + full.files.join(", ");
+  $("link").className = "ok";
+  $("triggers").textContent = full.triggers.length;
+  $("phase").textContent = "(recorded)";
+  for (const e of full.events) onEvent(e);
+  const bar = document.createElement("div");
+  bar.innerHTML = 'window <input id="scrub" type="range" style="width: 60%"> <b id="scrub-at"></b>' +
+    ' <span class="note">' + full.records + " cycles" + (full.stride > 1 ? ", every " + full.stride + "th drawn" : "") +
+    (full.unreadable ? ", " + full.unreadable + " unreadable records left out" : "") + "</span>";
+  $("chart-gamma").before(bar);
+  const s = $("scrub");
+  s.min = t[0]; s.max = Math.max(t[0], t[t.length - 1] - WINDOW_S); s.step = 0.1; s.value = s.min;
+  s.oninput = () => showWindow(parseFloat(s.value));
+  showWindow(t[0]);
+  // An event's line moves the window to it.
+  $("events").onclick = (ev) => {
+    const v = parseFloat(ev.target.textContent);
+    if (isFinite(v)) { s.value = Math.max(t[0], v - WINDOW_S / 2); showWindow(parseFloat(s.value)); }
+  };
+}
+
 let triggers = 0;
 function connect() {
   const q = token ? "?token=" + encodeURIComponent(token) : "";
@@ -101,7 +156,8 @@ function connect() {
   es.addEventListener("triggers", () => { triggers++; $("triggers").textContent = triggers; });
   es.addEventListener("lagged", (m) => { $("lagged").textContent = (+$("lagged").textContent) + (+m.data); });
 }
-connect();
+fetch("/api/mode").then((r) => r.json()).then((m) => (m.mode === "log" ? openLog() : connect()))
+  .catch(() => connect());
 
 async function command(body) {
   $("reply").textContent = "sending " + JSON.stringify(body) + " …";
