@@ -228,6 +228,31 @@ def run(stack, a):
     if kind != "ok" or reply.get("ok") is not True:
         fail(f"set_setpoint failed: {kind} {reply}")
     report["setpoint_reply"] = reply
+    # The control thread applied it at the device time of its `setpoint` event; the next
+    # /control record after that time has moved (the setpoint ramps at
+    # control.setpoint_rate_per_s) from the one before it towards the new setpoint.
+    found = []
+
+    def applied():
+        for t, _, v in c.messages:
+            if t == "/events" and v["kind"] == "setpoint" and str(a.setpoint) in v["message"]:
+                found.append(v["t_s"])
+                return True
+        return False
+
+    c.pump(applied, 20, "the setpoint event")
+    t_cmd = found[0]
+    c.pump(
+        lambda: any(t == "/control" and v["t_s"] > t_cmd for t, _, v in c.messages),
+        20,
+        "a /control record after the setpoint event",
+    )
+    control = [v for t, _, v in c.messages if t == "/control"]
+    before = [v["setpoint"] for v in control if v["t_s"] <= t_cmd][-1]
+    nxt = next(v["setpoint"] for v in control if v["t_s"] > t_cmd)
+    if nxt == before or not (min(before, a.setpoint) <= nxt <= max(before, a.setpoint)):
+        fail(f"the /control record after the setpoint event has setpoint {nxt}: not moved from {before} towards {a.setpoint}")
+    report["setpoint_before"], report["setpoint_next_record"] = before, nxt
     # A bad request hears why.
     kind, msg = c.call("ramp", {"gamma": a.setpoint})
     if kind != "error" or "duration_s" not in msg:
