@@ -20,7 +20,7 @@ use super::cell_list::CellList;
 use super::observables::Counters;
 use super::plate_band::PlateBand;
 use super::queue::{kind, EventQueue};
-use super::state::Grains;
+use super::state::{Grains, Stuck};
 use super::wall_motion::WallMotion;
 use super::{Boundary, Cell, CellError, DriveKind, PairCand, Parameters, PlateCache};
 use crate::wall::PlateImpulse;
@@ -124,6 +124,7 @@ impl TryFrom<CellRepr> for Cell {
     type Error = CellError;
 
     fn try_from(r: CellRepr) -> Result<Self, CellError> {
+        let stuck_count = r.g.k.iter().filter(|k| k.stuck != Stuck::Free).count();
         let cell = Cell {
             params: r.params,
             wall: r.wall,
@@ -141,6 +142,7 @@ impl TryFrom<CellRepr> for Cell {
             stall_mark: r.stall_mark,
             periodic: r.periodic,
             impact_log: r.impact_log,
+            stuck_count,
         };
         cell.check_structure().map_err(CellError::Checkpoint)?;
         cell.check_invariants().map_err(|e| {

@@ -1,7 +1,7 @@
 //! Phase 3, processing: take events in time order, predict again for stale ones, apply the rule.
 
 use super::collision::{collide_grains, collide_wall};
-use super::math::Vec3;
+use super::math::{gap_stays_open, Vec3};
 use super::queue::{kind, Event};
 use super::state::Stuck;
 use super::sticking::plate_lets_go;
@@ -65,6 +65,13 @@ impl Cell {
 
     /// Advance every stuck grain to now (books their impulses).
     pub(super) fn flush_stuck(&mut self) {
+        debug_assert_eq!(
+            self.stuck_count,
+            self.g.k.iter().filter(|k| k.stuck != Stuck::Free).count()
+        );
+        if self.stuck_count == 0 {
+            return;
+        }
         for i in 0..self.g.len() {
             if self.g.k[i].stuck != Stuck::Free {
                 self.advance(i);
@@ -306,6 +313,12 @@ impl Cell {
         let acc = self.wall.acc(self.now);
         self.band.admit(piece);
         let end = self.now + piece.duration;
+        // The piece as `plate_contact` sees it from now, for its cheap exclusion: a grain
+        // whose gaps to both plates stay open over the piece has no contact in it.
+        let lz = self.params.lz;
+        let (zw, uw) = (piece.position(0.0), piece.velocity(0.0));
+        let s_max = (end - self.now).max(0.0);
+        let (q_bottom, q_lid) = (0.5 * (-1.0 - piece.a), 0.5 * (piece.a + 1.0));
         for i in 0..self.g.len() {
             match self.g.k[i].stuck {
                 Stuck::Free => {
@@ -317,8 +330,14 @@ impl Cell {
                     {
                         continue;
                     }
-                    let (r, v) = self.g.at(i, self.now, &self.wall, self.params.lz);
-                    let pc = self.plate_contact(r.z, v.z);
+                    let (r, v) = self.g.at(i, self.now, &self.wall, lz);
+                    let open = gap_stays_open(r.z - zw - 0.5, v.z - uw, q_bottom, s_max)
+                        && gap_stays_open(zw + lz - 0.5 - r.z, uw - v.z, q_lid, s_max);
+                    let pc = if open {
+                        None
+                    } else {
+                        self.plate_contact(r.z, v.z)
+                    };
                     self.set_plate_cache(i, r.z, v.z, pc);
                     // External pieces never give RECHECK: a contact or none in the piece.
                     if let Some((t, k)) = pc {

@@ -19,7 +19,7 @@ pub fn earliest_gap_root(c: f64, b: f64, q: f64, s_max: f64) -> Option<f64> {
     // Cheap exclusion before the roots: on [0, s_max], h ≥ c + min(b, 0) s_max +
     // min(q, 0) s_max², so a gap wider than that cannot close within the window (most
     // grains in flight at the start of a short external piece).
-    if c > 0.0 && c + b.min(0.0) * s_max + q.min(0.0) * s_max * s_max > 0.0 {
+    if gap_stays_open(c, b, q, s_max) {
         return None;
     }
     let mut best: Option<f64> = None;
@@ -47,6 +47,15 @@ pub fn earliest_gap_root(c: f64, b: f64, q: f64, s_max: f64) -> Option<f64> {
         }
     }
     best
+}
+
+/// The cheap exclusion of [`earliest_gap_root`]: whether the gap `c + b s + q s²`, open
+/// now (`c > 0`), cannot close on `[0, s_max]` because even its lower bound
+/// `c + min(b, 0) s_max + min(q, 0) s_max²` stays positive (`earliest_gap_root` is then
+/// `None`).
+#[inline(always)]
+pub fn gap_stays_open(c: f64, b: f64, q: f64, s_max: f64) -> bool {
+    c > 0.0 && c + b.min(0.0) * s_max + q.min(0.0) * s_max * s_max > 0.0
 }
 
 /// Outcome of [`safeguarded_root`].

@@ -210,6 +210,10 @@ pub struct Cell {
     periodic: bool,
     /// Log of plate impacts (bottom and lid), when enabled.
     impact_log: Option<Vec<PlateImpact>>,
+    /// Grains stuck to a plate now (so that the per-piece passes over stuck grains can be
+    /// skipped when there are none); not saved, counted again on restore.
+    #[serde(skip_serializing)]
+    stuck_count: usize,
 }
 
 impl Cell {
@@ -347,6 +351,7 @@ impl Cell {
             counters: Counters::default(),
             stall_mark: (0, t0),
             impact_log: None,
+            stuck_count: 0,
         };
         cell.check_invariants()
             .map_err(|e| CellError::InitialState(e.to_string()))?;

@@ -34,6 +34,9 @@ impl Cell {
             (w < self.params.stick_speed && acc > -1.0, Stuck::Bottom)
         };
         if stick {
+            if self.g.k[i].stuck == Stuck::Free {
+                self.stuck_count += 1;
+            }
             self.g.k[i].v.z = u;
             self.g.k[i].stuck = st;
             self.g.stuck_impulse[i] = 0.0;
@@ -56,6 +59,7 @@ impl Cell {
             return;
         }
         self.g.k[i].stuck = Stuck::Free;
+        self.stuck_count -= 1;
         let p = self.g.stuck_impulse[i].abs();
         self.g.stuck_impulse[i] = 0.0;
         if self.params.plate_tilt > 0.0 {
