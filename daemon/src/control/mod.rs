@@ -472,7 +472,8 @@ impl Controller {
 
     fn collect_truth<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
         self.truth_buf.clear();
-        rig.drain_truth(&mut self.truth_buf);
+        let running = self.running_window();
+        rig.drain_truth(&mut self.truth_buf, running);
         for &t in &self.truth_buf {
             sink.push(Record::Truth(t));
         }

@@ -20,8 +20,10 @@ pub trait Rig {
     fn drive(&mut self) -> &mut Self::Drive;
     /// The trigger box.
     fn trigger(&mut self) -> &mut Self::Trigger;
-    /// Append the ground truth produced since the last call (simulated plants only).
-    fn drain_truth(&mut self, _out: &mut Vec<TruthRecord>) {}
+    /// Append the ground truth produced since the last call (simulated plants only);
+    /// `running` is the device-time span of the `running` phase so far (from its start to
+    /// the stop, or now), which the plant's stage analysis covers.
+    fn drain_truth(&mut self, _out: &mut Vec<TruthRecord>, _running: Option<(f64, f64)>) {}
     /// The sample stream was reopened and its device clock restarted: its time 0 is
     /// `offset_s` on the run's clock. Devices on the DAQ's clock (the trigger box) shift
     /// their times by it.

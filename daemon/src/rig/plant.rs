@@ -5,7 +5,7 @@
 use anyhow::{bail, Context, Result};
 use drivers::{DriveOutput, SampleSource};
 use serde::Serialize;
-use sim_plant::plant::stages::MeanSd;
+use sim_plant::plant::stages::{MeanSd, StageSummary, StageTracker};
 use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
 
 use super::Rig;
@@ -19,9 +19,9 @@ struct PlantRig {
     drive: PlantDrive,
     trigger: PlantTrigger,
     truth: Vec<sim_plant::plant::GroundTruth>,
-    /// Every period's ground truth, for the stage analysis of the summary (simulation only;
-    /// reserved for the run's length up front).
-    history: Vec<sim_plant::plant::GroundTruth>,
+    /// The stage analysis of the summary, fed with the `running` phase's periods as they
+    /// come (bounded memory, whatever the run's length).
+    stages: StageTracker,
 }
 
 impl Rig for PlantRig {
@@ -33,10 +33,16 @@ impl Rig for PlantRig {
     fn trigger(&mut self) -> &mut PlantTrigger {
         &mut self.trigger
     }
-    fn drain_truth(&mut self, out: &mut Vec<TruthRecord>) {
+    fn drain_truth(&mut self, out: &mut Vec<TruthRecord>, running: Option<(f64, f64)>) {
         self.truth.clear();
         self.plant.lock().drain_truth(&mut self.truth);
-        self.history.extend_from_slice(&self.truth);
+        if let Some((t0, t1)) = running {
+            for g in &self.truth {
+                if g.end_time_s >= t0 && g.end_time_s <= t1 && g.state != CellState::NoGrains {
+                    self.stages.push(g);
+                }
+            }
+        }
         out.extend(self.truth.iter().map(|g| TruthRecord {
             t_s: g.end_time_s,
             cycle: g.cycle,
@@ -77,19 +83,13 @@ pub(crate) fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> R
         Plant::from_config(&plant_cfg, cfg.run.seed).context("building the simulated plant")?;
     let stream = plant.stream_info().clone();
     let shared_plant = plant.into_shared();
-    let duration_s = opts.duration_s.unwrap_or(cfg.run.duration_s);
-    let history_capacity = if duration_s > 0.0 {
-        ((duration_s + 30.0) * cfg.sensor.drive_frequency_hz * 1.2) as usize
-    } else {
-        1 << 16
-    };
     let truth_threshold = plant_cfg.truth.absorbing_below_kn;
     let rig = PlantRig {
         drive: shared_plant.drive(),
         trigger: shared_plant.trigger(),
         plant: shared_plant.clone(),
         truth: Vec::with_capacity(1024),
-        history: Vec::with_capacity(history_capacity),
+        stages: StageTracker::new(truth_threshold, STAGE_WINDOW, STAGE_SETTLE),
     };
     let mut wd_drive = shared_plant.drive();
     let (mut summary, ctl, rig, _) = run_with(
@@ -105,7 +105,7 @@ pub(crate) fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> R
     )?;
     let stages = ctl
         .running_window()
-        .map(|(t0, t1)| stage_report(&rig.history, t0, t1, truth_threshold))
+        .map(|_| stage_report(rig.stages.finish()))
         .filter(|r| r.periods > 0);
     summary.transitions = stages.as_ref().map_or(0, |r| {
         (r.transitions_to_absorbing + r.refluidizations) as u64
@@ -156,30 +156,10 @@ const STAGE_WINDOW: usize = 35;
 /// plant`'s default).
 pub const STAGE_SETTLE: usize = 105;
 
-fn stage_report(
-    history: &[sim_plant::plant::GroundTruth],
-    t0: f64,
-    t1: f64,
-    threshold: f64,
-) -> StageReport {
-    let recs: Vec<_> = history
-        .iter()
-        .filter(|g| g.end_time_s >= t0 && g.end_time_s <= t1 && g.state != CellState::NoGrains)
-        .copied()
-        .collect();
-    let sum = sim_plant::plant::stages::stages(&recs, threshold, STAGE_WINDOW, STAGE_SETTLE);
-    let drive = |absorbing: bool| {
-        MeanSd::of(
-            sum.stages
-                .iter()
-                .filter(|s| s.absorbing == absorbing)
-                .flat_map(|s| recs[(s.start + STAGE_SETTLE).min(s.end)..s.end].iter())
-                .map(|g| g.drive_amplitude_v),
-        )
-    };
-    let (df, da) = (drive(false), drive(true));
+fn stage_report(sum: StageSummary) -> StageReport {
+    let (df, da) = (sum.drive_fluid_v, sum.drive_absorbing_v);
     StageReport {
-        periods: recs.len(),
+        periods: sum.cycles,
         transitions_to_absorbing: sum.transitions_to_absorbing,
         refluidizations: sum.refluidizations,
         gamma_fluid: sum.gamma_fluid,

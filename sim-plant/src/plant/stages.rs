@@ -14,6 +14,8 @@
 //! left out of the duration lists but counted in the exponential (Poisson) estimates
 //! `total time in the state / number of exits`, which use every stage.
 
+use std::collections::VecDeque;
+
 use super::rig::GroundTruth;
 use serde::Serialize;
 
@@ -31,12 +33,31 @@ pub struct MeanSd {
 impl MeanSd {
     /// Statistics of `values`.
     pub fn of(values: impl Iterator<Item = f64>) -> MeanSd {
-        let (mut n, mut s, mut s2) = (0usize, 0.0, 0.0);
+        let mut a = Accum::default();
         for v in values {
-            n += 1;
-            s += v;
-            s2 += v * v;
+            a.push(v);
         }
+        a.get()
+    }
+}
+
+/// The running sums behind a [`MeanSd`], added to in order.
+#[derive(Debug, Clone, Copy, Default)]
+struct Accum {
+    n: usize,
+    s: f64,
+    s2: f64,
+}
+
+impl Accum {
+    fn push(&mut self, v: f64) {
+        self.n += 1;
+        self.s += v;
+        self.s2 += v * v;
+    }
+
+    fn get(&self) -> MeanSd {
+        let (n, s, s2) = (self.n, self.s, self.s2);
         if n == 0 {
             return MeanSd::default();
         }
@@ -125,6 +146,10 @@ pub struct StageSummary {
     pub drops_percent: Vec<f64>,
     /// Mean of `drops_percent`, in % (NaN-free: 0 when there is none).
     pub mean_drop_percent: f64,
+    /// Drive amplitude at the amplifier input over every settled fluid period, in V.
+    pub drive_fluid_v: MeanSd,
+    /// The same over every settled absorbing period, in V.
+    pub drive_absorbing_v: MeanSd,
     /// Mean power into the grains over fluid / absorbing periods, in W.
     pub power_into_grains_fluid_w: f64,
     /// See `power_into_grains_fluid_w`.
@@ -158,58 +183,179 @@ pub fn stages(
     window_cycles: usize,
     settle_cycles: usize,
 ) -> StageSummary {
-    let n = records.len();
-    let half = window_cycles / 2;
-    let mut prefix = vec![0.0; n + 1];
-    for (i, r) in records.iter().enumerate() {
-        prefix[i + 1] = prefix[i] + r.kinetic_energy_normalised;
+    let mut t = StageTracker::new(threshold, window_cycles, settle_cycles);
+    for r in records {
+        t.push(r);
     }
-    let mut stages: Vec<Stage> = Vec::new();
-    let mut absorbing = false;
-    let mut start = 0;
-    for i in 0..n {
-        let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
-        let s = (prefix[b] - prefix[a]) / (b - a) as f64;
-        let next = if i == 0 {
-            s < threshold
-        } else if absorbing {
-            s <= 2.0 * threshold
-        } else {
-            s < threshold
-        };
-        if i > 0 && next != absorbing {
-            stages.push(stage(
-                records,
-                absorbing,
-                start,
-                i,
-                settle_cycles,
-                window_cycles,
-            ));
-            start = i;
+    t.finish()
+}
+
+/// Sums over the settled periods of one state.
+#[derive(Debug, Clone, Copy, Default)]
+struct StateSums {
+    gamma: Accum,
+    power: Accum,
+    mass: Accum,
+    drive: Accum,
+}
+
+/// [`stages`] one record at a time, in memory bounded by the window: a run of any length
+/// keeps its stage list and a few dozen records, not its history. A period's state is
+/// decided once the centred window around it is complete (`window_cycles / 2` records
+/// later), and a period's place in the statistics once it can no longer fall in the last
+/// `window_cycles` periods of a stage that a switch ends (those are left out, as the
+/// smoothing lags the switch). The same records give the same summary, bit for bit, as
+/// the batch definition of the module doc.
+#[derive(Debug, Clone)]
+pub struct StageTracker {
+    threshold: f64,
+    window: usize,
+    settle: usize,
+    half: usize,
+    /// Records pushed.
+    n: usize,
+    /// Prefix sums of K_n: `prefix[k - prefix_base]` is the sum over records `0..k`.
+    prefix: VecDeque<f64>,
+    prefix_base: usize,
+    /// Records of the current stage whose place is not decided yet, with their index.
+    pending: VecDeque<(usize, GroundTruth)>,
+    /// Next period whose state is to be decided.
+    decided: usize,
+    absorbing: bool,
+    start: usize,
+    current: Accum,
+    stages: Vec<Stage>,
+    /// Fluid, absorbing.
+    sums: [StateSums; 2],
+}
+
+impl StageTracker {
+    /// A tracker with the parameters of [`stages`].
+    pub fn new(threshold: f64, window_cycles: usize, settle_cycles: usize) -> StageTracker {
+        StageTracker {
+            threshold,
+            window: window_cycles,
+            settle: settle_cycles,
+            half: window_cycles / 2,
+            n: 0,
+            prefix: VecDeque::from([0.0]),
+            prefix_base: 0,
+            pending: VecDeque::new(),
+            decided: 0,
+            absorbing: false,
+            start: 0,
+            current: Accum::default(),
+            stages: Vec::new(),
+            sums: [StateSums::default(); 2],
         }
-        absorbing = next;
     }
-    if n > 0 {
-        stages.push(stage(records, absorbing, start, n, settle_cycles, 0));
+
+    /// Records pushed so far.
+    pub fn len(&self) -> usize {
+        self.n
     }
-    let last = stages.len().saturating_sub(1);
-    let settled = |want: bool| {
-        stages
-            .iter()
-            .enumerate()
-            .filter(move |(_, s)| s.absorbing == want)
-            .flat_map(move |(k, s)| {
-                let tail = if k == last { 0 } else { window_cycles };
-                records[settled_range(s.start, s.end, settle_cycles, tail)].iter()
-            })
-    };
-    let gamma_fluid = MeanSd::of(settled(false).map(|r| r.gamma));
-    let gamma_absorbing = MeanSd::of(settled(true).map(|r| r.gamma));
-    let power_fluid = MeanSd::of(settled(false).map(|r| r.power_into_grains_w)).mean;
-    let power_abs = MeanSd::of(settled(true).map(|r| r.power_into_grains_w)).mean;
-    let mass_fluid = MeanSd::of(settled(false).map(|r| r.grain_added_mass_kg)).mean;
-    let mass_abs = MeanSd::of(settled(true).map(|r| r.grain_added_mass_kg)).mean;
+
+    /// Whether no record was pushed.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// The next period's record.
+    pub fn push(&mut self, r: &GroundTruth) {
+        let last = *self.prefix.back().expect("prefix holds prefix[n]");
+        self.prefix.push_back(last + r.kinetic_energy_normalised);
+        self.pending.push_back((self.n, *r));
+        self.n += 1;
+        while self.decided + self.half < self.n {
+            self.decide(self.decided + self.half + 1);
+        }
+        // prefix[a] with a = i − half is the oldest the next decision reads.
+        let keep = self.decided.saturating_sub(self.half);
+        while self.prefix_base < keep {
+            self.prefix.pop_front();
+            self.prefix_base += 1;
+        }
+    }
+
+    fn prefix_at(&self, k: usize) -> f64 {
+        self.prefix[k - self.prefix_base]
+    }
+
+    /// Decide period `i = self.decided`, its window ending before record `b`.
+    fn decide(&mut self, b: usize) {
+        let i = self.decided;
+        let a = i.saturating_sub(self.half);
+        let s = (self.prefix_at(b) - self.prefix_at(a)) / (b - a) as f64;
+        let next = if i == 0 {
+            s < self.threshold
+        } else if self.absorbing {
+            s <= 2.0 * self.threshold
+        } else {
+            s < self.threshold
+        };
+        if i > 0 && next != self.absorbing {
+            // The stage [start, i) ends: its last `window` periods are left out.
+            self.commit_below(i.saturating_sub(self.window));
+            while self.pending.front().is_some_and(|(k, _)| *k < i) {
+                self.pending.pop_front();
+            }
+            self.stages.push(Stage {
+                absorbing: self.absorbing,
+                start: self.start,
+                end: i,
+                gamma: self.current.get(),
+            });
+            self.current = Accum::default();
+            self.start = i;
+        }
+        self.absorbing = next;
+        self.decided += 1;
+        // The stage goes on past i: periods `window` or more before i + 1 are settled.
+        self.commit_below((i + 1).saturating_sub(self.window));
+    }
+
+    /// Put the current stage's pending periods below `end` into the statistics (those
+    /// within its first `settle` periods are dropped).
+    fn commit_below(&mut self, end: usize) {
+        while let Some(&(k, r)) = self.pending.front() {
+            if k >= end {
+                break;
+            }
+            self.pending.pop_front();
+            if k < self.start + self.settle {
+                continue;
+            }
+            self.current.push(r.gamma);
+            let st = &mut self.sums[usize::from(self.absorbing)];
+            st.gamma.push(r.gamma);
+            st.power.push(r.power_into_grains_w);
+            st.mass.push(r.grain_added_mass_kg);
+            st.drive.push(r.drive_amplitude_v);
+        }
+    }
+
+    /// The summary of every record pushed (the last stage is cut by the end of the
+    /// records and keeps its last periods).
+    pub fn finish(mut self) -> StageSummary {
+        let n = self.n;
+        while self.decided < n {
+            self.decide(n);
+        }
+        if n > 0 {
+            self.commit_below(n);
+            self.stages.push(Stage {
+                absorbing: self.absorbing,
+                start: self.start,
+                end: n,
+                gamma: self.current.get(),
+            });
+        }
+        summarise(n, self.stages, &self.sums)
+    }
+}
+
+fn summarise(n: usize, stages: Vec<Stage>, sums: &[StateSums; 2]) -> StageSummary {
+    let [fluid, abs] = sums;
     let mut drops = Vec::new();
     for w in stages.windows(2) {
         if !w[0].absorbing && w[1].absorbing && w[0].gamma.n > 0 && w[1].gamma.n > 0 {
@@ -247,18 +393,20 @@ pub fn stages(
             .windows(2)
             .filter(|w| w[0].absorbing && !w[1].absorbing)
             .count(),
-        gamma_fluid,
-        gamma_absorbing,
+        gamma_fluid: fluid.gamma.get(),
+        gamma_absorbing: abs.gamma.get(),
+        drive_fluid_v: fluid.drive.get(),
+        drive_absorbing_v: abs.drive.get(),
         mean_drop_percent: if drops.is_empty() {
             0.0
         } else {
             drops.iter().sum::<f64>() / drops.len() as f64
         },
         drops_percent: drops,
-        power_into_grains_fluid_w: power_fluid,
-        power_into_grains_absorbing_w: power_abs,
-        grain_added_mass_fluid_kg: mass_fluid,
-        grain_added_mass_absorbing_kg: mass_abs,
+        power_into_grains_fluid_w: fluid.power.get().mean,
+        power_into_grains_absorbing_w: abs.power.get().mean,
+        grain_added_mass_fluid_kg: fluid.mass.get().mean,
+        grain_added_mass_absorbing_kg: abs.mass.get().mean,
         absorbing_fraction: if n > 0 {
             abs_cycles as f64 / n as f64
         } else {
@@ -274,28 +422,158 @@ pub fn stages(
     }
 }
 
-fn settled_range(start: usize, end: usize, settle: usize, tail: usize) -> std::ops::Range<usize> {
-    let a = (start + settle).min(end);
-    let b = end.saturating_sub(tail).max(a);
-    a..b
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::rig::CellState;
+    use proptest::prelude::*;
 
-fn stage(
-    records: &[GroundTruth],
-    absorbing: bool,
-    start: usize,
-    end: usize,
-    settle: usize,
-    tail: usize,
-) -> Stage {
-    Stage {
-        absorbing,
-        start,
-        end,
-        gamma: MeanSd::of(
-            records[settled_range(start, end, settle, tail)]
+    /// The batch definition of the module doc, as it was written before the tracker: the
+    /// oracle the tracker must match bit for bit.
+    fn reference(
+        records: &[GroundTruth],
+        threshold: f64,
+        window: usize,
+        settle: usize,
+    ) -> StageSummary {
+        let n = records.len();
+        let half = window / 2;
+        let mut prefix = vec![0.0; n + 1];
+        for (i, r) in records.iter().enumerate() {
+            prefix[i + 1] = prefix[i] + r.kinetic_energy_normalised;
+        }
+        let range = |start: usize, end: usize, tail: usize| {
+            let a = (start + settle).min(end);
+            a..end.saturating_sub(tail).max(a)
+        };
+        let mut stages: Vec<Stage> = Vec::new();
+        let mut absorbing = false;
+        let mut start = 0;
+        let stage = |absorbing, start, end, tail| Stage {
+            absorbing,
+            start,
+            end,
+            gamma: MeanSd::of(records[range(start, end, tail)].iter().map(|r| r.gamma)),
+        };
+        for i in 0..n {
+            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
+            let s = (prefix[b] - prefix[a]) / (b - a) as f64;
+            let next = if i == 0 {
+                s < threshold
+            } else if absorbing {
+                s <= 2.0 * threshold
+            } else {
+                s < threshold
+            };
+            if i > 0 && next != absorbing {
+                stages.push(stage(absorbing, start, i, window));
+                start = i;
+            }
+            absorbing = next;
+        }
+        if n > 0 {
+            stages.push(stage(absorbing, start, n, 0));
+        }
+        let last = stages.len().saturating_sub(1);
+        let settled = |want: bool| {
+            stages
                 .iter()
-                .map(|r| r.gamma),
-        ),
+                .enumerate()
+                .filter(move |(_, s)| s.absorbing == want)
+                .flat_map(move |(k, s)| {
+                    let tail = if k == last { 0 } else { window };
+                    records[range(s.start, s.end, tail)].iter()
+                })
+        };
+        let mut sums = [StateSums::default(); 2];
+        for (k, st) in sums.iter_mut().enumerate() {
+            let add = |f: fn(&GroundTruth) -> f64, acc: &mut Accum| {
+                for r in settled(k == 1) {
+                    acc.push(f(r));
+                }
+            };
+            add(|r| r.gamma, &mut st.gamma);
+            add(|r| r.power_into_grains_w, &mut st.power);
+            add(|r| r.grain_added_mass_kg, &mut st.mass);
+            add(|r| r.drive_amplitude_v, &mut st.drive);
+        }
+        summarise(n, stages, &sums)
+    }
+
+    fn record(k: usize, kn: f64, x: f64) -> GroundTruth {
+        GroundTruth {
+            cycle: k as u64,
+            end_time_s: k as f64 / 70.0,
+            gamma: 2.75 + 0.01 * x,
+            acceleration_phase_rad: 0.0,
+            drive_amplitude_v: 3.2 + 0.02 * x,
+            amplifier_gain: 10.0,
+            electrical_power_w: 12.0,
+            power_into_grains_w: 0.12 + 0.001 * x,
+            grain_force_mean_n: -1.0,
+            grain_added_mass_kg: 0.1 * x,
+            grain_damping_n_s_per_m: 0.0,
+            kinetic_energy_j: kn,
+            kinetic_energy_normalised: kn,
+            state: CellState::Fluid,
+        }
+    }
+
+    /// K_n in regimes: runs of fluid (around 1) and absorbing (around 0.01) of random
+    /// lengths, with noise that crosses the thresholds near the switches.
+    fn series() -> impl Strategy<Value = Vec<GroundTruth>> {
+        prop::collection::vec((1usize..400, any::<bool>(), 0u64..1000), 0..12).prop_map(|runs| {
+            let mut out = Vec::new();
+            for (len, abs, seed) in runs {
+                for j in 0..len {
+                    let noise = (((seed + j as u64) * 2_654_435_761) % 1000) as f64 / 1000.0;
+                    let kn = if abs {
+                        0.005 + 0.02 * noise
+                    } else {
+                        0.03 + 2.0 * noise
+                    };
+                    out.push(record(out.len(), kn, noise - 0.5));
+                }
+            }
+            out
+        })
+    }
+
+    proptest! {
+        #[test]
+        fn the_tracker_gives_the_batch_definition_bit_for_bit(
+            recs in series(),
+            window in 1usize..60,
+            settle in 0usize..150,
+        ) {
+            let want = reference(&recs, 0.05, window, settle);
+            let got = stages(&recs, 0.05, window, settle);
+            // Debug formatting shows every f64 to its last bit.
+            prop_assert_eq!(format!("{got:?}"), format!("{want:?}"));
+        }
+    }
+
+    /// The tracker holds a bounded number of records whatever the run's length.
+    #[test]
+    fn the_tracker_keeps_a_bounded_window() {
+        let mut t = StageTracker::new(0.05, 35, 105);
+        for k in 0..200_000 {
+            let kn = if (k / 5000) % 2 == 0 { 1.0 } else { 0.01 };
+            t.push(&record(k, kn, 0.0));
+            assert!(
+                t.pending.len() <= 35 + 17 + 1,
+                "{} pending",
+                t.pending.len()
+            );
+            assert!(
+                t.prefix.len() <= 17 + 17 + 2,
+                "{} prefix sums",
+                t.prefix.len()
+            );
+        }
+        let s = t.finish();
+        assert_eq!(s.cycles, 200_000);
+        assert_eq!(s.transitions_to_absorbing, 20);
+        assert_eq!(s.refluidizations, 19);
     }
 }
