@@ -26,19 +26,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, os.path.join(ROOT, "tests", "shakerd"))
 from live_foxglove import Client  # noqa: E402  (the test's protocol client)
+sys.path.insert(0, HERE)
+from rig20k import write_config  # noqa: E402
 
 LIVE = "\n[live]\nenabled = true\nfoxglove_port = 0\nhttp_port = 0\n"
-
-
-def config(path, live):
-    text = open(os.path.join(ROOT, "configs", "sim.toml")).read()
-    line = "sample_rate_hz = 10240.0"
-    if line not in text:
-        sys.exit("configs/sim.toml has no `sample_rate_hz = 10240.0` to raise to 20 kHz")
-    text = text.replace(line, "sample_rate_hz = 20000.0")
-    text = text.replace("antialias_cutoff_hz = 4096.0", "antialias_cutoff_hz = 8000.0")
-    with open(path, "w") as f:
-        f.write(text + (LIVE if live else ""))
 
 
 def thread_cpu_s(pid, name):
@@ -64,7 +55,7 @@ def status(shakerd, sock):
 
 def run(shakerd, duration, live, seed_dir):
     cfg = os.path.join(seed_dir, f"live-{live}.toml")
-    config(cfg, live)
+    write_config(cfg, LIVE if live else "")
     sock = os.path.join(seed_dir, f"s-{live}.sock")
     cmd = [shakerd, "run", "--paced", "--duration", str(duration), "--json", "--config", cfg,
            "--out", seed_dir, "--name", f"bench-live-{live}", "--socket", sock]

@@ -147,7 +147,18 @@ pub fn spawn(
 )> {
     std::fs::create_dir_all(out_dir)
         .with_context(|| format!("creating the output directory {}", out_dir.display()))?;
-    let (prod, cons) = HeapRb::<Record>::new(cfg.ring_capacity).split();
+    let (mut prod, mut cons) = HeapRb::<Record>::new(cfg.ring_capacity).split();
+    // Touch every slot once now: the ring's pages are then resident from the start (RSS
+    // flat from the first minute, not climbing by the ring's size over its first lap), and
+    // the control thread's pushes never fault a fresh page in.
+    let blank = Record::Trigger(records::TriggerRecord {
+        video: 0,
+        pulse: 0,
+        commanded_s: 0.0,
+        acknowledged_s: 0.0,
+    });
+    while prod.try_push(blank.clone()).is_ok() {}
+    cons.clear();
     let (free_prod, free_cons) = HeapRb::<Vec<f32>>::new(256).split();
     let done = Arc::new(AtomicBool::new(false));
     let failure = Arc::new(Failure::default());
