@@ -16,6 +16,7 @@ const REPLY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Answer one request line: a command's answer comes after the control thread applied or
 /// refused it, with the event it logged.
+///
 /// The socket's `status` also says where the live view serves, with its token: the socket
 /// (mode 0600) is the operator's, the live view's own status never carries the token.
 async fn answer(line: &str, shared: &Shared, commands: &CommandQueue) -> serde_json::Value {
