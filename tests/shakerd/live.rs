@@ -58,6 +58,30 @@ fn run_script(name: &str, args: &[&str]) -> serde_json::Value {
         .unwrap_or_else(|e| panic!("{name}: {e}: {}", String::from_utf8_lossy(&out.stdout)))
 }
 
+/// A Prometheus text exposition parsed by `check_metrics.py`: sample name → value.
+fn parse_metrics(text: &str) -> serde_json::Value {
+    let mut child = Command::new("python3")
+        .arg(script("check_metrics.py"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(text.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "check_metrics.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 /// One HTTP/1.1 request on a fresh connection; the status code and the body.
 fn http(addr: &str, request: &str) -> (u16, String) {
     let mut s = std::net::TcpStream::connect(addr).unwrap();
@@ -144,6 +168,36 @@ fn a_foxglove_client_sees_the_log_live_and_commands_through_services() {
     assert!(
         !body.contains(&token),
         "the live view's status gives the token away"
+    );
+
+    // The metrics, read with the Prometheus project's own parser.
+    let (code, text) = http(
+        &http_addr,
+        "GET /metrics HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(code, 200, "{text}");
+    let m = parse_metrics(&text);
+    assert!(m["shakerd_cycles_total"].as_f64().unwrap() > 0.0, "{m}");
+    assert_eq!(m["shakerd_dropped_samples_total"], 0.0, "{m}");
+    assert_eq!(m["shakerd_phase{phase=running}"], 1.0, "{m}");
+    assert!(
+        m["shakerd_recorder_bytes_total"].as_f64().unwrap() > 0.0,
+        "{m}"
+    );
+    assert!(m["shakerd_disk_free_bytes"].as_f64().unwrap() > 0.0, "{m}");
+    let n = m["shakerd_control_latency_seconds_count"].as_f64().unwrap();
+    assert!(
+        n > 0.0 && n <= m["shakerd_pid_updates_total"].as_f64().unwrap(),
+        "{m}"
+    );
+    assert_eq!(
+        m["shakerd_control_latency_seconds_bucket{le=+Inf}"], n,
+        "{m}"
+    );
+    let gamma = m["shakerd_gamma"].as_f64().unwrap();
+    assert!(
+        (gamma - 2.75).abs() < 0.2,
+        "Γ {gamma} far from the setpoint"
     );
 
     let setpoint = 2.6;

@@ -49,7 +49,9 @@ use outage::Outage;
 pub use command::{Command, CommandQueue, CommandReply, Queued};
 pub use latency::LatencyHistogram;
 pub use limiter::DriveLimiter;
-pub use status::{Counters, Ending, Phase, Shared, Stats, Status};
+pub use status::{
+    Counters, Ending, LatencyBuckets, Phase, Shared, Stats, Status, LATENCY_BOUNDS_S,
+};
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -512,6 +514,9 @@ impl Controller {
             s.video_active = self.camera.active().is_some();
             s.protocol_suspended = self.suspended_at_s.is_some();
             s.recorder_error.clone_from(&self.recorder_error);
+            s.pid_updates = self.counters.pid_updates;
+            s.outages = self.counters.outages;
+            s.reconnects = self.counters.reconnects;
         }
     }
 
@@ -705,6 +710,7 @@ impl Controller {
                                 end_index.saturating_sub(m.closing_index) as f64 * self.dt + host;
                             self.latency.push(latency);
                             self.host_latency.push(host);
+                            self.shared.latency.observe(latency);
                         }
                     }
                 }

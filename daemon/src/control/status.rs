@@ -2,7 +2,7 @@
 //! the flags the watchdog, signals and API set, the running statistics and counters of the
 //! summary, and how the run ended.
 
-use std::sync::atomic::{AtomicBool, AtomicU64};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
 
 use serde::Serialize;
@@ -70,6 +70,43 @@ pub struct Status {
     /// An operator setpoint or ramp has suspended the config's protocol (`ctl resume`
     /// hands it back).
     pub protocol_suspended: bool,
+    /// PID updates.
+    pub pid_updates: u64,
+    /// Devices lost so far.
+    pub outages: u64,
+    /// Devices reopened after an outage.
+    pub reconnects: u64,
+}
+
+/// Upper bounds of the control-latency histogram's buckets, in s (the last is +∞).
+pub const LATENCY_BOUNDS_S: [f64; 10] =
+    [0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.2];
+
+/// The control latency (last sample of a cycle → drive command) as a histogram the control
+/// thread adds to with relaxed atomics, for the live view's `/metrics`.
+#[derive(Debug, Default)]
+pub struct LatencyBuckets {
+    /// Per bucket of [`LATENCY_BOUNDS_S`] (not cumulative), then above the last bound.
+    pub counts: [AtomicU64; LATENCY_BOUNDS_S.len() + 1],
+    /// Sum of the latencies, in ns.
+    pub sum_ns: AtomicU64,
+}
+
+impl LatencyBuckets {
+    /// Add one latency, in s.
+    pub fn observe(&self, latency_s: f64) {
+        let k = LATENCY_BOUNDS_S
+            .iter()
+            .position(|&b| latency_s <= b)
+            .unwrap_or(LATENCY_BOUNDS_S.len());
+        self.counts[k].fetch_add(1, Ordering::Relaxed);
+        let ns = if latency_s.is_finite() && latency_s > 0.0 {
+            (latency_s * 1e9) as u64
+        } else {
+            0
+        };
+        self.sum_ns.fetch_add(ns, Ordering::Relaxed);
+    }
 }
 
 /// What the control thread shares with the watchdog, the API and the signal handler.
@@ -91,6 +128,10 @@ pub struct Shared {
     pub control_done: AtomicBool,
     /// Where the live view serves, once it does (the API's `status` reports it).
     pub live: std::sync::OnceLock<crate::live::LiveInfo>,
+    /// The control latency, for `/metrics`.
+    pub latency: LatencyBuckets,
+    /// Bytes the recorder has written to the run's files (for `/metrics`).
+    pub recorder_bytes: std::sync::Arc<AtomicU64>,
 }
 
 /// Running mean and variance (Welford).

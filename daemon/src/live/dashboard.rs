@@ -37,6 +37,7 @@ struct App {
     commands: Arc<CommandQueue>,
     pages: broadcast::Sender<PageMessage>,
     history: EventHistory,
+    metrics: Arc<prometheus_client::registry::Registry>,
     /// The bound address, for the Host check on loopback.
     local: SocketAddr,
     shutdown: CancellationToken,
@@ -137,6 +138,18 @@ async fn status(State(app): State<App>) -> Response {
     Json(answer_request(Request::Status {}, &app.shared, &app.commands).await).into_response()
 }
 
+/// `GET /metrics`: the Prometheus text format.
+async fn metrics_text(State(app): State<App>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        super::metrics::render(&app.metrics),
+    )
+        .into_response()
+}
+
 /// `POST /api/command`: a request as on the Unix socket (`{"cmd":"ramp","gamma":2.5,
 /// "duration_s":10}`), with the token; the reply is the socket's.
 async fn command(State(app): State<App>, headers: HeaderMap, body: axum::body::Bytes) -> Response {
@@ -203,6 +216,7 @@ async fn stream(State(app): State<App>) -> Response {
 }
 
 /// Serve the dashboard on `listener` until `shutdown` is cancelled.
+#[allow(clippy::too_many_arguments)]
 pub(super) async fn serve(
     listener: tokio::net::TcpListener,
     gate: Arc<Gate>,
@@ -210,6 +224,7 @@ pub(super) async fn serve(
     commands: Arc<CommandQueue>,
     pages: broadcast::Sender<PageMessage>,
     history: EventHistory,
+    metrics: Arc<prometheus_client::registry::Registry>,
     shutdown: CancellationToken,
 ) -> std::io::Result<()> {
     let local = listener.local_addr()?;
@@ -219,6 +234,7 @@ pub(super) async fn serve(
         commands,
         pages,
         history,
+        metrics,
         local,
         shutdown: shutdown.clone(),
     };
@@ -230,6 +246,7 @@ pub(super) async fn serve(
             get(|| async { Json(serde_json::json!({ "mode": "live" })) }),
         )
         .route("/api/status", get(status))
+        .route("/metrics", get(metrics_text))
         .route("/api/stream", get(stream))
         .route("/api/command", post(command))
         .route_layer(axum::middleware::from_fn_with_state(

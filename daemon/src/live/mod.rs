@@ -11,6 +11,7 @@
 pub mod auth;
 pub mod dashboard;
 pub mod foxglove;
+mod metrics;
 mod tap;
 pub mod view;
 
@@ -61,7 +62,9 @@ impl LiveServer {
         cfg: &LiveConfig,
         shared: Arc<Shared>,
         commands: Arc<CommandQueue>,
+        out_dir: &std::path::Path,
     ) -> Result<(LiveServer, Tap)> {
+        let metrics = Arc::new(metrics::registry(shared.clone(), out_dir.to_path_buf()));
         let gate = Arc::new(Gate::new(cfg)?);
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
@@ -103,6 +106,7 @@ impl LiveServer {
                 commands.clone(),
                 pages.clone(),
                 history.clone(),
+                metrics.clone(),
                 shutdown.clone(),
             ));
             anyhow::Ok((fox, http, http_addr))

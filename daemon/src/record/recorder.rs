@@ -141,6 +141,7 @@ pub fn spawn(
     run_name: &str,
     header: FileHeader,
     live: Option<crate::live::Tap>,
+    bytes_written: Arc<AtomicU64>,
 ) -> Result<(
     RecorderSink,
     std::thread::JoinHandle<Result<RecorderReport>>,
@@ -175,6 +176,7 @@ pub fn spawn(
         scratch: Vec::with_capacity(16 * 1024),
         free: free_prod,
         live,
+        bytes_written,
     };
     // Open the first file before returning, so a bad directory fails the run at once. A
     // run of the same name started meanwhile takes the next free name, never its file.
@@ -250,6 +252,9 @@ struct Counting {
     inner: BufWriter<File>,
     pos: u64,
     shared: Arc<AtomicU64>,
+    /// The run's bytes in the files before this one, and the run's total to publish.
+    base: u64,
+    total: Arc<AtomicU64>,
 }
 
 impl Write for Counting {
@@ -257,6 +262,7 @@ impl Write for Counting {
         let n = self.inner.write(buf)?;
         self.pos += n as u64;
         self.shared.store(self.pos, Ordering::Relaxed);
+        self.total.store(self.base + self.pos, Ordering::Relaxed);
         Ok(n)
     }
     fn flush(&mut self) -> std::io::Result<()> {
@@ -296,6 +302,8 @@ struct Recorder {
     free: HeapProd<Vec<f32>>,
     /// The live view, which gets every message as written.
     live: Option<crate::live::Tap>,
+    /// Bytes handed to the OS over every file of the run (for `/metrics`).
+    bytes_written: Arc<AtomicU64>,
 }
 
 /// Wall-clock time now, ns since the Unix epoch (0 if the clock is before it).
@@ -409,6 +417,8 @@ impl Recorder {
             inner: BufWriter::with_capacity(1 << 16, file),
             pos: 0,
             shared: pos.clone(),
+            base: self.report.bytes,
+            total: self.bytes_written.clone(),
         };
         let mut writer = WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))

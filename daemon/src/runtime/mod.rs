@@ -192,7 +192,8 @@ where
     let commands = Arc::new(commands);
     // The live view's ports, like the socket, are taken before the log exists.
     let (live, tap) = if opts.live.unwrap_or(cfg.live.enabled) {
-        let (server, tap) = LiveServer::start(&cfg.live, shared.clone(), commands.clone())?;
+        let (server, tap) =
+            LiveServer::start(&cfg.live, shared.clone(), commands.clone(), &out_dir)?;
         (Some(server), Some(tap))
     } else {
         (None, None)
@@ -209,6 +210,7 @@ where
             log_time_zero_ns: recorder::now_ns(),
         },
         tap,
+        shared.recorder_bytes.clone(),
     )?;
 
     // Watchdog: makes the drive safe if the control thread stops making progress.
