@@ -148,13 +148,7 @@ fn sigterm_soft_stops_and_closes_a_valid_file() {
     wait_for_file(&file, 20_000);
     std::thread::sleep(Duration::from_millis(500));
     signal(&child, "-TERM");
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let s = util::finished(child, 0);
     let events = util::summary_events(&s);
     assert!(events.iter().any(|e| e == "stop_requested"), "{events:?}");
     assert_eq!(
@@ -293,13 +287,7 @@ fn control_api_over_the_socket() {
     // Refused by the control thread (it is stopping), and the reply says so.
     let (ok, r) = ctl(&["video-start", "0.5"]);
     assert!(!ok && r["event"] == "command_refused", "{r}");
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let s = util::finished(child, 0);
     let events = util::summary_events(&s);
     for kind in ["setpoint", "video_start", "operator_stop", "safe"] {
         assert!(events.iter().any(|e| e == kind), "no {kind} in {events:?}");

@@ -43,7 +43,7 @@ pub async fn answer_request(
 ) -> serde_json::Value {
     let cmd = match req {
         Request::Status {} => {
-            let status = shared.status.lock().map(|s| s.clone()).unwrap_or_default();
+            let status = shared.status_snapshot();
             return serde_json::json!({ "ok": true, "status": status });
         }
         Request::Command(cmd) => cmd,

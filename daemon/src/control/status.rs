@@ -134,6 +134,13 @@ pub struct Shared {
     pub recorder_bytes: std::sync::Arc<AtomicU64>,
 }
 
+impl Shared {
+    /// A copy of the latest status (the default before the first one).
+    pub fn status_snapshot(&self) -> Status {
+        self.status.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+}
+
 /// Running mean and variance (Welford).
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Stats {

@@ -30,17 +30,22 @@ use crate::control::{CommandQueue, Shared};
 /// How often the stream carries the status (phase, mode, dropped counts…).
 const STATUS_EVERY: Duration = Duration::from_millis(500);
 
+/// What the dashboard serves from, as the live view hands it over.
+pub(super) struct Dashboard {
+    pub(super) gate: Arc<Gate>,
+    pub(super) shared: Arc<Shared>,
+    pub(super) commands: Arc<CommandQueue>,
+    pub(super) pages: broadcast::Sender<PageMessage>,
+    pub(super) history: EventHistory,
+    pub(super) metrics: Arc<prometheus_client::registry::Registry>,
+    pub(super) shutdown: CancellationToken,
+}
+
 #[derive(Clone)]
 struct App {
-    gate: Arc<Gate>,
-    shared: Arc<Shared>,
-    commands: Arc<CommandQueue>,
-    pages: broadcast::Sender<PageMessage>,
-    history: EventHistory,
-    metrics: Arc<prometheus_client::registry::Registry>,
+    d: Arc<Dashboard>,
     /// The bound address, for the Host check on loopback.
     local: SocketAddr,
-    shutdown: CancellationToken,
 }
 
 #[derive(serde::Deserialize)]
@@ -80,10 +85,10 @@ impl App {
                 ));
             }
         }
-        if self.gate.views_need_token
+        if self.d.gate.views_need_token
             && !self
                 .given(headers, query)
-                .is_some_and(|t| self.gate.matches(t))
+                .is_some_and(|t| self.d.gate.matches(t))
         {
             return Err(refuse(
                 StatusCode::UNAUTHORIZED,
@@ -135,7 +140,7 @@ pub(super) async fn asset(axum::extract::Path(name): axum::extract::Path<String>
 }
 
 async fn status(State(app): State<App>) -> Response {
-    Json(answer_request(Request::Status {}, &app.shared, &app.commands).await).into_response()
+    Json(answer_request(Request::Status {}, &app.d.shared, &app.d.commands).await).into_response()
 }
 
 /// `GET /metrics`: the Prometheus text format.
@@ -145,7 +150,7 @@ async fn metrics_text(State(app): State<App>) -> Response {
             header::CONTENT_TYPE,
             "text/plain; version=0.0.4; charset=utf-8",
         )],
-        super::metrics::render(&app.metrics),
+        super::metrics::render(&app.d.metrics),
     )
         .into_response()
 }
@@ -157,7 +162,7 @@ async fn command(State(app): State<App>, headers: HeaderMap, body: axum::body::B
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.strip_prefix("Bearer "))
-        .is_some_and(|t| app.gate.matches(t));
+        .is_some_and(|t| app.d.gate.matches(t));
     if !authorized {
         return refuse(
             StatusCode::UNAUTHORIZED,
@@ -168,7 +173,7 @@ async fn command(State(app): State<App>, headers: HeaderMap, body: axum::body::B
         Ok(r) => r,
         Err(e) => return refuse(StatusCode::BAD_REQUEST, &format!("bad request: {e}")),
     };
-    Json(answer_request(req, &app.shared, &app.commands).await).into_response()
+    Json(answer_request(req, &app.d.shared, &app.d.commands).await).into_response()
 }
 
 /// The records as server-sent events named after their topic (`control`, `events`,
@@ -177,8 +182,9 @@ async fn command(State(app): State<App>, headers: HeaderMap, body: axum::body::B
 /// records. Ends when the run does.
 async fn stream(State(app): State<App>) -> Response {
     // Subscribed before the history is read: an event may come twice, never not at all.
-    let rx = app.pages.subscribe();
+    let rx = app.d.pages.subscribe();
     let earlier: Vec<Arc<str>> = app
+        .d
         .history
         .lock()
         .map(|h| h.iter().cloned().collect())
@@ -190,12 +196,13 @@ async fn stream(State(app): State<App>) -> Response {
     );
     let mut tick = tokio::time::interval(STATUS_EVERY);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let events =
-        futures_util::stream::unfold((rx, tick, app), |(mut rx, mut tick, app)| async move {
+    let events = futures_util::stream::unfold(
+        (rx, tick, app),
+        |(mut rx, mut tick, app)| async move {
             let event = tokio::select! {
-                _ = app.shutdown.cancelled() => return None,
+                _ = app.d.shutdown.cancelled() => return None,
                 _ = tick.tick() => {
-                    let s = answer_request(Request::Status {}, &app.shared, &app.commands).await;
+                    let s = answer_request(Request::Status {}, &app.d.shared, &app.d.commands).await;
                     Event::default().event("status").data(s.to_string())
                 }
                 m = rx.recv() => match m {
@@ -209,34 +216,23 @@ async fn stream(State(app): State<App>) -> Response {
                 },
             };
             Some((Ok::<_, Infallible>(event), (rx, tick, app)))
-        });
+        },
+    );
     Sse::new(futures_util::StreamExt::chain(earlier, events))
         .keep_alive(KeepAlive::default())
         .into_response()
 }
 
-/// Serve the dashboard on `listener` until `shutdown` is cancelled.
-#[allow(clippy::too_many_arguments)]
+/// Serve the dashboard on `listener` until its `shutdown` is cancelled.
 pub(super) async fn serve(
     listener: tokio::net::TcpListener,
-    gate: Arc<Gate>,
-    shared: Arc<Shared>,
-    commands: Arc<CommandQueue>,
-    pages: broadcast::Sender<PageMessage>,
-    history: EventHistory,
-    metrics: Arc<prometheus_client::registry::Registry>,
-    shutdown: CancellationToken,
+    dashboard: Dashboard,
 ) -> std::io::Result<()> {
     let local = listener.local_addr()?;
+    let shutdown = dashboard.shutdown.clone();
     let app = App {
-        gate,
-        shared,
-        commands,
-        pages,
-        history,
-        metrics,
+        d: Arc::new(dashboard),
         local,
-        shutdown: shutdown.clone(),
     };
     let router = Router::new()
         .route("/", get(page))

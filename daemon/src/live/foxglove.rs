@@ -88,12 +88,7 @@ impl Commander {
 
     /// The parameters: `setpoint` (settable with the token), and the status read-only.
     fn parameters(&self) -> Vec<Parameter> {
-        let s = self
-            .shared
-            .status
-            .lock()
-            .map(|s| s.clone())
-            .unwrap_or_default();
+        let s = self.shared.status_snapshot();
         vec![
             Parameter::float64("setpoint", s.setpoint),
             Parameter::float64("gamma", s.gamma),

@@ -41,12 +41,7 @@ fn disk_free_bytes(dir: &std::path::Path) -> Option<u64> {
 
 impl Collector for Run {
     fn encode(&self, mut e: DescriptorEncoder) -> std::fmt::Result {
-        let s = self
-            .shared
-            .status
-            .lock()
-            .map(|s| s.clone())
-            .unwrap_or_default();
+        let s = self.shared.status_snapshot();
         gauge(&mut e, "gamma", "Last measured Γ = Aω²/g", s.gamma)?;
         gauge(&mut e, "setpoint", "Setpoint Γ in force", s.setpoint)?;
         gauge(

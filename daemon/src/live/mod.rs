@@ -101,13 +101,15 @@ impl LiveServer {
             let http_addr = listener.local_addr().context("the dashboard's address")?;
             let http = tokio::spawn(dashboard::serve(
                 listener,
-                gate.clone(),
-                shared.clone(),
-                commands.clone(),
-                pages.clone(),
-                history.clone(),
-                metrics.clone(),
-                shutdown.clone(),
+                dashboard::Dashboard {
+                    gate: gate.clone(),
+                    shared: shared.clone(),
+                    commands: commands.clone(),
+                    pages: pages.clone(),
+                    history: history.clone(),
+                    metrics: metrics.clone(),
+                    shutdown: shutdown.clone(),
+                },
             ));
             anyhow::Ok((fox, http, http_addr))
         })?;
