@@ -48,3 +48,4 @@ pub mod record;
 pub mod replay;
 pub mod rig;
 pub mod runtime;
+pub mod serve;

@@ -85,6 +85,23 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Serve as a lab service: the control socket up, idle with the drive off; runs queued
+    /// through the socket (`shakerd ctl queue FILE`, `run`, `list`, `cancel`), each with its
+    /// own log, one after the other.
+    ///
+    /// Under systemd (`Type=notify`, see `systemd/shakerd.service`): READY=1 once the socket
+    /// answers, WATCHDOG=1 only while the control loop (or the idle service) makes progress,
+    /// STATUS= lines, STOPPING=1.
+    ///
+    /// Signals: SIGTERM and SIGINT shut down (the run in progress soft-stops, the queue is
+    /// dropped; a second SIGINT aborts the run); SIGHUP re-reads the config file for the
+    /// next run and reports what changed or why it was refused.
+    ///
+    /// Exit status: 0 shut down, drive off; 5 a run ended with the drive's state unknown
+    /// (check the rig); 2 the config or the command line is unusable; 1 the service could
+    /// not start or failed.
+    #[command(verbatim_doc_comment)]
+    Serve(daemon::serve::ServeArgs),
     /// Check a configuration file and print what is wrong with it.
     CheckConfig {
         /// The file.
@@ -237,6 +254,7 @@ fn real_main() -> Result<ExitCode> {
                 paced: paced.then_some(true),
                 name,
                 live: live.then_some(true),
+                attach: None,
             };
             let summary = runtime::run(&cfg, &text, &opts)?;
             if json {
@@ -284,8 +302,14 @@ fn real_main() -> Result<ExitCode> {
         Cmd::Replay(args) => daemon::replay::main(&args),
         Cmd::Analyze(args) => daemon::analyze::main(&args),
         Cmd::View(args) => daemon::live::view::main(&args),
+        Cmd::Serve(args) => daemon::serve::main(&args),
         Cmd::Ctl { socket, request } => {
-            let req = request;
+            let mut req = request;
+            if let Request::Service(api::ServiceRequest::Queue(r) | api::ServiceRequest::Run(r)) =
+                &mut req
+            {
+                r.load_file()?;
+            }
             let resp = api::client(&socket, &req)?;
             out!("{resp}");
             let ok = resp.get("ok").and_then(|v| v.as_bool()).unwrap_or(false);
@@ -298,15 +322,29 @@ fn real_main() -> Result<ExitCode> {
     }
 }
 
+/// The log: to journald when systemd connected stderr to the journal (`$JOURNAL_STREAM`)
+/// and its socket answers, else to stderr. `RUST_LOG` filters; by default warnings and up,
+/// where the live view serves, and the service's events.
+fn init_log() {
+    use tracing_subscriber::layer::SubscriberExt as _;
+    use tracing_subscriber::util::SubscriberInitExt as _;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("warn,daemon::live=info,daemon::serve=info")
+    });
+    let journald = std::env::var_os("JOURNAL_STREAM")
+        .and_then(|_| tracing_journald::layer().ok())
+        .map(|l| l.with_syslog_identifier("shakerd".into()));
+    let registry = tracing_subscriber::registry().with(filter);
+    match journald {
+        Some(j) => registry.with(j).init(),
+        None => registry
+            .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+            .init(),
+    }
+}
+
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            // Warnings and up; and where the live view serves, which the operator needs.
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,daemon::live=info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    init_log();
     match real_main() {
         Ok(c) => c,
         Err(e) => {

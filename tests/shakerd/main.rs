@@ -13,4 +13,5 @@ mod faults;
 mod live;
 mod log;
 mod run;
+mod serve;
 mod util;

@@ -29,8 +29,8 @@ pub mod server;
 pub mod socket;
 
 pub use client::client;
-pub use request::Request;
-pub use server::serve;
+pub use request::{Request, RunRequest, ServiceRequest};
+pub use server::{serve, Host};
 pub use socket::Listener;
 
 /// Longest request line accepted, in bytes; a longer one is answered with an error and the

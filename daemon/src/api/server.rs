@@ -14,23 +14,47 @@ use crate::control::{CommandQueue, Shared};
 /// How long a request waits for the control thread's reply.
 const REPLY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
 
+/// Who answers the socket's requests.
+#[derive(Clone)]
+pub enum Host {
+    /// One run (`shakerd run`): its status and its control thread.
+    Run {
+        /// The run's published state.
+        shared: Arc<Shared>,
+        /// Its control thread's queue.
+        commands: Arc<CommandQueue>,
+    },
+    /// `shakerd serve`: the run queue, and the run in progress for the commands.
+    Service(Arc<crate::serve::Service>),
+}
+
 /// Answer one request line: a command's answer comes after the control thread applied or
 /// refused it, with the event it logged.
-///
-/// The socket's `status` also says where the live view serves, with its token: the socket
-/// (mode 0600) is the operator's, the live view's own status never carries the token.
-async fn answer(line: &str, shared: &Shared, commands: &CommandQueue) -> serde_json::Value {
-    match serde_json::from_str(line) {
-        Ok(Request::Status {}) => {
-            let mut reply = answer_request(Request::Status {}, shared, commands).await;
-            if let Some(live) = shared.live.get() {
-                reply["live"] = serde_json::to_value(live).unwrap_or_default();
-            }
-            reply
-        }
-        Ok(req) => answer_request(req, shared, commands).await,
-        Err(e) => serde_json::json!({ "ok": false, "error": format!("bad request: {e}") }),
+async fn answer(line: &str, host: &Host) -> serde_json::Value {
+    let req = match serde_json::from_str(line) {
+        Ok(req) => req,
+        Err(e) => return serde_json::json!({ "ok": false, "error": format!("bad request: {e}") }),
+    };
+    match host {
+        Host::Run { shared, commands } => answer_socket(req, shared, commands).await,
+        Host::Service(service) => service.answer(req).await,
     }
+}
+
+/// [`answer_request`] for the socket: its `status` also says where the live view serves,
+/// with its token. The socket (mode 0600) is the operator's, the live view's own status
+/// never carries the token.
+pub async fn answer_socket(
+    req: Request,
+    shared: &Shared,
+    commands: &CommandQueue,
+) -> serde_json::Value {
+    let status = req == Request::Status {};
+    let mut reply = answer_request(req, shared, commands).await;
+    if let Some(live) = shared.live.get().filter(|_| status) {
+        reply["live"] = serde_json::to_value(live).unwrap_or_default();
+    }
+    reply
 }
 
 /// Answer a request, whichever interface it came from (this socket, the live view's
@@ -47,6 +71,13 @@ pub async fn answer_request(
             return serde_json::json!({ "ok": true, "status": status });
         }
         Request::Command(cmd) => cmd,
+        Request::Service(_) => {
+            return serde_json::json!({
+                "ok": false,
+                "error": "queued runs are `shakerd serve`'s (on its control socket); this is \
+                          one run"
+            })
+        }
     };
     let rx = match commands.send(cmd) {
         Ok(rx) => rx,
@@ -74,12 +105,7 @@ pub async fn answer_request(
 
 /// One connection, until the client closes it, sends a line the API refuses to read, or
 /// `shutdown` is cancelled.
-async fn connection(
-    stream: tokio::net::UnixStream,
-    shared: Arc<Shared>,
-    commands: Arc<CommandQueue>,
-    shutdown: CancellationToken,
-) {
+async fn connection(stream: tokio::net::UnixStream, host: Host, shutdown: CancellationToken) {
     let mut lines = Framed::new(stream, LinesCodec::new_with_max_length(MAX_LINE_BYTES));
     loop {
         let line = tokio::select! {
@@ -89,7 +115,7 @@ async fn connection(
         let (out, last) = match line {
             None => return,
             Some(Ok(line)) if line.trim().is_empty() => continue,
-            Some(Ok(line)) => (answer(line.trim(), &shared, &commands).await, false),
+            Some(Ok(line)) => (answer(line.trim(), &host).await, false),
             Some(Err(LinesCodecError::MaxLineLengthExceeded)) => (
                 serde_json::json!({
                     "ok": false,
@@ -119,12 +145,7 @@ async fn connection(
 
 /// Serve the API on `listener` until `shutdown` is cancelled; the socket is removed then
 /// (if still ours).
-pub async fn serve(
-    listener: Listener,
-    shared: Arc<Shared>,
-    commands: Arc<CommandQueue>,
-    shutdown: CancellationToken,
-) -> Result<()> {
+pub async fn serve(listener: Listener, host: Host, shutdown: CancellationToken) -> Result<()> {
     listener
         .listener
         .set_nonblocking(true)
@@ -142,12 +163,7 @@ pub async fn serve(
             _ = shutdown.cancelled() => return Ok(()),
             conn = accept.accept() => match conn {
                 Ok((stream, _)) => {
-                    tokio::spawn(connection(
-                        stream,
-                        shared.clone(),
-                        commands.clone(),
-                        shutdown.clone(),
-                    ));
+                    tokio::spawn(connection(stream, host.clone(), shutdown.clone()));
                 }
                 Err(e) => {
                     tracing::warn!("control API: accepting a connection failed: {e}");

@@ -30,6 +30,13 @@ pub struct RecorderConfig {
     /// `fsync` the file at every flush (`flush_interval_s`), so a power cut, not only a
     /// killed process, loses at most that much. Default true.
     pub fsync: bool,
+    /// What a run writes per hour, in MB (10⁶ bytes): `shakerd serve` refuses to start a
+    /// run with less free space than its longest length needs at this rate (plus
+    /// `disk_reserve_mb`). Default 340, what the default plant's 2 × 10.24 kHz writes.
+    pub data_rate_mb_per_hour: f64,
+    /// Free space kept in reserve, in MB: a run is refused below it at start, and a
+    /// running one warns (`disk_low`) when the free space falls under it. Default 256.
+    pub disk_reserve_mb: f64,
 }
 
 impl Default for RecorderConfig {
@@ -44,6 +51,8 @@ impl Default for RecorderConfig {
             frames_per_message: 1000,
             stop_on_failure: true,
             fsync: true,
+            data_rate_mb_per_hour: 340.0,
+            disk_reserve_mb: 256.0,
         }
     }
 }

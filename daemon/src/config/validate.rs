@@ -233,6 +233,8 @@ fn recorder(c: &Config) -> Checked {
         ),
     )?;
     nonneg("recorder.rotate_duration_s", r.rotate_duration_s)?;
+    nonneg("recorder.data_rate_mb_per_hour", r.data_rate_mb_per_hour)?;
+    nonneg("recorder.disk_reserve_mb", r.disk_reserve_mb)?;
     check(
         r.ring_capacity >= 64,
         "recorder.ring_capacity",

@@ -151,6 +151,9 @@ pub struct Controller {
     pub counters: Counters,
     /// The shared state.
     pub shared: Arc<Shared>,
+    /// Fault injection ([`Controller::inject_stall`]): at this device time, stall this
+    /// long, once.
+    stall: Option<(f64, std::time::Duration)>,
 }
 
 /// Errors that end the control thread (device failures are faults handled inside).
@@ -264,8 +267,15 @@ impl Controller {
             host_latency: LatencyHistogram::default(),
             counters: Counters::default(),
             shared,
+            stall: None,
             cfg: cfg.clone(),
         })
+    }
+
+    /// Fault injection for the system tests: stall the control thread once, at device time
+    /// `at_s`, for `dur` of wall time, as a wedged call would (no heartbeat meanwhile).
+    pub fn inject_stall(&mut self, at_s: f64, dur: std::time::Duration) {
+        self.stall = Some((at_s, dur));
     }
 
     /// The supervisor phase.
@@ -402,6 +412,14 @@ impl Controller {
         rig: &mut R,
         sink: &mut RecorderSink,
     ) {
+        if let Some((_, dur)) = self.stall.take_if(|(at_s, _)| self.t_now_s >= *at_s) {
+            tracing::warn!(
+                "{}: the control thread stalls for {:.1} s",
+                crate::runtime::INJECT_STALL_ENV,
+                dur.as_secs_f64()
+            );
+            std::thread::sleep(dur);
+        }
         self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
         self.check_recorder(sink);
         let frames = batch.frames();

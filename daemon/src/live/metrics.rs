@@ -33,12 +33,6 @@ fn counter(e: &mut DescriptorEncoder, name: &str, help: &str, v: u64) -> std::fm
     c.encode(e.encode_descriptor(name, help, None, c.metric_type())?)
 }
 
-/// Bytes free for the run's log in `dir` (for an unprivileged writer).
-fn disk_free_bytes(dir: &std::path::Path) -> Option<u64> {
-    let st = rustix::fs::statvfs(dir).ok()?;
-    Some(st.f_bavail.saturating_mul(st.f_frsize))
-}
-
 impl Collector for Run {
     fn encode(&self, mut e: DescriptorEncoder) -> std::fmt::Result {
         let s = self.shared.status_snapshot();
@@ -109,7 +103,7 @@ impl Collector for Run {
             "Bytes written to the run's MCAP files",
             self.shared.recorder_bytes.load(Ordering::Relaxed),
         )?;
-        if let Some(free) = disk_free_bytes(&self.out_dir) {
+        if let Some(free) = crate::record::disk_free_bytes(&self.out_dir) {
             gauge(
                 &mut e,
                 "disk_free_bytes",

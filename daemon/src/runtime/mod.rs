@@ -10,7 +10,7 @@
 //! and the main thread running tokio for signals and the API.
 
 mod loops;
-mod signals;
+pub(crate) mod signals;
 mod summary;
 
 pub use summary::{process_cpu_s, Summary};
@@ -36,6 +36,41 @@ use crate::rig::{devices, Rig};
 use loops::{inline_loop, threaded_loop};
 use signals::Signals;
 
+/// `shakerd serve`'s hold on a run it starts: called with the run's published state and
+/// command queue before the control thread starts, so that the service's socket and signals
+/// reach this run (the run then opens neither a socket nor signal handlers of its own).
+#[derive(Clone)]
+pub struct Attach(pub Arc<dyn Fn(Arc<Shared>, Arc<CommandQueue>) + Send + Sync>);
+
+impl std::fmt::Debug for Attach {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Attach(..)")
+    }
+}
+
+/// Fault injection for the system tests: `SHAKERD_INJECT_STALL=<at_s>,<for_s>` stalls the
+/// control thread once, at device time `at_s`, for `for_s` seconds of wall time (what a
+/// wedged driver call or a swapped-out process does to it).
+pub const INJECT_STALL_ENV: &str = "SHAKERD_INJECT_STALL";
+
+/// [`INJECT_STALL_ENV`], read.
+fn injected_stall() -> Result<Option<(f64, Duration)>> {
+    let Ok(v) = std::env::var(INJECT_STALL_ENV) else {
+        return Ok(None);
+    };
+    let parsed = v.split_once(',').and_then(|(a, b)| {
+        let (at, dur) = (a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?);
+        (at.is_finite() && dur.is_finite() && dur >= 0.0)
+            .then(|| (at, Duration::from_secs_f64(dur)))
+    });
+    match parsed {
+        Some(p) => Ok(Some(p)),
+        None => {
+            bail!("{INJECT_STALL_ENV}={v:?}: expected <at_s>,<for_s> (two numbers, for_s >= 0)")
+        }
+    }
+}
+
 /// Everything `shakerd run` needs besides the config.
 #[derive(Debug, Clone, Default)]
 pub struct RunOptions {
@@ -53,6 +88,8 @@ pub struct RunOptions {
     pub name: Option<String>,
     /// Serve the live view (overrides `live.enabled`).
     pub live: Option<bool>,
+    /// The run belongs to `shakerd serve` ([`Attach`]).
+    pub attach: Option<Attach>,
 }
 
 /// Run the daemon with `cfg` (whose original text is `config_text`) until its duration, its
@@ -177,19 +214,30 @@ where
     // Everything that can fail on the main thread comes before the drive is first touched
     // and before the log is created (a refused run leaves no file): the runtime, the signal
     // handlers and the control socket.
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the signal and API runtime")?;
-    let mut signals = rt.block_on(async { Signals::new() })?;
-    let socket = opts.socket.clone().or_else(|| cfg.api.socket.clone());
-    let listener = socket
-        .as_deref()
-        .map(crate::api::Listener::bind)
-        .transpose()?;
+    // A run of `shakerd serve` has the service's.
+    let own = match opts.attach {
+        Some(_) => None,
+        None => {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .context("starting the signal and API runtime")?;
+            let signals = rt.block_on(async { Signals::new() })?;
+            let socket = opts.socket.clone().or_else(|| cfg.api.socket.clone());
+            let listener = socket
+                .as_deref()
+                .map(crate::api::Listener::bind)
+                .transpose()?;
+            Some((rt, signals, listener))
+        }
+    };
+    let stall = injected_stall()?;
     let shared = Arc::new(Shared::default());
     let (commands, cmd_cons) = CommandQueue::new();
     let commands = Arc::new(commands);
+    if let Some(a) = &opts.attach {
+        (a.0)(shared.clone(), commands.clone());
+    }
     // The live view's ports, like the socket, are taken before the log exists.
     let (live, tap) = if opts.live.unwrap_or(cfg.live.enabled) {
         let (server, tap) =
@@ -221,6 +269,9 @@ where
     )?;
 
     let mut ctl = Controller::new(cfg, &stream, duration_s, opts.open_loop_v, shared.clone())?;
+    if let Some((at_s, dur)) = stall {
+        ctl.inject_stall(at_s, dur);
+    }
     let sensor_timeout = Duration::from_secs_f64(cfg.supervisor.sensor_timeout_s);
     let control = std::thread::Builder::new()
         .name("control".into())
@@ -258,60 +309,62 @@ where
             sink.close();
             (ctl, dropped, rig, source)
         })?;
-    // Signals and the API on tokio, until the control thread is done.
-    rt.block_on(async {
-        let api_shutdown = CancellationToken::new();
-        let mut api = listener.map(|l| {
-            tokio::spawn(crate::api::serve(
-                l,
-                shared.clone(),
-                commands.clone(),
-                api_shutdown.clone(),
-            ))
-        });
-        let mut tick = tokio::time::interval(Duration::from_millis(20));
-        let mut interrupts = 0u32;
-        while !control.is_finished() {
-            tokio::select! {
-                _ = signals.int.recv() => {
-                    interrupts += 1;
-                    if interrupts == 1 {
-                        tracing::warn!("SIGINT: soft stop (a second SIGINT aborts)");
+    // Signals and the API on tokio, until the control thread is done (a service's run: the
+    // service's).
+    if let Some((rt, mut signals, listener)) = own {
+        rt.block_on(async {
+            let api_shutdown = CancellationToken::new();
+            let mut api = listener.map(|l| {
+                let host = crate::api::Host::Run {
+                    shared: shared.clone(),
+                    commands: commands.clone(),
+                };
+                tokio::spawn(crate::api::serve(l, host, api_shutdown.clone()))
+            });
+            let mut tick = tokio::time::interval(Duration::from_millis(20));
+            let mut interrupts = 0u32;
+            while !control.is_finished() {
+                tokio::select! {
+                    _ = signals.int.recv() => {
+                        interrupts += 1;
+                        if interrupts == 1 {
+                            tracing::warn!("SIGINT: soft stop (a second SIGINT aborts)");
+                            shared.stop_requested.store(true, Ordering::Release);
+                        } else {
+                            tracing::warn!("second SIGINT: abort, drive safe at once");
+                            shared.abort_requested.store(true, Ordering::Release);
+                        }
+                    }
+                    _ = signals.term.recv() => {
+                        tracing::warn!("SIGTERM: soft stop");
                         shared.stop_requested.store(true, Ordering::Release);
-                    } else {
-                        tracing::warn!("second SIGINT: abort, drive safe at once");
-                        shared.abort_requested.store(true, Ordering::Release);
+                    }
+                    _ = signals.hup.recv() => {
+                        tracing::warn!("SIGHUP: soft stop");
+                        shared.stop_requested.store(true, Ordering::Release);
+                    }
+                    _ = tick.tick() => {}
+                    res = async { api.as_mut().expect("guarded").await }, if api.is_some() => {
+                        api = None;
+                        let why = match res {
+                            Ok(Ok(())) => "the control API ended".to_string(),
+                            Ok(Err(e)) => format!("the control API failed: {e:#}"),
+                            Err(e) => format!("the control API task failed: {e}"),
+                        };
+                        // The operator lost the way to stop the run: stop it.
+                        tracing::error!("{why}; stopping the run");
+                        shared.stop_requested.store(true, Ordering::Release);
                     }
                 }
-                _ = signals.term.recv() => {
-                    tracing::warn!("SIGTERM: soft stop");
-                    shared.stop_requested.store(true, Ordering::Release);
-                }
-                _ = signals.hup.recv() => {
-                    tracing::warn!("SIGHUP: soft stop");
-                    shared.stop_requested.store(true, Ordering::Release);
-                }
-                _ = tick.tick() => {}
-                res = async { api.as_mut().expect("guarded").await }, if api.is_some() => {
-                    api = None;
-                    let why = match res {
-                        Ok(Ok(())) => "the control API ended".to_string(),
-                        Ok(Err(e)) => format!("the control API failed: {e:#}"),
-                        Err(e) => format!("the control API task failed: {e}"),
-                    };
-                    // The operator lost the way to stop the run: stop it.
-                    tracing::error!("{why}; stopping the run");
-                    shared.stop_requested.store(true, Ordering::Release);
-                }
             }
-        }
-        // The server and its connections end at the cancellation; the socket is removed
-        // as the server drops its listener.
-        api_shutdown.cancel();
-        if let Some(a) = api {
-            let _ = a.await;
-        }
-    });
+            // The server and its connections end at the cancellation; the socket is removed
+            // as the server drops its listener.
+            api_shutdown.cancel();
+            if let Some(a) = api {
+                let _ = a.await;
+            }
+        });
+    }
     let (ctl, dropped_records, rig, source) = match control.join() {
         Ok(done) => done,
         Err(_) => {

@@ -4,7 +4,7 @@ use anyhow::{Context, Result};
 
 /// The signals a run answers: SIGINT (soft stop; a second one aborts), SIGTERM and SIGHUP
 /// (soft stop; SIGHUP's default would kill the process with the drive on).
-pub(super) struct Signals {
+pub(crate) struct Signals {
     pub int: tokio::signal::unix::Signal,
     pub term: tokio::signal::unix::Signal,
     pub hup: tokio::signal::unix::Signal,
