@@ -32,7 +32,11 @@ fn config(extra: &str) -> String {
 }
 
 fn start(test: &str, cfg_text: &str, args: &[&str], env: &[(&str, String)]) -> Serve {
-    let dir = util::out_dir(test);
+    start_in(util::out_dir(test), cfg_text, args, env)
+}
+
+/// [`start`] in `dir`, which exists.
+fn start_in(dir: PathBuf, cfg_text: &str, args: &[&str], env: &[(&str, String)]) -> Serve {
     let config = dir.join("service.toml");
     std::fs::write(&config, cfg_text).unwrap();
     let sock = dir.join("s.sock");
@@ -257,4 +261,366 @@ fn serve_runs_a_queue_with_the_drive_off_between_runs_and_refuses_bad_protocols(
     );
     let (code, stderr) = s.terminate();
     assert_eq!(code, Some(0), "{stderr}");
+}
+
+/// Wait for the service to report its run `id` in the `running` phase (deadline 60 s).
+fn wait_running(s: &Serve, id: u64) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        let st = s.ask(serde_json::json!({"cmd": "status"}));
+        if st["service"]["current"]["run"]["id"] == id && st["status"]["phase"] == "running" {
+            return st;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "run {id} never running: {st:#}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn cancel_ends_a_running_run_safely_and_removes_a_queued_one() {
+    let mut s = start("serve_cancel", &config(""), &["--paced"], &[]);
+    s.wait_up();
+    for name in ["long", "next"] {
+        let p = format!("name = \"{name}\"\nduration_s = 120\n");
+        let r = s.ask(serde_json::json!({"cmd": "queue", "protocol": p}));
+        assert_eq!(r["ok"], true, "{r}");
+    }
+    let st = wait_running(&s, 1);
+    // Commands reach the run in progress through the service's socket.
+    let r = s.ask(serde_json::json!({"cmd": "set_setpoint", "gamma": 2.6}));
+    assert_eq!(r["ok"], true, "{r}");
+    assert_eq!(r["event"], "setpoint", "{r}");
+    assert!(st["service"]["summary"]
+        .as_str()
+        .unwrap()
+        .starts_with("run 1 (long-1)"));
+    // The queued one leaves the queue, the running one soft-stops.
+    let r = s.ask(serde_json::json!({"cmd": "cancel", "id": 2}));
+    assert_eq!(r["ok"], true, "{r}");
+    let r = s.ask(serde_json::json!({"cmd": "cancel", "id": 1}));
+    assert_eq!(r["ok"], true, "{r}");
+    let l = s.wait_list(Duration::from_secs(60), "the cancelled run's end", |l| {
+        finished_runs(l).len() == 2
+    });
+    let runs = finished_runs(&l);
+    let queued = runs.iter().find(|r| r["id"] == 2).unwrap();
+    assert_eq!(queued["ending"], "cancelled", "{queued:#}");
+    assert!(queued["files"].as_array().unwrap().is_empty());
+    let run = runs.iter().find(|r| r["id"] == 1).unwrap();
+    assert_eq!(run["ending"], "completed", "{run:#}");
+    let sum = &run["summary"];
+    assert!(sum["device_s"].as_f64().unwrap() < 60.0, "{sum:#}");
+    // The plant's generator output after the run: off.
+    assert_eq!(sum["plant_drive_after_exit_v"], 0.0, "{sum:#}");
+    let msgs = util::read_mcap(&PathBuf::from(run["files"][0].as_str().unwrap()), false);
+    let kinds = util::event_kinds(&msgs);
+    assert!(kinds.iter().any(|k| k == "stop_requested"), "{kinds:?}");
+    assert!(kinds.iter().any(|k| k == "drive_off"), "{kinds:?}");
+    let again = s.ask(serde_json::json!({"cmd": "cancel", "id": 1}));
+    assert!(
+        again["error"].as_str().unwrap().contains("already ended"),
+        "{again}"
+    );
+    let idle = s.ask(serde_json::json!({"cmd": "status"}));
+    assert_eq!(idle["service"]["state"], "idle", "{idle:#}");
+    let (code, stderr) = s.terminate();
+    assert_eq!(code, Some(0), "{stderr}");
+}
+
+#[test]
+fn sighup_refuses_a_bad_config_without_touching_the_run_and_applies_a_good_one_next() {
+    let mut s = start("serve_sighup", &config(""), &["--paced"], &[]);
+    s.wait_up();
+    let r = s.ask(serde_json::json!({"cmd": "queue", "protocol": "duration_s = 6\n"}));
+    assert_eq!(r["ok"], true, "{r}");
+    wait_running(&s, 1);
+    let good = std::fs::read_to_string(&s.config).unwrap();
+    std::fs::write(
+        &s.config,
+        format!("{good}\n[limits]\namplitude_max_v = -1\n"),
+    )
+    .unwrap();
+    util::signal(&s.child, "-HUP");
+    let t0 = Instant::now();
+    let refused = loop {
+        if let Some(e) = s
+            .events()
+            .into_iter()
+            .find(|e| e["kind"] == "config_refused")
+        {
+            break e;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "no config_refused event"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let msg = refused["message"].as_str().unwrap();
+    assert!(msg.contains("limits.amplitude_max_v"), "{msg}");
+    // The run goes on, and ends as it would have.
+    let st = s.ask(serde_json::json!({"cmd": "status"}));
+    assert_eq!(st["status"]["phase"], "running", "{st:#}");
+    // A good config: applied to the next run, never the current one.
+    let kp = daemon::config::Config::parse(&good, "g")
+        .unwrap()
+        .control
+        .kp;
+    std::fs::write(&s.config, format!("{good}\n[control]\nkp = {}\n", kp * 0.5)).unwrap();
+    util::signal(&s.child, "-HUP");
+    let t0 = Instant::now();
+    let reloaded = loop {
+        if let Some(e) = s
+            .events()
+            .into_iter()
+            .find(|e| e["kind"] == "config_reloaded")
+        {
+            break e;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "no config_reloaded event"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let msg = reloaded["message"].as_str().unwrap();
+    assert!(msg.contains("control.kp"), "{msg}");
+    let r = s.ask(serde_json::json!({"cmd": "queue", "protocol": "duration_s = 2\n"}));
+    assert_eq!(r["ok"], true, "{r}");
+    let l = s.wait_list(Duration::from_secs(60), "two runs", |l| {
+        finished_runs(l).len() == 2
+    });
+    let runs = finished_runs(&l);
+    for r in &runs {
+        assert_eq!(r["ending"], "completed", "{r:#}");
+    }
+    let file = |r: &serde_json::Value| PathBuf::from(r["files"][0].as_str().unwrap());
+    assert_eq!(
+        config_in_log(&file(&runs[0])).control.kp,
+        kp,
+        "the current run kept its config"
+    );
+    assert_eq!(
+        config_in_log(&file(&runs[1])).control.kp,
+        kp * 0.5,
+        "the next run has the new one"
+    );
+    // The first run ran its whole length, through both signals.
+    let device_s = runs[0]["summary"]["device_s"].as_f64().unwrap();
+    assert!((6.0..10.0).contains(&device_s), "{:#}", runs[0]["summary"]);
+    let (code, stderr) = s.terminate();
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(
+        stderr.contains("config_refused"),
+        "the refusal is in the log too: {stderr}"
+    );
+}
+
+/// What systemd heard on `$NOTIFY_SOCKET`: each datagram with its arrival (Unix time, s).
+struct Heard(mpsc::Receiver<(f64, String)>, Vec<(f64, String)>);
+
+impl Heard {
+    fn listen(path: &Path) -> Heard {
+        let sock = UnixDatagram::bind(path).unwrap();
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = vec![0u8; 4096];
+            while let Ok(n) = sock.recv(&mut buf) {
+                let now = daemon::serve::service::unix_now();
+                let msg = String::from_utf8_lossy(&buf[..n]).into_owned();
+                if tx.send((now, msg)).is_err() {
+                    return;
+                }
+            }
+        });
+        Heard(rx, Vec::new())
+    }
+
+    /// Wait for a datagram with `line` (deadline `limit`); its arrival.
+    fn wait(&mut self, line: &str, limit: Duration) -> f64 {
+        let t0 = Instant::now();
+        loop {
+            if let Some((t, _)) = self.1.iter().find(|(_, m)| m.lines().any(|l| l == line)) {
+                return *t;
+            }
+            let left = limit.saturating_sub(t0.elapsed());
+            assert!(!left.is_zero(), "no {line} within {limit:?}: {:?}", self.1);
+            if let Ok(m) = self.0.recv_timeout(left) {
+                self.1.push(m);
+            }
+        }
+    }
+
+    /// Take what arrived so far.
+    fn drain(&mut self) {
+        while let Ok(m) = self.0.try_recv() {
+            self.1.push(m);
+        }
+    }
+
+    /// Arrivals of `line`.
+    fn times(&self, line: &str) -> Vec<f64> {
+        self.1
+            .iter()
+            .filter(|(_, m)| m.lines().any(|l| l == line))
+            .map(|(t, _)| *t)
+            .collect()
+    }
+}
+
+#[test]
+fn systemd_hears_ready_once_the_socket_answers_and_no_watchdog_while_the_loop_is_stalled() {
+    let dir = util::out_dir("serve_notify");
+    let mut heard = Heard::listen(&dir.join("notify.sock"));
+    let env = [
+        (
+            "NOTIFY_SOCKET",
+            dir.join("notify.sock").display().to_string(),
+        ),
+        // systemd's WatchdogSec=0.6: the service looks every 0.2 s.
+        ("WATCHDOG_USEC", "600000".to_string()),
+        // The run's control thread wedges for 3 s at 4 s of device time.
+        (daemon::runtime::INJECT_STALL_ENV, "4,3".to_string()),
+    ];
+    let s = start_in(dir.clone(), &config(""), &["--paced"], &env);
+    heard.wait("READY=1", Duration::from_secs(30));
+    // READY=1 came once the socket answers: it answers now, with nothing retried.
+    let st = daemon::api::client(&s.sock, &daemon::api::Request::Status {}).unwrap();
+    assert_eq!(st["service"]["state"], "idle", "{st:#}");
+    assert!(
+        heard.1[0].1.lines().any(|l| l == "READY=1"),
+        "READY=1 is the first thing systemd hears: {:?}",
+        heard.1
+    );
+    // Idle, the service pings: the run worker goes round its wait.
+    let idle_from = daemon::serve::service::unix_now();
+    std::thread::sleep(Duration::from_millis(1000));
+    heard.drain();
+    let idle_pings = heard
+        .times("WATCHDOG=1")
+        .iter()
+        .filter(|t| **t >= idle_from)
+        .count();
+    assert!(idle_pings >= 3, "idle pings: {:?}", heard.1);
+
+    let r = s.ask(
+        serde_json::json!({"cmd": "queue", "protocol": "name = \"stall\"\nduration_s = 12\n"}),
+    );
+    assert_eq!(r["ok"], true, "{r}");
+    let l = s.wait_list(Duration::from_secs(60), "the stalled run's end", |l| {
+        !finished_runs(l).is_empty()
+    });
+    let run = &finished_runs(&l)[0];
+    // The daemon's own watchdog made the plant's drive safe behind the wedged thread.
+    assert_eq!(run["ending"], "fault", "{run:#}");
+    let sum = &run["summary"];
+    assert!(
+        util::summary_events(sum)
+            .iter()
+            .any(|e| e == "watchdog_tripped"),
+        "{sum:#}"
+    );
+    assert_eq!(sum["plant_drive_after_exit_v"], 0.0, "{sum:#}");
+    let (t0, t1) = (
+        run["started_unix_s"].as_f64().unwrap(),
+        run["ended_unix_s"].as_f64().unwrap(),
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    heard.drain();
+    let pings = heard.times("WATCHDOG=1");
+    // The run's pings, and the first after it (the stall ends the run: its silence runs
+    // up to the service's first look once idle again).
+    let mut during: Vec<f64> = pings
+        .iter()
+        .copied()
+        .filter(|t| *t >= t0 && *t <= t1)
+        .collect();
+    during.extend(pings.iter().copied().find(|t| *t > t1));
+    let gaps: Vec<f64> = during.windows(2).map(|w| w[1] - w[0]).collect();
+    let (at, longest) =
+        gaps.iter().enumerate().fold(
+            (0, 0.0),
+            |best, (i, g)| if *g > best.1 { (i, *g) } else { best },
+        );
+    // No ping while the loop stood still (3 s), pings before it (the run advanced) ...
+    assert!(
+        longest >= 2.5,
+        "longest silence {longest:.2} s in {during:?}"
+    );
+    assert!(at >= 3, "pings before the stall: {during:?}");
+    // ... and otherwise every look that found progress pinged.
+    let others = gaps.iter().enumerate().filter(|(i, _)| *i != at);
+    assert!(others.clone().all(|(_, g)| *g < 1.0), "gaps {gaps:?}");
+    assert!(
+        pings.iter().filter(|t| **t > t1).count() >= 2,
+        "pings resume when idle again: {pings:?}"
+    );
+    let statuses: Vec<&str> = heard
+        .1
+        .iter()
+        .flat_map(|(_, m)| m.lines())
+        .filter_map(|l| l.strip_prefix("STATUS="))
+        .collect();
+    assert!(
+        statuses.iter().any(|s| s.starts_with("run 1 (stall-1)")),
+        "{statuses:?}"
+    );
+    assert!(
+        statuses.iter().any(|s| s.starts_with("idle")),
+        "{statuses:?}"
+    );
+
+    let (code, stderr) = s.terminate();
+    let exited = daemon::serve::service::unix_now();
+    assert_eq!(code, Some(0), "{stderr}");
+    heard.drain();
+    let stopping = heard.times("STOPPING=1");
+    assert!(
+        stopping.first().is_some_and(|t| *t <= exited),
+        "STOPPING=1 before the exit: {:?}",
+        heard.1
+    );
+    assert!(stderr.contains("WATCHDOG=1 withheld"), "{stderr}");
+}
+
+#[test]
+fn systemd_analyze_verify_accepts_the_unit_file() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let unit = std::fs::read_to_string(repo.join("systemd/shakerd.service")).unwrap();
+    // verify checks that ExecStart's program exists: the one just built stands in for the
+    // installed /usr/local/bin/shakerd.
+    let bin = system_tests::shakerd();
+    assert!(
+        unit.contains("ExecStart=/usr/local/bin/shakerd serve "),
+        "{unit}"
+    );
+    let dir = util::out_dir("serve_unit");
+    let path = dir.join("shakerd.service");
+    std::fs::write(
+        &path,
+        unit.replace("/usr/local/bin/shakerd", &bin.display().to_string()),
+    )
+    .unwrap();
+    let out = match Command::new("systemd-analyze")
+        .arg("verify")
+        .arg(&path)
+        .output()
+    {
+        Ok(o) => o,
+        Err(e) if std::env::var_os("SHAKERD_REQUIRE_LIVE").is_none() => {
+            eprintln!("SKIPPED: systemd-analyze ({e}); Debian's `systemd` package has it");
+            return;
+        }
+        Err(e) => panic!("systemd-analyze: {e}"),
+    };
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // A warning (an unknown key, a bad value) is a failure too.
+    assert!(
+        out.status.success() && stderr.trim().is_empty(),
+        "systemd-analyze verify: {}\n{stderr}",
+        out.status
+    );
 }

@@ -211,7 +211,11 @@ impl Service {
         match &st.current {
             None => format!("idle, drive off; {queued} queued"),
             Some(c) => {
-                let s = c.run.as_ref().map(|(s, _)| s.status_snapshot());
+                let s = c
+                    .run
+                    .as_ref()
+                    .map(|(s, _)| s.status_snapshot())
+                    .filter(|s| !s.phase.is_empty());
                 match s {
                     Some(s) => format!(
                         "run {} ({}): {} at Γ {:.3} (setpoint {:.3}), drive {:.3} V; {queued} queued",
