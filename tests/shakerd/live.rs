@@ -59,7 +59,7 @@ fn run_script(name: &str, args: &[&str]) -> serde_json::Value {
 }
 
 /// A Prometheus text exposition parsed by `check_metrics.py`: sample name → value.
-fn parse_metrics(text: &str) -> serde_json::Value {
+pub(crate) fn parse_metrics(text: &str) -> serde_json::Value {
     let mut child = Command::new("python3")
         .arg(script("check_metrics.py"))
         .stdin(Stdio::piped())
@@ -83,7 +83,7 @@ fn parse_metrics(text: &str) -> serde_json::Value {
 }
 
 /// One HTTP/1.1 request on a fresh connection; the status code and the body.
-fn http(addr: &str, request: &str) -> (u16, String) {
+pub(crate) fn http(addr: &str, request: &str) -> (u16, String) {
     let mut s = std::net::TcpStream::connect(addr).unwrap();
     s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
         .unwrap();
@@ -495,4 +495,43 @@ fn view_serves_a_finished_log() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("notes.txt"), "{err}");
+}
+
+/// A port free on loopback now (the daemon binds it a moment later).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn metrics_without_the_live_view_are_served_on_their_own_port() {
+    let dir = util::out_dir("metrics_own_port");
+    let port = free_port();
+    let (mut child, sock) = spawn_with_socket(
+        &dir,
+        "metrics_own_port",
+        &format!("[api]\nmetrics = \"127.0.0.1:{port}\"\n"),
+    );
+    wait_running(&sock, &mut child);
+    let addr = format!("127.0.0.1:{port}");
+    let (code, body) = http(
+        &addr,
+        &format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"),
+    );
+    assert_eq!(code, 200, "{body}");
+    let m = parse_metrics(&body);
+    assert!(m["shakerd_gamma"].as_f64().unwrap() > 1.0, "{m:#}");
+    assert!(m["shakerd_cycles_total"].as_f64().unwrap() > 0.0, "{m:#}");
+    assert_eq!(m["shakerd_phase{phase=running}"], 1.0, "{m:#}");
+    // No service here: one run.
+    assert!(
+        m.get("shakerd_service_state{state=idle}").is_none(),
+        "{m:#}"
+    );
+    let r = api::client(&sock, &Request::Command(daemon::control::Command::Stop {})).unwrap();
+    assert_eq!(r["ok"], true, "{r}");
+    finished(child, 0);
 }

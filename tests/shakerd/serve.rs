@@ -279,9 +279,28 @@ fn wait_running(s: &Serve, id: u64) -> serde_json::Value {
     }
 }
 
+/// Scrape the service's `/metrics` (its address from `status`), parsed.
+fn scrape(s: &Serve) -> serde_json::Value {
+    let st = s.ask(serde_json::json!({"cmd": "status"}));
+    let url = st["service"]["metrics"]
+        .as_str()
+        .expect("a metrics address");
+    let addr = url
+        .strip_prefix("http://")
+        .and_then(|u| u.strip_suffix("/metrics"))
+        .unwrap();
+    let (code, body) = crate::live::http(
+        addr,
+        &format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"),
+    );
+    assert_eq!(code, 200, "{body}");
+    crate::live::parse_metrics(&body)
+}
+
 #[test]
 fn cancel_ends_a_running_run_safely_and_removes_a_queued_one() {
-    let mut s = start("serve_cancel", &config(""), &["--paced"], &[]);
+    let cfg = config("[api]\nmetrics = \"127.0.0.1:0\"\n");
+    let mut s = start("serve_cancel", &cfg, &["--paced"], &[]);
     s.wait_up();
     for name in ["long", "next"] {
         let p = format!("name = \"{name}\"\nduration_s = 120\n");
@@ -326,6 +345,18 @@ fn cancel_ends_a_running_run_safely_and_removes_a_queued_one() {
     );
     let idle = s.ask(serde_json::json!({"cmd": "status"}));
     assert_eq!(idle["service"]["state"], "idle", "{idle:#}");
+    // Idle: the service's metrics, no run's.
+    let m = scrape(&s);
+    assert_eq!(m["shakerd_service_state{state=idle}"], 1.0, "{m:#}");
+    assert_eq!(
+        m["shakerd_runs_finished_total{ending=completed}"], 1.0,
+        "{m:#}"
+    );
+    assert_eq!(
+        m["shakerd_runs_finished_total{ending=cancelled}"], 1.0,
+        "{m:#}"
+    );
+    assert!(m.get("shakerd_gamma").is_none(), "{m:#}");
     let (code, stderr) = s.terminate();
     assert_eq!(code, Some(0), "{stderr}");
 }

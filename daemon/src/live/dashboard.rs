@@ -145,14 +145,7 @@ async fn status(State(app): State<App>) -> Response {
 
 /// `GET /metrics`: the Prometheus text format.
 async fn metrics_text(State(app): State<App>) -> Response {
-    (
-        [(
-            header::CONTENT_TYPE,
-            "text/plain; version=0.0.4; charset=utf-8",
-        )],
-        super::metrics::render(&app.d.metrics),
-    )
-        .into_response()
+    super::metrics::response(&app.d.metrics)
 }
 
 /// `POST /api/command`: a request as on the Unix socket (`{"cmd":"ramp","gamma":2.5,

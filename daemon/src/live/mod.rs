@@ -11,7 +11,7 @@
 pub mod auth;
 pub mod dashboard;
 pub mod foxglove;
-mod metrics;
+pub mod metrics;
 mod tap;
 pub mod view;
 
@@ -64,7 +64,10 @@ impl LiveServer {
         commands: Arc<CommandQueue>,
         out_dir: &std::path::Path,
     ) -> Result<(LiveServer, Tap)> {
-        let metrics = Arc::new(metrics::registry(shared.clone(), out_dir.to_path_buf()));
+        let metrics = Arc::new(metrics::registry(
+            metrics::Source::Run(shared.clone()),
+            out_dir.to_path_buf(),
+        ));
         let gate = Arc::new(Gate::new(cfg)?);
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)

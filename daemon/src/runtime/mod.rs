@@ -228,7 +228,12 @@ where
                 .as_deref()
                 .map(crate::api::Listener::bind)
                 .transpose()?;
-            Some((rt, signals, listener))
+            let metrics = cfg
+                .api
+                .metrics
+                .map(crate::live::metrics::bind)
+                .transpose()?;
+            Some((rt, signals, listener, metrics))
         }
     };
     let stall = injected_stall()?;
@@ -311,9 +316,20 @@ where
         })?;
     // Signals and the API on tokio, until the control thread is done (a service's run: the
     // service's).
-    if let Some((rt, mut signals, listener)) = own {
+    if let Some((rt, mut signals, listener, metrics)) = own {
         rt.block_on(async {
             let api_shutdown = CancellationToken::new();
+            let metrics = metrics.map(|l| {
+                let registry = Arc::new(crate::live::metrics::registry(
+                    crate::live::metrics::Source::Run(shared.clone()),
+                    out_dir.clone(),
+                ));
+                tokio::spawn(crate::live::metrics::serve(
+                    l,
+                    registry,
+                    api_shutdown.clone(),
+                ))
+            });
             let mut api = listener.map(|l| {
                 let host = crate::api::Host::Run {
                     shared: shared.clone(),
@@ -362,6 +378,9 @@ where
             api_shutdown.cancel();
             if let Some(a) = api {
                 let _ = a.await;
+            }
+            if let Some(m) = metrics {
+                let _ = m.await;
             }
         });
     }

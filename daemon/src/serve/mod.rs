@@ -119,7 +119,16 @@ pub fn main(args: &ServeArgs) -> Result<ExitCode> {
         .context("starting the service runtime")?;
     let signals = rt.block_on(async { Signals::new() })?;
     let listener = crate::api::Listener::bind(&socket)?;
+    let metrics = loaded
+        .cfg
+        .api
+        .metrics
+        .map(crate::live::metrics::bind)
+        .transpose()?;
     let service = Arc::new(Service::new(loaded, args.config.clone(), out_dir));
+    if let Some(addr) = metrics.as_ref().and_then(|l| l.local_addr().ok()) {
+        let _ = service.metrics_url.set(format!("http://{addr}/metrics"));
+    }
     let done = CancellationToken::new();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
     let host = {
@@ -127,7 +136,7 @@ pub fn main(args: &ServeArgs) -> Result<ExitCode> {
         let done = done.clone();
         std::thread::Builder::new()
             .name("service".into())
-            .spawn(move || rt.block_on(host(service, listener, signals, done, ready_tx)))
+            .spawn(move || rt.block_on(host(service, listener, metrics, signals, done, ready_tx)))
             .context("starting the service thread")?
     };
     // The socket answers (or the service could not bring it up).
@@ -157,6 +166,7 @@ pub fn main(args: &ServeArgs) -> Result<ExitCode> {
 async fn host(
     service: Arc<Service>,
     listener: crate::api::Listener,
+    metrics: Option<std::net::TcpListener>,
     mut signals: Signals,
     done: CancellationToken,
     ready: std::sync::mpsc::Sender<Result<()>>,
@@ -186,6 +196,13 @@ async fn host(
         }
     }
     let watch = tokio::spawn(notify::watch(service.clone(), done.clone()));
+    let metrics = metrics.map(|l| {
+        let registry = Arc::new(crate::live::metrics::registry(
+            crate::live::metrics::Source::Service(service.clone()),
+            service.out_dir.clone(),
+        ));
+        tokio::spawn(crate::live::metrics::serve(l, registry, done.clone()))
+    });
     let mut interrupts = 0u32;
     let mut api_done = false;
     loop {
@@ -214,6 +231,9 @@ async fn host(
         let _ = api.await;
     }
     let _ = watch.await;
+    if let Some(m) = metrics {
+        let _ = m.await;
+    }
 }
 
 /// Ask the socket for the status, as a client would.

@@ -98,6 +98,19 @@ pub struct ServiceEvent {
     pub message: String,
 }
 
+/// What `/metrics` shows of the service.
+#[derive(Debug, Clone)]
+pub struct MetricsView {
+    /// `idle`, `running` or `stopping`.
+    pub state: &'static str,
+    /// Runs in the queue.
+    pub queued: usize,
+    /// Runs ended since the service started, by ending.
+    pub endings: std::collections::BTreeMap<&'static str, u64>,
+    /// The run in progress's state, once it made it.
+    pub current: Option<Arc<Shared>>,
+}
+
 #[derive(Default)]
 struct State {
     next_id: u64,
@@ -108,6 +121,8 @@ struct State {
     shutting_down: bool,
     /// The last run's `disk_low` warning was given (once per run).
     disk_warned: bool,
+    /// Runs ended since the start, by ending (`finished` keeps only the last ones).
+    endings: std::collections::BTreeMap<&'static str, u64>,
 }
 
 /// `shakerd serve`'s shared state (the socket's tasks, the signals, the run worker).
@@ -122,6 +137,8 @@ pub struct Service {
     /// Bumped by the run worker while it waits for a run: the service watchdog's proof of
     /// life when no control loop runs.
     idle_beat: AtomicU64,
+    /// Where `/metrics` serves (`api.metrics`), once bound.
+    pub metrics_url: std::sync::OnceLock<String>,
 }
 
 /// Unix time now, in s.
@@ -148,6 +165,7 @@ impl Service {
             config_path,
             out_dir,
             idle_beat: AtomicU64::new(0),
+            metrics_url: std::sync::OnceLock::new(),
         }
     }
 
@@ -357,6 +375,20 @@ impl Service {
         }
     }
 
+    /// What `/metrics` shows.
+    pub fn metrics_view(&self) -> MetricsView {
+        let st = self.state();
+        MetricsView {
+            state: state_name(&st),
+            queued: st.queue.len(),
+            endings: st.endings.clone(),
+            current: st
+                .current
+                .as_ref()
+                .and_then(|c| c.run.as_ref().map(|(s, _)| s.clone())),
+        }
+    }
+
     /// Whether a run is in progress and has not yet ended.
     pub fn running(&self) -> bool {
         self.state().current.is_some()
@@ -427,7 +459,7 @@ impl Service {
         let mut reply = serde_json::json!({
             "ok": true,
             "service": {
-                "state": if st.shutting_down { "stopping" } else if st.current.is_some() { "running" } else { "idle" },
+                "state": state_name(&st),
                 "summary": line,
                 "current": current,
                 "queued": st.queue.len(),
@@ -436,6 +468,7 @@ impl Service {
                 "rig": if cfg.cfg.devices.is_some() { "devices" } else { "plant" },
                 "out_dir": self.out_dir,
                 "disk_free_bytes": crate::record::disk_free_bytes(&self.out_dir),
+                "metrics": self.metrics_url.get(),
                 "events": st.events.iter().rev().take(20).collect::<Vec<_>>(),
             },
         });
@@ -583,7 +616,19 @@ impl Service {
     }
 }
 
+/// `idle`, `running` or `stopping`.
+fn state_name(st: &State) -> &'static str {
+    if st.shutting_down {
+        "stopping"
+    } else if st.current.is_some() {
+        "running"
+    } else {
+        "idle"
+    }
+}
+
 fn push_finished(st: &mut State, f: Finished) {
+    *st.endings.entry(f.ending).or_default() += 1;
     if st.finished.len() == FINISHED_KEPT {
         st.finished.pop_front();
     }
