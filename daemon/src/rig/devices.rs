@@ -136,16 +136,7 @@ pub(crate) fn run_devices(cfg: &Config, config_text: &str, opts: &RunOptions) ->
         tracing::warn!("--paced false ignored: the instruments run on their own clock");
     }
     let g = &dev.generator;
-    let gen_cfg = GeneratorConfig {
-        frequency_hz: cfg.sensor.drive_frequency_hz,
-        load_setting: g.load_setting.to_driver(),
-        actual_load: g.actual_load.to_driver(),
-        max_amplitude_v: cfg.limits.amplitude_max_v,
-        min_amplitude_v: g.min_amplitude_v,
-        min_update_interval: Duration::from_secs_f64(g.min_update_interval_s),
-        reset: g.reset,
-        reply_timeout: Duration::from_secs_f64(g.reply_timeout_s),
-    };
+    let gen_cfg = generator_config(cfg, g);
     match (&g.path, &g.tcp) {
         (Some(path), _) => {
             let path = path.display().to_string();
@@ -181,6 +172,80 @@ pub(crate) fn run_devices(cfg: &Config, config_text: &str, opts: &RunOptions) ->
     }
 }
 
+/// The generator driver's set-up from the config.
+fn generator_config(cfg: &Config, g: &crate::config::GeneratorDevice) -> GeneratorConfig {
+    GeneratorConfig {
+        frequency_hz: cfg.sensor.drive_frequency_hz,
+        load_setting: g.load_setting.to_driver(),
+        actual_load: g.actual_load.to_driver(),
+        max_amplitude_v: cfg.limits.amplitude_max_v,
+        min_amplitude_v: g.min_amplitude_v,
+        min_update_interval: Duration::from_secs_f64(g.min_update_interval_s),
+        reset: g.reset,
+        reply_timeout: Duration::from_secs_f64(g.reply_timeout_s),
+    }
+}
+
+/// The DAQ driver's set-up from the config.
+fn daq_config(q: &crate::config::DaqDevice) -> DaqConfig {
+    DaqConfig {
+        sample_rate_hz: q.sample_rate_hz,
+        channels: ChannelInfo::accel_and_reference(),
+        range_v: q.range_v,
+        block_frames: q.block_frames,
+        reply_timeout: Duration::from_secs_f64(q.reply_timeout_s),
+        data_timeout: Duration::from_secs_f64(q.data_timeout_s),
+    }
+}
+
+/// `shakerd serve`'s check at start: open every instrument of `[devices]` as a run does (the
+/// generator's set-up turns its output off), then close them (the generator with `OUTP
+/// OFF`, the DAQ with `STOP`). What answered, for the log.
+pub(crate) fn probe(cfg: &Config) -> Result<String> {
+    let Some(dev) = &cfg.devices else {
+        bail!("the config has no [devices] table");
+    };
+    let g = &dev.generator;
+    let gen_cfg = generator_config(cfg, g);
+    let identity = match (&g.path, &g.tcp) {
+        (Some(path), _) => {
+            let path = path.display().to_string();
+            FunctionGenerator::open_serial(&path, g.baud, gen_cfg)
+                .with_context(|| format!("setting up the function generator on {path}"))?
+                .identity()
+                .to_string()
+        }
+        (None, Some(addr)) => {
+            let sock: std::net::SocketAddr = addr
+                .parse()
+                .with_context(|| format!("devices.generator.tcp: {addr:?}"))?;
+            FunctionGenerator::open_tcp(sock, gen_cfg)
+                .with_context(|| format!("setting up the function generator at {addr}"))?
+                .identity()
+                .to_string()
+        }
+        (None, None) => bail!("devices.generator: neither `path` nor `tcp` given"),
+    };
+    let t = &dev.trigger;
+    TriggerBox::open_serial(
+        &t.path.display().to_string(),
+        t.baud,
+        dev.daq.sample_rate_hz,
+        Duration::from_secs_f64(t.reply_timeout_s),
+    )
+    .with_context(|| format!("setting up the trigger box on {}", t.path.display()))?;
+    let q = &dev.daq;
+    let mut daq = DaqStream::open_serial(&q.path.display().to_string(), q.baud, daq_config(q))
+        .with_context(|| format!("setting up the DAQ on {}", q.path.display()))?;
+    daq.stop()
+        .with_context(|| format!("stopping the DAQ's stream on {}", q.path.display()))?;
+    Ok(format!(
+        "generator {identity:?} (output off), DAQ on {}, trigger box on {}",
+        q.path.display(),
+        t.path.display()
+    ))
+}
+
 /// With `[devices.reconnect] enabled`: how the drive thread reopens the generator.
 fn generator_reopen<D>(
     r: &crate::config::ReconnectConfig,
@@ -209,14 +274,7 @@ where
     };
     let identity = generator.identity().to_string();
     let q = &dev.daq;
-    let daq_cfg = DaqConfig {
-        sample_rate_hz: q.sample_rate_hz,
-        channels: ChannelInfo::accel_and_reference(),
-        range_v: q.range_v,
-        block_frames: q.block_frames,
-        reply_timeout: Duration::from_secs_f64(q.reply_timeout_s),
-        data_timeout: Duration::from_secs_f64(q.data_timeout_s),
-    };
+    let daq_cfg = daq_config(q);
     let t = &dev.trigger;
     let trigger_path = t.path.display().to_string();
     let trigger = match TriggerBox::open_serial(

@@ -8,6 +8,8 @@ pub mod plant;
 
 use drivers::{DriveOutput, TriggerOutput};
 
+use crate::config::{Config, RigKind};
+
 use crate::record::records::TruthRecord;
 
 /// The devices the control thread commands.
@@ -41,5 +43,22 @@ pub trait Rig {
     /// its own thread has not: its refusal comes later, as a `trigger_error` event.
     fn trigger_answers_at_once(&self) -> bool {
         true
+    }
+}
+
+/// `shakerd serve`'s check at start that the rig is there and safe: the instruments of
+/// `[devices]` opened (the generator's output turned off) and closed again, or the plant of
+/// `[plant]` built. What answered, for the log.
+pub fn probe(cfg: &Config) -> anyhow::Result<String> {
+    match cfg.rig_kind() {
+        Ok(RigKind::Devices) => devices::probe(cfg),
+        #[cfg(feature = "sim")]
+        Ok(RigKind::Plant) => plant::probe(cfg),
+        #[cfg(not(feature = "sim"))]
+        Ok(RigKind::Plant) => anyhow::bail!(
+            "this shakerd is built without the simulated plant (cargo feature `sim`): the \
+             config needs a [devices] table"
+        ),
+        Err((key, reason)) => anyhow::bail!("key `{key}`: {reason}"),
     }
 }

@@ -125,6 +125,21 @@ pub(crate) fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> R
     Ok(summary)
 }
 
+/// `shakerd serve`'s check at start: the plant of `[plant]` builds.
+pub(crate) fn probe(cfg: &Config) -> Result<String> {
+    let Some(plant_cfg) = &cfg.plant else {
+        bail!("the config has no [plant] table");
+    };
+    let plant =
+        Plant::from_config(plant_cfg, cfg.run.seed).context("building the simulated plant")?;
+    let s = plant.stream_info();
+    Ok(format!(
+        "the in-process simulated plant ([plant]), {} channels at {} Hz",
+        s.channels.len(),
+        s.sample_rate_hz
+    ))
+}
+
 /// What the grains did during the `running` phase, and what the drive did about it.
 #[derive(Debug, Clone, Serialize)]
 pub struct StageReport {

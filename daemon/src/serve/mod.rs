@@ -3,6 +3,10 @@
 //! queue|run|list|cancel`), each one protocol ([`spec`]) on the service's config with its own
 //! MCAP file, one after the other, back to idle after each.
 //!
+//! At start it checks the rig as a run would open it (the instruments of `[devices]`
+//! opened, the generator's output turned off, and closed again; or the plant built), and says
+//! READY only then; each run opens the rig again, and closes it at its end.
+//!
 //! Threads: the main thread is the run worker (it takes the next run and runs it as `shakerd
 //! run` would, on the threads of [`crate::runtime`]); `service` runs tokio for the socket, the
 //! signals and systemd's notifications ([`notify`]).
@@ -125,6 +129,9 @@ pub fn main(args: &ServeArgs) -> Result<ExitCode> {
         .metrics
         .map(crate::live::metrics::bind)
         .transpose()?;
+    // The rig is there, and safe, before the service says it is ready.
+    let rig = crate::rig::probe(&loaded.cfg).context("checking the rig")?;
+    tracing::info!("rig: {rig}");
     let service = Arc::new(Service::new(loaded, args.config.clone(), out_dir));
     if let Some(addr) = metrics.as_ref().and_then(|l| l.local_addr().ok()) {
         let _ = service.metrics_url.set(format!("http://{addr}/metrics"));
