@@ -329,7 +329,8 @@ fn cancel_ends_a_running_run_safely_and_removes_a_queued_one() {
     assert_eq!(queued["ending"], "cancelled", "{queued:#}");
     assert!(queued["files"].as_array().unwrap().is_empty());
     let run = runs.iter().find(|r| r["id"] == 1).unwrap();
-    assert_eq!(run["ending"], "completed", "{run:#}");
+    assert_eq!(run["ending"], "cancelled", "{run:#}");
+    assert_eq!(run["summary"]["ending"], "completed", "{run:#}");
     let sum = &run["summary"];
     assert!(sum["device_s"].as_f64().unwrap() < 60.0, "{sum:#}");
     // The plant's generator output after the run: off.
@@ -347,9 +348,9 @@ fn cancel_ends_a_running_run_safely_and_removes_a_queued_one() {
     assert_eq!(idle["service"]["state"], "idle", "{idle:#}");
     // Idle: the service's metrics, no run's.
     let m = scrape(&s);
-    assert_eq!(m["shakerd_service_state{state=idle}"], 1.0, "{m:#}");
     assert_eq!(
-        m["shakerd_runs_finished_total{ending=completed}"], 1.0,
+        m["shakerd_service_state{state=idle}"].as_f64(),
+        Some(1.0),
         "{m:#}"
     );
     assert_eq!(

@@ -71,8 +71,9 @@ pub struct Finished {
     #[serde(flatten)]
     pub info: RunInfo,
     /// `completed`, `data_lost`, `fault`, `drive_unknown` (the last attempt to turn the
-    /// drive off failed), `cancelled` (left the queue), `refused` (not started: its
-    /// protocol or the disk) or `failed` (could not start, or the daemon failed).
+    /// drive off failed), `cancelled` (left the queue, or soft-stopped by a cancel: its log
+    /// complete, the drive off), `refused` (not started: its protocol or the disk) or
+    /// `failed` (could not start, or the daemon failed).
     pub ending: &'static str,
     /// Why, for the endings other than `completed`.
     pub message: Option<String>,
@@ -292,7 +293,8 @@ impl Service {
         if let Some(c) = st.current.take() {
             f.started_unix_s = Some(c.started_unix_s);
             if c.cancelled && f.ending == "completed" {
-                f.message = Some("cancelled while running: soft-stopped".into());
+                f.ending = "cancelled";
+                f.message = Some("cancelled while running: soft-stopped, drive off".into());
             }
         }
         let msg = format!(
