@@ -353,8 +353,10 @@ fn cancel_ends_a_running_run_safely_and_removes_a_queued_one() {
         Some(1.0),
         "{m:#}"
     );
+    // Both runs: the one that left the queue and the one soft-stopped.
     assert_eq!(
-        m["shakerd_runs_finished_total{ending=cancelled}"], 1.0,
+        m["shakerd_runs_finished_total{ending=cancelled}"].as_f64(),
+        Some(2.0),
         "{m:#}"
     );
     assert!(m.get("shakerd_gamma").is_none(), "{m:#}");
