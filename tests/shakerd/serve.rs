@@ -110,6 +110,18 @@ impl Serve {
             .unwrap_or_default()
     }
 
+    /// Wait for the service's event `kind` (deadline `limit`).
+    fn wait_event(&self, kind: &str, limit: Duration) -> serde_json::Value {
+        let t0 = Instant::now();
+        loop {
+            if let Some(e) = self.events().into_iter().find(|e| e["kind"] == kind) {
+                return e;
+            }
+            assert!(t0.elapsed() < limit, "no {kind} event within {limit:?}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
     /// SIGTERM; the exit status and stderr.
     fn terminate(mut self) -> (Option<i32>, String) {
         util::signal(&self.child, "-TERM");
@@ -378,21 +390,7 @@ fn sighup_refuses_a_bad_config_without_touching_the_run_and_applies_a_good_one_n
     )
     .unwrap();
     util::signal(&s.child, "-HUP");
-    let t0 = Instant::now();
-    let refused = loop {
-        if let Some(e) = s
-            .events()
-            .into_iter()
-            .find(|e| e["kind"] == "config_refused")
-        {
-            break e;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(10),
-            "no config_refused event"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let refused = s.wait_event("config_refused", Duration::from_secs(10));
     let msg = refused["message"].as_str().unwrap();
     assert!(msg.contains("limits.amplitude_max_v"), "{msg}");
     // The run goes on, and ends as it would have.
@@ -405,21 +403,7 @@ fn sighup_refuses_a_bad_config_without_touching_the_run_and_applies_a_good_one_n
         .kp;
     std::fs::write(&s.config, format!("{good}\n[control]\nkp = {}\n", kp * 0.5)).unwrap();
     util::signal(&s.child, "-HUP");
-    let t0 = Instant::now();
-    let reloaded = loop {
-        if let Some(e) = s
-            .events()
-            .into_iter()
-            .find(|e| e["kind"] == "config_reloaded")
-        {
-            break e;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(10),
-            "no config_reloaded event"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let reloaded = s.wait_event("config_reloaded", Duration::from_secs(10));
     let msg = reloaded["message"].as_str().unwrap();
     assert!(msg.contains("control.kp"), "{msg}");
     let r = s.ask(serde_json::json!({"cmd": "queue", "protocol": "duration_s = 2\n"}));
