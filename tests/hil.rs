@@ -1,5 +1,6 @@
-//! Hardware-in-the-loop: `shakerd run` (the real binary) against the virtual instruments on
-//! pseudo-terminals, through the serial drivers, with the instruments in a separate process.
+//! Hardware-in-the-loop: `shakerd run` and `shakerd serve` (the real binary) against the
+//! virtual instruments on pseudo-terminals, through the serial drivers, with the instruments
+//! in a separate process.
 //!
 //! The instrument process is this test binary re-executed with `SHAKERD_HIL_SERVE=<config>`:
 //! it serves the same `InstrumentServer` on the same `Pty`s as `cellsim serve`, plus the
@@ -46,6 +47,10 @@ const GEN_DELAY_ENV: &str = "SHAKERD_HIL_GENERATOR_DELAY_MS";
 /// Set: the instrument process serves the generator on a loopback TCP port (the raw SCPI
 /// socket of LAN instruments) instead of a pty, and prints `ready <address>`.
 const SCPI_TCP_ENV: &str = "SHAKERD_HIL_SCPI_TCP";
+/// File the instrument process appends the generator's output state to, the plant's truth:
+/// a line `<unix time, s> <1: output on, 0: off> <the plant's drive amplitude, V peak>` every
+/// ≈ 10 ms, and at once when the output switches.
+const OUTPUT_LOG_ENV: &str = "SHAKERD_HIL_OUTPUT_LOG";
 const HIL_PTY: &str = include_str!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/../configs/hil-pty.toml"
@@ -64,7 +69,7 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    let tests: [(&str, fn()); 8] = [
+    let tests: [(&str, fn()); 9] = [
         (
             "nominal_run_holds_gamma_and_fires_the_triggers",
             nominal_run_holds_gamma_and_fires_the_triggers,
@@ -93,6 +98,10 @@ fn main() {
         (
             "sigint_while_reconnecting_ends_the_run",
             sigint_while_reconnecting_ends_the_run,
+        ),
+        (
+            "serve_queue_keeps_the_generator_off_between_runs",
+            serve_queue_keeps_the_generator_off_between_runs,
         ),
     ];
     let mut ran = 0;
@@ -259,8 +268,33 @@ fn serve(config: &Path) {
     let mut logged = 0;
     let mut gen_pty = g;
     let gen_log = std::env::var(GEN_LOG_ENV).ok();
+    let mut output_log = std::env::var(OUTPUT_LOG_ENV)
+        .ok()
+        .map(|p| std::fs::File::create(p).expect("output log"));
+    // When the last line was written, and the output state it gave.
+    let mut output_logged: Option<(Instant, Option<bool>)> = None;
     let mut fault = |server: &mut InstrumentServer<sim_plant::plant::Plant>, elapsed: Duration| {
         let e = elapsed.as_secs_f64();
+        if let Some(file) = &mut output_log {
+            let on = server.generator_output_on();
+            let now = Instant::now();
+            if output_logged.is_none_or(|(t, was)| {
+                was != on || now.duration_since(t) >= Duration::from_millis(10)
+            }) {
+                use std::io::Write;
+                let unix = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0.0, |d| d.as_secs_f64());
+                // Unbuffered: the process ends by SIGKILL.
+                let _ = writeln!(
+                    file,
+                    "{unix:.6} {} {:.6}",
+                    u8::from(on == Some(true)),
+                    server.backend().drive_amplitude_v()
+                );
+                output_logged = Some((now, on));
+            }
+        }
         if let Some((at, dur)) = unplug_gen {
             if e >= at && !state.contains_key("gen_unplugged_s") {
                 state.insert(
@@ -1087,5 +1121,249 @@ fn generator_link_cut_and_back_is_reconnected() {
     );
     // Γ held again after the recovery.
     assert_gamma_held_after(&control, t_again, "hil generator reconnect");
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+/// A `shakerd serve` in the background, killed if the test fails before it is stopped.
+struct ServeDaemon(Option<Child>);
+
+impl Drop for ServeDaemon {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// `shakerd serve` against the instruments: three runs queued at once, run one after the
+/// other; the instruments' own record of the generator (not the daemon's) shows its output
+/// off between the runs and on during each; SIGTERM ends the idle service with status 0.
+fn serve_queue_keeps_the_generator_off_between_runs() {
+    let t_test = Instant::now();
+    // In the test's directory, which `start_with` makes afresh.
+    let dir = std::env::temp_dir().join(format!("shakerd-hil-{}-serve-queue", std::process::id()));
+    let truth_log = dir.join("output.log");
+    let hil = start_with(
+        "serve-queue",
+        &[(OUTPUT_LOG_ENV, truth_log.display().to_string())],
+    );
+    let sock = hil.dir.join("s.sock");
+    let serve_log = hil.dir.join("serve.log");
+    let mut daemon = ServeDaemon(Some(
+        Command::new(system_tests::shakerd())
+            .arg("serve")
+            .arg("--config")
+            .arg(&hil.config)
+            .arg("--socket")
+            .arg(&sock)
+            .arg("--out")
+            .arg(hil.dir.join("runs"))
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&serve_log).unwrap())
+            .spawn()
+            .unwrap(),
+    ));
+    let stderr = || std::fs::read_to_string(&serve_log).unwrap_or_default();
+    let ask = |req: serde_json::Value| {
+        let req: daemon::api::Request = serde_json::from_value(req).unwrap();
+        daemon::api::client(&sock, &req)
+    };
+    // The instrument process serves for 60 s: everything below fits well within it.
+    let deadline = t_test + Duration::from_secs(50);
+    while ask(serde_json::json!({"cmd": "status"})).is_err() {
+        if let Some(st) = daemon.0.as_mut().unwrap().try_wait().unwrap() {
+            panic!("shakerd serve exited: {st}\n{}", stderr());
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the socket never answered\n{}",
+            stderr()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let st = ask(serde_json::json!({"cmd": "status"})).unwrap();
+    assert_eq!(st["service"]["state"], "idle", "{st:#}");
+    let names = ["a", "b", "c"];
+    for (i, name) in names.iter().enumerate() {
+        let protocol = format!("name = \"{name}\"\nduration_s = 4\n");
+        let r = ask(serde_json::json!({"cmd": "queue", "protocol": protocol})).unwrap();
+        assert_eq!(r["ok"], true, "{r}");
+        assert_eq!(r["id"], i as u64 + 1, "{r}");
+    }
+    let list = loop {
+        let l = ask(serde_json::json!({"cmd": "list"})).unwrap();
+        if l["finished"].as_array().is_some_and(|f| f.len() == 3) {
+            break l;
+        }
+        if let Some(st) = daemon.0.as_mut().unwrap().try_wait().unwrap() {
+            panic!("shakerd serve exited: {st}\n{l:#}\n{}", stderr());
+        }
+        assert!(
+            Instant::now() < deadline,
+            "three runs not finished in time: {l:#}\n{}",
+            stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let t_runs = t_test.elapsed();
+
+    // SIGTERM to the idle service: exit 0.
+    let mut child = daemon.0.take().unwrap();
+    let sent = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if Instant::now() > deadline + Duration::from_secs(5) {
+            let _ = child.kill();
+            panic!("shakerd serve still up after SIGTERM\n{}", stderr());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(status.code(), Some(0), "{status}\n{}", stderr());
+
+    // Each run completed, with one MCAP file the crate's reader decodes to the end.
+    let runs = list["finished"].as_array().unwrap();
+    let mut spans = Vec::new();
+    for (i, run) in runs.iter().enumerate() {
+        assert_eq!(run["id"], i as u64 + 1, "{run:#}");
+        assert_eq!(run["name"], format!("{}-{}", names[i], i + 1), "{run:#}");
+        assert_eq!(run["ending"], "completed", "{run:#}");
+        let files = run["files"].as_array().unwrap();
+        assert_eq!(files.len(), 1, "{run:#}");
+        let file = PathBuf::from(files[0].as_str().unwrap());
+        assert!(file.starts_with(hil.dir.join("runs")), "{}", file.display());
+        let msgs = util::read_mcap(&file, false);
+        assert!(!util::json(&msgs, "/control").is_empty(), "{run:#}");
+        let kinds = util::event_kinds(&msgs);
+        assert_eq!(
+            kinds.last().map(String::as_str),
+            Some("drive_off"),
+            "{kinds:?}"
+        );
+        spans.push((
+            run["started_unix_s"].as_f64().unwrap(),
+            run["ended_unix_s"].as_f64().unwrap(),
+        ));
+    }
+
+    // The instruments' truth: `<unix s> <on> <amplitude V>`.
+    let truth: Vec<(f64, bool, f64)> = std::fs::read_to_string(&truth_log)
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            let mut w = l.split_whitespace();
+            let t = w.next()?.parse().ok()?;
+            let on = w.next()? == "1";
+            let v = w.next()?.parse().ok()?;
+            Some((t, on, v))
+        })
+        .collect();
+    let within = |a: f64, b: f64| truth.iter().filter(move |(t, _, _)| *t >= a && *t <= b);
+    // Covered: the truth starts before the first run and goes on after the last.
+    assert!(
+        truth.first().unwrap().0 < spans[0].0 && truth.last().unwrap().0 > spans[2].1,
+        "the truth does not cover the runs"
+    );
+    // On during each run, for most of it, driving the plant.
+    let mut on_spans = Vec::new();
+    for (i, &(t0, t1)) in spans.iter().enumerate() {
+        let samples: Vec<_> = within(t0, t1).collect();
+        let on = samples.iter().filter(|(_, on, _)| *on).count();
+        let driven = samples.iter().filter(|(_, on, v)| *on && *v > 0.0).count();
+        let frac = on as f64 / samples.len() as f64;
+        let first_on = samples.iter().find(|(_, on, _)| *on).map(|s| s.0);
+        let last_on = samples.iter().rev().find(|(_, on, _)| *on).map(|s| s.0);
+        let (Some(first_on), Some(last_on)) = (first_on, last_on) else {
+            panic!("run {}: the generator's output never on", names[i]);
+        };
+        println!(
+            "hil serve: run {} {:.3} s long: {} truth samples, {:.1} % on ({driven} driving the \
+             plant), on from +{:.3} s after its start to {:.3} s before its end",
+            names[i],
+            t1 - t0,
+            samples.len(),
+            100.0 * frac,
+            first_on - t0,
+            t1 - last_on,
+        );
+        assert!(
+            frac > 0.5,
+            "run {}: on {:.1} % of it",
+            names[i],
+            100.0 * frac
+        );
+        assert!(
+            driven * 2 > on,
+            "run {}: {driven} of {on} on samples drive",
+            names[i]
+        );
+        on_spans.push((first_on, last_on));
+    }
+    // Never on outside the runs: before the first, between them, after the last (and after
+    // the service's exit). No margin is needed: a sample reads the state the instrument had
+    // before it, so an `on` sample comes after the `OUTP ON` the daemon sent in its run, and
+    // before the `OUTP OFF` whose confirmation precedes the run's end.
+    let stray: Vec<_> = truth
+        .iter()
+        .filter(|(t, on, _)| *on && !spans.iter().any(|&(t0, t1)| *t > t0 && *t < t1))
+        .collect();
+    assert!(stray.is_empty(), "output on outside the runs: {stray:?}");
+    let idle_after: Vec<_> = within(spans[2].1, f64::INFINITY).collect();
+    assert!(
+        idle_after.len() > 3 && idle_after.iter().all(|(_, on, v)| !*on && *v == 0.0),
+        "after the last run: {idle_after:?}"
+    );
+    // The service's gap between two runs (a run's end to the next one's start) is short: the
+    // next run is taken at once. The drive is off over it, and more: from the output off at
+    // the end of a run's soft stop to the next run's soft start, a stretch of several
+    // samples, the plant undriven once the last half period has gone out (the amplitude
+    // changes at a zero crossing: ≤ 7 ms at 70 Hz).
+    for i in 0..2 {
+        let (gap_a, gap_b) = (spans[i].1, spans[i + 1].0);
+        assert!(gap_b >= gap_a, "runs overlap: {spans:?}");
+        let (off_a, off_b) = (on_spans[i].1, on_spans[i + 1].0);
+        let off: Vec<_> = truth
+            .iter()
+            .filter(|(t, _, _)| *t > off_a && *t < off_b)
+            .collect();
+        assert!(
+            off.len() >= 3 && off_b - off_a > 0.03,
+            "runs {} and {}: off for {:.3} s only ({} samples)",
+            names[i],
+            names[i + 1],
+            off_b - off_a,
+            off.len()
+        );
+        let undriven = off
+            .iter()
+            .filter(|(t, _, _)| *t > off_a + 0.02)
+            .all(|(_, _, v)| *v == 0.0);
+        assert!(undriven, "plant driven between runs: {off:?}");
+        println!(
+            "hil serve: gap {}→{} {:.1} ms; output off from {:.3} s before the end of {} to \
+             {:.3} s after the start of {} ({:.3} s, {} truth samples, all off)",
+            names[i],
+            names[i + 1],
+            1e3 * (gap_b - gap_a),
+            gap_a - off_a,
+            names[i],
+            off_b - gap_b,
+            names[i + 1],
+            off_b - off_a,
+            off.len(),
+        );
+    }
+    println!(
+        "hil serve: three runs in {:.1} s, {} truth samples, shakerd serve {status}, test {:.1} s",
+        t_runs.as_secs_f64(),
+        truth.len(),
+        t_test.elapsed().as_secs_f64()
+    );
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
