@@ -13,6 +13,7 @@
 //! - [`scpi`]: a SCPI function generator (serial or raw TCP socket) as the drive output.
 //! - [`daq`]: a framed binary ADC stream as the sample source.
 //! - [`trigger_box`]: a text-protocol camera trigger box as the trigger output.
+//! - [`lockin`]: an SR830 / SR860 lock-in (RS-232): the response amplitude at the drive frequency.
 //!
 //! The byte-level protocols of the DAQ and the trigger box are specified in `PROTOCOLS.md`.
 //!
@@ -25,6 +26,7 @@ pub mod daq;
 pub mod drive;
 pub mod error;
 pub mod link;
+pub mod lockin;
 pub mod samples;
 pub mod scpi;
 pub mod trigger;
