@@ -322,8 +322,24 @@ fn real_main() -> Result<ExitCode> {
     }
 }
 
-/// The log: to journald when systemd connected stderr to the journal (`$JOURNAL_STREAM`)
-/// and its socket answers, else to stderr. `RUST_LOG` filters; by default warnings and up,
+/// Whether stderr is the journal stream systemd set up for this service: `$JOURNAL_STREAM`
+/// names its device and inode (systemd.exec(5)); a child that inherited the variable from a
+/// service (a terminal's shell) has another stderr.
+fn stderr_is_the_journal() -> bool {
+    let Some(v) = std::env::var("JOURNAL_STREAM").ok() else {
+        return false;
+    };
+    let Some((dev, ino)) = v.split_once(':') else {
+        return false;
+    };
+    let (Ok(dev), Ok(ino)) = (dev.parse::<u64>(), ino.parse::<u64>()) else {
+        return false;
+    };
+    rustix::fs::fstat(std::io::stderr()).is_ok_and(|st| st.st_dev == dev && st.st_ino == ino)
+}
+
+/// The log: to journald when systemd connected stderr to the journal (`$JOURNAL_STREAM`
+/// names stderr) and its socket answers, else to stderr. `RUST_LOG` filters; by default warnings and up,
 /// where the live view serves, and the service's events.
 fn init_log() {
     use tracing_subscriber::layer::SubscriberExt as _;
@@ -331,8 +347,9 @@ fn init_log() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         tracing_subscriber::EnvFilter::new("warn,daemon::live=info,daemon::serve=info")
     });
-    let journald = std::env::var_os("JOURNAL_STREAM")
-        .and_then(|_| tracing_journald::layer().ok())
+    let journald = stderr_is_the_journal()
+        .then(|| tracing_journald::layer().ok())
+        .flatten()
         .map(|l| l.with_syslog_identifier("shakerd".into()));
     let registry = tracing_subscriber::registry().with(filter);
     match journald {

@@ -497,26 +497,25 @@ fn view_serves_a_finished_log() {
     assert!(err.contains("notes.txt"), "{err}");
 }
 
-/// A port free on loopback now (the daemon binds it a moment later).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 #[test]
 fn metrics_without_the_live_view_are_served_on_their_own_port() {
     let dir = util::out_dir("metrics_own_port");
-    let port = free_port();
     let (mut child, sock) = spawn_with_socket(
         &dir,
         "metrics_own_port",
-        &format!("[api]\nmetrics = \"127.0.0.1:{port}\"\n"),
+        "[api]\nmetrics = \"127.0.0.1:0\"\n",
     );
     wait_running(&sock, &mut child);
-    let addr = format!("127.0.0.1:{port}");
+    // The port the daemon got, from the socket's status.
+    let st = api::client(&sock, &Request::Status {}).unwrap();
+    let url = st["metrics"]
+        .as_str()
+        .expect("the metrics' address in status");
+    let addr = url
+        .strip_prefix("http://")
+        .and_then(|u| u.strip_suffix("/metrics"))
+        .unwrap()
+        .to_string();
     let (code, body) = http(
         &addr,
         &format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"),

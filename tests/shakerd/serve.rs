@@ -16,6 +16,8 @@ struct Serve {
     sock: PathBuf,
     dir: PathBuf,
     config: PathBuf,
+    /// Its stderr, read as it comes (a full pipe would block it).
+    stderr: Option<std::thread::JoinHandle<String>>,
 }
 
 impl Drop for Serve {
@@ -40,7 +42,7 @@ fn start_in(dir: PathBuf, cfg_text: &str, args: &[&str], env: &[(&str, String)])
     let config = dir.join("service.toml");
     std::fs::write(&config, cfg_text).unwrap();
     let sock = dir.join("s.sock");
-    let child = Command::new(system_tests::shakerd())
+    let mut child = Command::new(system_tests::shakerd())
         .arg("serve")
         .arg("--config")
         .arg(&config)
@@ -54,11 +56,18 @@ fn start_in(dir: PathBuf, cfg_text: &str, args: &[&str], env: &[(&str, String)])
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    let mut pipe = child.stderr.take().unwrap();
+    let stderr = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = std::io::Read::read_to_string(&mut pipe, &mut text);
+        text
+    });
     Serve {
         child,
         sock,
         dir,
         config,
+        stderr: Some(stderr),
     }
 }
 
@@ -125,12 +134,23 @@ impl Serve {
     /// SIGTERM; the exit status and stderr.
     fn terminate(mut self) -> (Option<i32>, String) {
         util::signal(&self.child, "-TERM");
-        let child = std::mem::replace(&mut self.child, Command::new("true").spawn().unwrap());
-        let out = child.wait_with_output().unwrap();
-        (
-            out.status.code(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                break st;
+            }
+            if t0.elapsed() > Duration::from_secs(60) {
+                let _ = self.child.kill();
+                panic!("shakerd serve did not exit within 60 s of SIGTERM");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let stderr = self
+            .stderr
+            .take()
+            .map(|h| h.join().unwrap())
+            .unwrap_or_default();
+        (status.code(), stderr)
     }
 }
 
@@ -180,6 +200,10 @@ fn serve_runs_a_queue_with_the_drive_off_between_runs_and_refuses_bad_protocols(
     // A command with no run: refused, nothing to command.
     let r = s.ask(serde_json::json!({"cmd": "set_setpoint", "gamma": 2.5}));
     assert_eq!(r["ok"], false, "{r}");
+    assert!(
+        r["error"].as_str().unwrap().contains("no run in progress"),
+        "{r}"
+    );
 
     // A malformed protocol: refused with its line and key, the queue untouched.
     let bad = "name = \"bad\"\n[[step]]\nkind = \"hold\"\ngamma = 2.7\nduration_s = 2\n\
@@ -217,6 +241,7 @@ fn serve_runs_a_queue_with_the_drive_off_between_runs_and_refuses_bad_protocols(
     // `run` is for an idle service only.
     let r = s.ask(serde_json::json!({"cmd": "run", "protocol": "duration_s = 1\n"}));
     assert_eq!(r["ok"], false, "{r}");
+    assert!(r["error"].as_str().unwrap().starts_with("busy"), "{r}");
     let l = s.wait_list(Duration::from_secs(240), "three runs", |l| {
         finished_runs(l).len() == 3
     });
@@ -253,7 +278,7 @@ fn serve_runs_a_queue_with_the_drive_off_between_runs_and_refuses_bad_protocols(
         assert_eq!(logged.protocol.step.len(), [0, 2, 1][i], "{want}");
         assert!(logged.api.socket.is_none(), "{want}");
         let msgs = util::read_mcap(&file, false);
-        // The plant's truth at the start of each run: the drive comes up from rest.
+        // The plant's truth and the controller's record, in each run's own file.
         let truth = util::json(&msgs, "/truth");
         assert!(!truth.is_empty(), "{want}: no /truth");
         let control = util::json(&msgs, "/control");
@@ -380,7 +405,7 @@ fn cancel_ends_a_running_run_safely_and_removes_a_queued_one() {
 fn sighup_refuses_a_bad_config_without_touching_the_run_and_applies_a_good_one_next() {
     let mut s = start("serve_sighup", &config(""), &["--paced"], &[]);
     s.wait_up();
-    let r = s.ask(serde_json::json!({"cmd": "queue", "protocol": "duration_s = 6\n"}));
+    let r = s.ask(serde_json::json!({"cmd": "queue", "protocol": "duration_s = 12\n"}));
     assert_eq!(r["ok"], true, "{r}");
     wait_running(&s, 1);
     let good = std::fs::read_to_string(&s.config).unwrap();
@@ -427,8 +452,15 @@ fn sighup_refuses_a_bad_config_without_touching_the_run_and_applies_a_good_one_n
         "the next run has the new one"
     );
     // The first run ran its whole length, through both signals.
+    let ended = runs[0]["ended_unix_s"].as_f64().unwrap();
+    for e in [&refused, &reloaded] {
+        assert!(
+            e["unix_s"].as_f64().unwrap() < ended,
+            "{e} after run 1 ended"
+        );
+    }
     let device_s = runs[0]["summary"]["device_s"].as_f64().unwrap();
-    assert!((6.0..10.0).contains(&device_s), "{:#}", runs[0]["summary"]);
+    assert!((12.0..16.0).contains(&device_s), "{:#}", runs[0]["summary"]);
     let (code, stderr) = s.terminate();
     assert_eq!(code, Some(0), "{stderr}");
     assert!(
@@ -472,14 +504,23 @@ impl Heard {
         }
     }
 
-    /// Take what arrived so far.
-    fn drain(&mut self) {
-        while let Ok(m) = self.0.try_recv() {
-            self.1.push(m);
+    /// Arrivals of `line`.
+    /// Wait until `n` datagrams with `line` arrived after `after` (deadline `limit`).
+    fn wait_count(&mut self, line: &str, after: f64, n: usize, limit: Duration) {
+        let t0 = Instant::now();
+        while self.times(line).iter().filter(|t| **t > after).count() < n {
+            let left = limit.saturating_sub(t0.elapsed());
+            assert!(
+                !left.is_zero(),
+                "fewer than {n} {line} after {after}: {:?}",
+                self.1
+            );
+            if let Ok(m) = self.0.recv_timeout(left) {
+                self.1.push(m);
+            }
         }
     }
 
-    /// Arrivals of `line`.
     fn times(&self, line: &str) -> Vec<f64> {
         self.1
             .iter()
@@ -498,10 +539,10 @@ fn systemd_hears_ready_once_the_socket_answers_and_no_watchdog_while_the_loop_is
             "NOTIFY_SOCKET",
             dir.join("notify.sock").display().to_string(),
         ),
-        // systemd's WatchdogSec=0.6: the service looks every 0.2 s.
-        ("WATCHDOG_USEC", "600000".to_string()),
-        // The run's control thread wedges for 3 s at 4 s of device time.
-        (daemon::runtime::INJECT_STALL_ENV, "4,3".to_string()),
+        // systemd's WatchdogSec=1.5: the service looks every 0.5 s.
+        ("WATCHDOG_USEC", "1500000".to_string()),
+        // The run's control thread wedges for 4 s at 4 s of device time.
+        (daemon::runtime::INJECT_STALL_ENV, "4,4".to_string()),
     ];
     let s = start_in(dir.clone(), &config(""), &["--paced"], &env);
     heard.wait("READY=1", Duration::from_secs(30));
@@ -515,14 +556,7 @@ fn systemd_hears_ready_once_the_socket_answers_and_no_watchdog_while_the_loop_is
     );
     // Idle, the service pings: the run worker goes round its wait.
     let idle_from = daemon::serve::service::unix_now();
-    std::thread::sleep(Duration::from_millis(1000));
-    heard.drain();
-    let idle_pings = heard
-        .times("WATCHDOG=1")
-        .iter()
-        .filter(|t| **t >= idle_from)
-        .count();
-    assert!(idle_pings >= 3, "idle pings: {:?}", heard.1);
+    heard.wait_count("WATCHDOG=1", idle_from, 3, Duration::from_secs(10));
 
     let r = s.ask(
         serde_json::json!({"cmd": "queue", "protocol": "name = \"stall\"\nduration_s = 12\n"}),
@@ -546,8 +580,8 @@ fn systemd_hears_ready_once_the_socket_answers_and_no_watchdog_while_the_loop_is
         run["started_unix_s"].as_f64().unwrap(),
         run["ended_unix_s"].as_f64().unwrap(),
     );
-    std::thread::sleep(Duration::from_millis(800));
-    heard.drain();
+    // Idle again, the pings resume.
+    heard.wait_count("WATCHDOG=1", t1, 2, Duration::from_secs(10));
     let pings = heard.times("WATCHDOG=1");
     // The run's pings, and the first after it (the stall ends the run: its silence runs
     // up to the service's first look once idle again).
@@ -563,15 +597,17 @@ fn systemd_hears_ready_once_the_socket_answers_and_no_watchdog_while_the_loop_is
             (0, 0.0),
             |best, (i, g)| if *g > best.1 { (i, *g) } else { best },
         );
-    // No ping while the loop stood still (3 s), pings before it (the run advanced) ...
+    // No ping while the loop stood still (4 s), pings before it (the run advanced) ...
     assert!(
-        longest >= 2.5,
+        longest >= 3.5,
         "longest silence {longest:.2} s in {during:?}"
     );
     assert!(at >= 3, "pings before the stall: {during:?}");
     // ... and otherwise every look that found progress pinged.
     let others = gaps.iter().enumerate().filter(|(i, _)| *i != at);
-    assert!(others.clone().all(|(_, g)| *g < 1.0), "gaps {gaps:?}");
+    // (within the simulated WatchdogSec, 1.5 s: systemd would not have fired; the run's set-up
+    // and teardown, bounded, with no control loop to advance, hold a look at most)
+    assert!(others.clone().all(|(_, g)| *g < 1.5), "gaps {gaps:?}");
     assert!(
         pings.iter().filter(|t| **t > t1).count() >= 2,
         "pings resume when idle again: {pings:?}"
@@ -592,15 +628,8 @@ fn systemd_hears_ready_once_the_socket_answers_and_no_watchdog_while_the_loop_is
     );
 
     let (code, stderr) = s.terminate();
-    let exited = daemon::serve::service::unix_now();
     assert_eq!(code, Some(0), "{stderr}");
-    heard.drain();
-    let stopping = heard.times("STOPPING=1");
-    assert!(
-        stopping.first().is_some_and(|t| *t <= exited),
-        "STOPPING=1 before the exit: {:?}",
-        heard.1
-    );
+    heard.wait("STOPPING=1", Duration::from_secs(10));
     assert!(stderr.contains("WATCHDOG=1 withheld"), "{stderr}");
 }
 

@@ -51,10 +51,21 @@ pub async fn answer_socket(
 ) -> serde_json::Value {
     let status = req == Request::Status {};
     let mut reply = answer_request(req, shared, commands).await;
-    if let Some(live) = shared.live.get().filter(|_| status) {
-        reply["live"] = serde_json::to_value(live).unwrap_or_default();
+    if status {
+        add_where(&mut reply, shared);
     }
     reply
+}
+
+/// A socket's `status` reply gets where the run's live view (with its token) and its
+/// metrics serve.
+pub(crate) fn add_where(reply: &mut serde_json::Value, shared: &Shared) {
+    if let Some(live) = shared.live.get() {
+        reply["live"] = serde_json::to_value(live).unwrap_or_default();
+    }
+    if let Some(url) = shared.metrics_url.get() {
+        reply["metrics"] = url.clone().into();
+    }
 }
 
 /// Answer a request, whichever interface it came from (this socket, the live view's

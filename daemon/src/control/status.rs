@@ -128,6 +128,8 @@ pub struct Shared {
     pub control_done: AtomicBool,
     /// Where the live view serves, once it does (the API's `status` reports it).
     pub live: std::sync::OnceLock<crate::live::LiveInfo>,
+    /// Where `api.metrics` serves `/metrics`, once it does (the socket's `status` says it).
+    pub metrics_url: std::sync::OnceLock<String>,
     /// The control latency, for `/metrics`.
     pub latency: LatencyBuckets,
     /// Bytes the recorder has written to the run's files (for `/metrics`).

@@ -199,8 +199,8 @@ fn daq_config(q: &crate::config::DaqDevice) -> DaqConfig {
 }
 
 /// `shakerd serve`'s check at start: open every instrument of `[devices]` as a run does (the
-/// generator's set-up turns its output off), then close them (the generator with `OUTP
-/// OFF`, the DAQ with `STOP`). What answered, for the log.
+/// generator's set-up turns its output off, and closing it leaves it off), then close them
+/// (the DAQ after `STOP`). What answered, for the log.
 pub(crate) fn probe(cfg: &Config) -> Result<String> {
     let Some(dev) = &cfg.devices else {
         bail!("the config has no [devices] table");

@@ -37,10 +37,29 @@ use loops::{inline_loop, threaded_loop};
 use signals::Signals;
 
 /// `shakerd serve`'s hold on a run it starts: called with the run's published state and
-/// command queue before the control thread starts, so that the service's socket and signals
-/// reach this run (the run then opens neither a socket nor signal handlers of its own).
+/// command queue before the log exists and before the drive is touched, so that the
+/// service's socket and signals reach this run (the run then opens neither a socket nor
+/// signal handlers of its own). `false`: the run was cancelled meanwhile and does not start
+/// ([`NotStarted`]).
 #[derive(Clone)]
-pub struct Attach(pub Arc<dyn Fn(Arc<Shared>, Arc<CommandQueue>) + Send + Sync>);
+pub struct Attach(pub Arc<dyn Fn(Arc<Shared>, Arc<CommandQueue>) -> bool + Send + Sync>);
+
+/// A run of `shakerd serve` cancelled (or the service shut down) while it was being set up:
+/// it did not start, no log was created, the drive was not touched.
+#[derive(Debug, thiserror::Error)]
+#[error("cancelled before it started: no log, the drive not touched")]
+pub struct NotStarted;
+
+/// The control thread died outside its own panic handling; `drive_safe` says whether the
+/// drive was made safe anyway (by the watchdog, or at exit before it died).
+#[derive(Debug, thiserror::Error)]
+#[error("the control thread died: {how}")]
+pub struct ControlDied {
+    /// Whether the drive is known to be safe.
+    pub drive_safe: bool,
+    /// What made it safe, or why that failed.
+    pub how: String,
+}
 
 impl std::fmt::Debug for Attach {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -60,7 +79,7 @@ fn injected_stall() -> Result<Option<(f64, Duration)>> {
     };
     let parsed = v.split_once(',').and_then(|(a, b)| {
         let (at, dur) = (a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?);
-        (at.is_finite() && dur.is_finite() && dur >= 0.0)
+        (at.is_finite() && (0.0..=3600.0).contains(&dur))
             .then(|| (at, Duration::from_secs_f64(dur)))
     });
     match parsed {
@@ -113,6 +132,29 @@ pub fn run(cfg: &Config, config_text: &str, opts: &RunOptions) -> Result<Summary
     }
 }
 
+/// Longest run name, in bytes (its files add `-N_000.mcap`).
+pub const RUN_NAME_MAX: usize = 100;
+
+/// A run's name is the prefix of its files and goes into status lines (systemd's `STATUS=`):
+/// 1 to [`RUN_NAME_MAX`] letters, digits, `.`, `_`, `+`, `-`, not starting with `.` or `-`.
+pub fn check_run_name(name: &str) -> std::result::Result<(), String> {
+    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '+' | '-');
+    if name.is_empty() || name.len() > RUN_NAME_MAX {
+        Err(format!(
+            "run name of {} bytes: must be 1 to {RUN_NAME_MAX}",
+            name.len()
+        ))
+    } else if let Some(c) = name.chars().find(|c| !ok_char(*c)) {
+        Err(format!(
+            "run name {name:?}: {c:?} is not allowed (letters, digits, '.', '_', '+', '-')"
+        ))
+    } else if name.starts_with(['.', '-']) {
+        Err(format!("run name {name:?} must not start with '.' or '-'"))
+    } else {
+        Ok(())
+    }
+}
+
 /// The command line's overrides are checked like the config's own keys: applied to a copy
 /// of the config, which must still validate.
 pub fn check_options(cfg: &Config, opts: &RunOptions) -> Result<()> {
@@ -144,9 +186,7 @@ pub fn check_options(cfg: &Config, opts: &RunOptions) -> Result<()> {
         }
     }
     if let Some(name) = &opts.name {
-        if name.is_empty() || name.contains('/') || name == "." || name == ".." {
-            bail!("--name: {name:?} must be a non-empty file name without '/'");
-        }
+        check_run_name(name).map_err(|e| anyhow::anyhow!("--name: {e}"))?;
     }
     Ok(())
 }
@@ -241,7 +281,9 @@ where
     let (commands, cmd_cons) = CommandQueue::new();
     let commands = Arc::new(commands);
     if let Some(a) = &opts.attach {
-        (a.0)(shared.clone(), commands.clone());
+        if !(a.0)(shared.clone(), commands.clone()) {
+            return Err(NotStarted.into());
+        }
     }
     // The live view's ports, like the socket, are taken before the log exists.
     let (live, tap) = if opts.live.unwrap_or(cfg.live.enabled) {
@@ -320,6 +362,9 @@ where
         rt.block_on(async {
             let api_shutdown = CancellationToken::new();
             let metrics = metrics.map(|l| {
+                if let Ok(a) = l.local_addr() {
+                    let _ = shared.metrics_url.set(format!("http://{a}/metrics"));
+                }
                 let registry = Arc::new(crate::live::metrics::registry(
                     crate::live::metrics::Source::Run(shared.clone()),
                     out_dir.clone(),
@@ -389,13 +434,13 @@ where
         Err(_) => {
             // Died outside its own panic handling (making the drive safe or closing the
             // log): the watchdog, whose heartbeat now stands still, makes the drive safe.
-            let safe = match watchdog.trip_after_death() {
-                Some(Ok(())) => "the watchdog made the drive safe".to_string(),
-                Some(Err(e)) => format!("the watchdog's make-safe FAILED: {e}"),
-                None => "the drive had been turned off at exit".to_string(),
+            let (drive_safe, how) = match watchdog.trip_after_death() {
+                Some(Ok(())) => (true, "the watchdog made the drive safe".to_string()),
+                Some(Err(e)) => (false, format!("the watchdog's make-safe FAILED: {e}")),
+                None => (true, "the drive had been turned off at exit".to_string()),
             };
             let _ = rec_handle.join();
-            bail!("the control thread died: {safe}");
+            return Err(ControlDied { drive_safe, how }.into());
         }
     };
     let watchdog = watchdog.stop();

@@ -17,9 +17,11 @@
 //! refused (the events of `status`, and the log).
 //!
 //! Exit status: 0 shut down by a signal, drive off; 5 a run ended with the drive's state
-//! unknown (the last attempt to turn it off failed: the service stops taking runs; check the
-//! rig); 2 the config or the command line is unusable (systemd: `RestartPreventExitStatus=2`);
-//! 1 the service could not start (socket, output directory) or failed.
+//! unknown (the last attempt to turn it off failed): the service stops taking runs and exits
+//! (under systemd it is restarted, and its check at start turns a generator's output off;
+//! check the rig); 2 the config or the command line is unusable (systemd:
+//! `RestartPreventExitStatus=2`); 1 the service could not start (socket, output directory,
+//! the rig) or failed (its socket's server, a run's control thread).
 
 pub mod notify;
 pub mod service;
@@ -46,6 +48,8 @@ use service::{disk_check, unix_now, Finished, Loaded, Pending};
 const EXIT_CONFIG: u8 = 2;
 /// Exit status: a run ended with the drive's state unknown.
 const EXIT_DRIVE_UNKNOWN: u8 = 5;
+/// Exit status: the service failed (its control socket's server, a run's control thread).
+const EXIT_FAILED: u8 = 1;
 
 /// `shakerd serve`'s command line.
 #[derive(Debug, clap::Args)]
@@ -163,10 +167,31 @@ pub fn main(args: &ServeArgs) -> Result<ExitCode> {
     notify::send(&[NotifyState::Stopping]);
     service.shutdown(false);
     done.cancel();
-    if host.join().is_err() {
-        anyhow::bail!("the service thread panicked");
+    match host.join() {
+        Ok(HostEnd::Done) => Ok(ExitCode::from(code)),
+        Ok(HostEnd::ApiFailed) => Ok(ExitCode::from(code.max(EXIT_FAILED))),
+        Err(_) => anyhow::bail!("the service thread panicked (the service shut down)"),
     }
-    Ok(ExitCode::from(code))
+}
+
+/// How the `service` thread ended.
+enum HostEnd {
+    /// Asked to (`done`).
+    Done,
+    /// The control socket's server ended: the service shut down, and fails.
+    ApiFailed,
+}
+
+/// Shuts the service down when dropped: a panic on the `service` thread (no more signals,
+/// no socket) does not leave the run worker serving.
+struct ShutdownOnDrop(Arc<Service>);
+
+impl Drop for ShutdownOnDrop {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.shutdown(false);
+        }
+    }
 }
 
 /// The `service` thread: the socket, the signals and systemd's notifications, until `done`.
@@ -177,7 +202,8 @@ async fn host(
     mut signals: Signals,
     done: CancellationToken,
     ready: std::sync::mpsc::Sender<Result<()>>,
-) {
+) -> HostEnd {
+    let _guard = ShutdownOnDrop(service.clone());
     let path = listener.path().to_path_buf();
     let api_stop = CancellationToken::new();
     let mut api = tokio::spawn(crate::api::serve(
@@ -199,7 +225,7 @@ async fn host(
             api_stop.cancel();
             let _ = api.await;
             let _ = ready.send(Err(e));
-            return;
+            return HostEnd::Done;
         }
     }
     let watch = tokio::spawn(notify::watch(service.clone(), done.clone()));
@@ -241,6 +267,11 @@ async fn host(
     if let Some(m) = metrics {
         let _ = m.await;
     }
+    if api_done {
+        HostEnd::ApiFailed
+    } else {
+        HostEnd::Done
+    }
 }
 
 /// Ask the socket for the status, as a client would.
@@ -268,17 +299,21 @@ fn reload(service: &Service) {
         return;
     };
     let old = service.config();
-    match load(Some(&path)) {
+    let new = load(Some(&path)).and_then(|new| match new.cfg.rig_kind() {
+        Ok(_) => Ok(new),
+        Err((key, reason)) => Err(format!("{}: key `{key}`: {reason}", path.display())),
+    });
+    let new = new.and_then(|new| changed_keys(&old.cfg, &new.cfg).map(|c| (new, c)));
+    match new {
         Err(e) => service.event(
             "config_refused",
             format!("SIGHUP: {e}; the config in force stays (the run in progress is not affected)"),
         ),
-        Ok(new) => {
-            let changed = changed_keys(&old.cfg, &new.cfg);
-            let fixed: Vec<&str> = changed
+        Ok((new, changed)) => {
+            let fixed: Vec<&str> = RESTART_KEYS
                 .iter()
-                .map(String::as_str)
-                .filter(|k| *k == "api.socket" || *k == "run.out_dir")
+                .copied()
+                .filter(|k| changed.iter().any(|c| c.starts_with(&format!("{k} "))))
                 .collect();
             let mut msg = if changed.is_empty() {
                 format!("SIGHUP: {} re-read, nothing changed", path.display())
@@ -292,7 +327,7 @@ fn reload(service: &Service) {
             if !fixed.is_empty() {
                 msg.push_str(&format!(
                     " ({} take effect when the service restarts)",
-                    fixed.join(" and ")
+                    fixed.join(", ")
                 ));
             }
             service.set_config(new);
@@ -301,8 +336,15 @@ fn reload(service: &Service) {
     }
 }
 
-/// The dotted keys whose values differ between `a` and `b`, with both values.
-fn changed_keys(a: &Config, b: &Config) -> Vec<String> {
+/// Keys whose values are secrets: a change is reported, never the values.
+const SECRET_KEYS: [&str; 1] = ["live.token"];
+
+/// Keys the service reads once, at its start.
+const RESTART_KEYS: [&str; 3] = ["api.socket", "api.metrics", "run.out_dir"];
+
+/// The dotted keys whose values differ between `a` and `b`, with both values (secrets
+/// withheld).
+fn changed_keys(a: &Config, b: &Config) -> Result<Vec<String>, String> {
     fn flatten(prefix: &str, v: &toml::Value, out: &mut BTreeMap<String, String>) {
         match v {
             toml::Value::Table(t) => {
@@ -320,22 +362,25 @@ fn changed_keys(a: &Config, b: &Config) -> Vec<String> {
             }
         }
     }
-    let map = |c: &Config| {
+    let map = |c: &Config| -> Result<BTreeMap<String, String>, String> {
+        let v = toml::Value::try_from(c).map_err(|e| format!("comparing the configs: {e}"))?;
         let mut out = BTreeMap::new();
-        if let Ok(v) = toml::Value::try_from(c) {
-            flatten("", &v, &mut out);
-        }
-        out
+        flatten("", &v, &mut out);
+        Ok(out)
     };
-    let (a, b) = (map(a), map(b));
+    let (a, b) = (map(a)?, map(b)?);
     let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-    keys.into_iter()
+    Ok(keys
+        .into_iter()
         .filter(|k| a.get(*k) != b.get(*k))
         .map(|k| {
+            if SECRET_KEYS.contains(&k.as_str()) {
+                return format!("{k} (a secret: values not shown)");
+            }
             let show = |m: &BTreeMap<String, String>| m.get(k).cloned().unwrap_or("-".into());
             format!("{k} {} → {}", show(&a), show(&b))
         })
-        .collect()
+        .collect())
 }
 
 /// The run worker: each queued run in turn, until the service shuts down; the exit status.
@@ -364,7 +409,9 @@ fn run_one(service: &Arc<Service>, args: &ServeArgs, p: Pending) -> Option<u8> {
         return None;
     }
     let mut cfg = p.spec.apply(&loaded.cfg);
+    // The service's own ports, not the run's (and not a re-run's from its log).
     cfg.api.socket = None;
+    cfg.api.metrics = None;
     // Each run its own realization of the simulated plant, reproducible from its log.
     cfg.run.seed = loaded.cfg.run.seed.wrapping_add(p.info.id - 1);
     cfg.run.out_dir = service.out_dir.clone();
@@ -405,7 +452,22 @@ fn run_one(service: &Arc<Service>, args: &ServeArgs, p: Pending) -> Option<u8> {
         summary: None,
     };
     let mut exit = None;
-    match runtime::run(&cfg, &text, &opts) {
+    // A panic on this thread must not take the service down without its shutdown: the run's
+    // own threads have made the drive safe by then (the control thread always ends so).
+    let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        runtime::run(&cfg, &text, &opts)
+    }))
+    .unwrap_or_else(|panic| {
+        Err(anyhow::anyhow!(
+            "the run panicked: {}",
+            panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_default()
+        ))
+    });
+    match ran {
         Ok(s) => {
             let clean =
                 s.dropped_samples == 0 && s.dropped_records == 0 && s.recorder.error.is_none();
@@ -426,7 +488,26 @@ fn run_one(service: &Arc<Service>, args: &ServeArgs, p: Pending) -> Option<u8> {
             finished.files = s.recorder.files.clone();
             finished.summary = serde_json::to_value(&s).ok();
         }
-        Err(e) => finished.message = Some(format!("{e:#}")),
+        Err(e) if e.downcast_ref::<runtime::NotStarted>().is_some() => {
+            finished.ending = "cancelled";
+            finished.message = Some(e.to_string());
+        }
+        Err(e) => {
+            finished.message = Some(format!("{e:#}"));
+            if let Some(died) = e.downcast_ref::<runtime::ControlDied>() {
+                // The control path itself is broken: stop serving (systemd restarts the
+                // service, whose check at start turns a generator's output off).
+                if !died.drive_safe {
+                    finished.ending = "drive_unknown";
+                }
+                tracing::error!("run {id}: {died}; the service stops taking runs");
+                exit = Some(if died.drive_safe {
+                    EXIT_FAILED
+                } else {
+                    EXIT_DRIVE_UNKNOWN
+                });
+            }
+        }
     }
     finished.ended_unix_s = unix_now();
     service.finish(finished);
@@ -443,13 +524,15 @@ mod tests {
         let mut b = a.clone();
         b.control.kp *= 2.0;
         b.run.out_dir = "elsewhere".into();
-        let c = changed_keys(&a, &b);
-        assert_eq!(c.len(), 2, "{c:?}");
+        b.live.token = Some("s3cret".into());
+        let c = changed_keys(&a, &b).unwrap();
+        assert_eq!(c.len(), 3, "{c:?}");
         assert!(c[0].starts_with("control.kp "), "{c:?}");
+        assert_eq!(c[1], "live.token (a secret: values not shown)", "{c:?}");
         assert!(
-            c[1].starts_with("run.out_dir \"runs\" → \"elsewhere\""),
+            c[2].starts_with("run.out_dir \"runs\" → \"elsewhere\""),
             "{c:?}"
         );
-        assert!(changed_keys(&a, &a).is_empty());
+        assert!(changed_keys(&a, &a).unwrap().is_empty());
     }
 }

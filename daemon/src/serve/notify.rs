@@ -30,9 +30,12 @@ pub fn period(watchdog: Option<Duration>) -> Duration {
 /// its wait — and never otherwise, so a stuck control loop lets systemd's watchdog fire;
 /// `STATUS=` when the status line changed; the disk's reserve checked.
 pub async fn watch(service: Arc<Service>, stop: CancellationToken) {
-    let watchdog = sd_notify::watchdog_enabled();
+    // `WATCHDOG_USEC=0` is no watchdog.
+    let watchdog = sd_notify::watchdog_enabled().filter(|w| !w.is_zero());
     let mut tick = tokio::time::interval(period(watchdog));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    // The first tick is now: the first look is one period on.
+    tick.tick().await;
     let mut last = service.progress();
     let mut last_status = String::new();
     loop {
@@ -56,6 +59,13 @@ pub async fn watch(service: Arc<Service>, stop: CancellationToken) {
             send(&[NotifyState::Status(&status)]);
             last_status = status;
         }
-        service.check_disk();
+        // statvfs off this thread: a hung file system must not stop the pings of a run that
+        // advances (nor the socket, which this thread serves too).
+        let svc = service.clone();
+        let _ = tokio::time::timeout(
+            Duration::from_secs(1),
+            tokio::task::spawn_blocking(move || svc.check_disk()),
+        )
+        .await;
     }
 }

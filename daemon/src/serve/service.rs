@@ -275,26 +275,34 @@ impl Service {
         }
     }
 
-    /// The run in progress made its state and command queue: the socket reaches it now.
-    pub fn attach(&self, id: u64, shared: Arc<Shared>, commands: Arc<CommandQueue>) {
+    /// The run in progress made its state and command queue (before its log and before the
+    /// drive): the socket reaches it now. `false` if it was cancelled meanwhile, or the
+    /// service is shutting down: it must not start.
+    pub fn attach(&self, id: u64, shared: Arc<Shared>, commands: Arc<CommandQueue>) -> bool {
         let mut st = self.state();
         let stopping = st.shutting_down;
-        if let Some(c) = st.current.as_mut().filter(|c| c.info.id == id) {
-            if c.cancelled || stopping {
-                shared.stop_requested.store(true, Ordering::Release);
+        match st.current.as_mut().filter(|c| c.info.id == id) {
+            Some(c) if !c.cancelled && !stopping => {
+                c.run = Some((shared, commands));
+                true
             }
-            c.run = Some((shared, commands));
+            _ => false,
         }
     }
 
     /// The run in progress is over.
     pub fn finish(&self, mut f: Finished) {
         let mut st = self.state();
+        let stopping = st.shutting_down;
         if let Some(c) = st.current.take() {
             f.started_unix_s = Some(c.started_unix_s);
-            if c.cancelled && f.ending == "completed" {
+            if f.ending == "completed" && (c.cancelled || stopping) {
                 f.ending = "cancelled";
-                f.message = Some("cancelled while running: soft-stopped, drive off".into());
+                f.message = Some(if c.cancelled {
+                    "cancelled while running: soft-stopped, drive off".into()
+                } else {
+                    "the service shut down: soft-stopped, drive off".into()
+                });
             }
         }
         let msg = format!(
@@ -315,23 +323,24 @@ impl Service {
     /// A run taken from the queue was not started (its protocol no longer fits the config,
     /// or the disk is short).
     pub fn refuse_current(&self, info: RunInfo, why: String) {
-        self.state().current = None;
-        self.event(
-            "run_refused",
-            format!("run {} ({}): {why}", info.id, info.name),
-        );
-        push_finished(
-            &mut self.state(),
-            Finished {
-                info,
-                ending: "refused",
-                message: Some(why),
-                started_unix_s: None,
-                ended_unix_s: unix_now(),
-                files: Vec::new(),
-                summary: None,
-            },
-        );
+        let msg = format!("run {} ({}): {why}", info.id, info.name);
+        {
+            let mut st = self.state();
+            st.current = None;
+            push_finished(
+                &mut st,
+                Finished {
+                    info,
+                    ending: "refused",
+                    message: Some(why),
+                    started_unix_s: None,
+                    ended_unix_s: unix_now(),
+                    files: Vec::new(),
+                    summary: None,
+                },
+            );
+        }
+        self.event("run_refused", msg);
     }
 
     /// Begin shutting down: no run starts any more, the queue is dropped (each run said so),
@@ -366,12 +375,18 @@ impl Service {
         drop(st);
         self.wake.notify_all();
         if first {
+            let ids: Vec<String> = dropped
+                .iter()
+                .map(|p| format!("{} ({})", p.info.id, p.info.name))
+                .collect();
             self.event(
                 "shutdown",
                 format!(
-                    "shutting down ({}); {} queued runs dropped",
+                    "shutting down ({}); {} queued runs dropped{}{}",
                     if abort { "abort" } else { "soft stop" },
-                    dropped.len()
+                    dropped.len(),
+                    if ids.is_empty() { "" } else { ": " },
+                    ids.join(", ")
                 ),
             );
         }
@@ -389,11 +404,6 @@ impl Service {
                 .as_ref()
                 .and_then(|c| c.run.as_ref().map(|(s, _)| s.clone())),
         }
-    }
-
-    /// Whether a run is in progress and has not yet ended.
-    pub fn running(&self) -> bool {
-        self.state().current.is_some()
     }
 
     /// Warn once per run when the log's disk falls below the reserve.
@@ -430,16 +440,24 @@ impl Service {
             Request::Service(ServiceRequest::List {}) => self.list(),
             Request::Service(ServiceRequest::Cancel { id }) => self.cancel(id),
             Request::Command(cmd) => {
-                let run = self.state().current.as_ref().and_then(|c| c.run.clone());
-                match run {
-                    Some((shared, commands)) => {
+                let current = self
+                    .state()
+                    .current
+                    .as_ref()
+                    .map(|c| (c.info.id, c.run.clone()));
+                match current {
+                    Some((id, None)) => serde_json::json!({
+                        "ok": false,
+                        "error": format!("run {id} is being set up; try again in a moment")
+                    }),
+                    Some((_, Some((shared, commands)))) => {
                         crate::api::server::answer_socket(Request::Command(cmd), &shared, &commands)
                             .await
                     }
                     None => serde_json::json!({
                         "ok": false,
-                        "error": "no run in progress (the service is idle, drive off): queue \
-                                  one with `shakerd ctl queue FILE`"
+                        "error": "no run in progress (the service is idle): queue one with \
+                                  `shakerd ctl queue FILE`"
                     }),
                 }
             }
@@ -449,6 +467,7 @@ impl Service {
     fn status(&self) -> serde_json::Value {
         let cfg = self.config();
         let line = self.status_line();
+        let free = crate::record::disk_free_bytes(&self.out_dir);
         let st = self.state();
         let current = st.current.as_ref().map(|c| {
             serde_json::json!({
@@ -469,16 +488,14 @@ impl Service {
                 "config": cfg.source,
                 "rig": if cfg.cfg.devices.is_some() { "devices" } else { "plant" },
                 "out_dir": self.out_dir,
-                "disk_free_bytes": crate::record::disk_free_bytes(&self.out_dir),
+                "disk_free_bytes": free,
                 "metrics": self.metrics_url.get(),
                 "events": st.events.iter().rev().take(20).collect::<Vec<_>>(),
             },
         });
         if let Some((shared, _)) = run {
             reply["status"] = serde_json::to_value(shared.status_snapshot()).unwrap_or_default();
-            if let Some(live) = shared.live.get() {
-                reply["live"] = serde_json::to_value(live).unwrap_or_default();
-            }
+            crate::api::server::add_where(&mut reply, shared);
         }
         reply
     }
@@ -515,13 +532,8 @@ impl Service {
                 })
             }
         };
-        if let Some(name) = &r.name {
-            if name.is_empty() || name.contains('/') || name == "." || name == ".." {
-                return serde_json::json!({
-                    "ok": false,
-                    "error": format!("name {name:?} must be a non-empty file name without '/'"),
-                });
-            }
+        if let Some(Err(e)) = r.name.as_deref().map(crate::runtime::check_run_name) {
+            return serde_json::json!({ "ok": false, "error": e });
         }
         if let Err(why) = disk_check(&loaded.cfg, &spec, &self.out_dir) {
             return serde_json::json!({ "ok": false, "error": why });
@@ -596,15 +608,16 @@ impl Service {
         }
         if let Some(c) = st.current.as_mut().filter(|c| c.info.id == id) {
             c.cancelled = true;
-            if let Some((shared, _)) = &c.run {
-                shared.stop_requested.store(true, Ordering::Release);
-            }
+            let message = match &c.run {
+                Some((shared, _)) => {
+                    shared.stop_requested.store(true, Ordering::Release);
+                    format!("run {id}: soft stop (drive ramped down and off)")
+                }
+                None => format!("run {id}: cancelled while being set up; it will not start"),
+            };
             drop(st);
-            self.event("run_cancelled", format!("run {id}: soft stop"));
-            return serde_json::json!({
-                "ok": true,
-                "message": format!("run {id}: soft stop (drive ramped down and off)")
-            });
+            self.event("run_cancelled", message.clone());
+            return serde_json::json!({ "ok": true, "message": message });
         }
         let known = st.finished.iter().any(|f| f.info.id == id);
         serde_json::json!({

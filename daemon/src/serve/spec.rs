@@ -73,12 +73,7 @@ impl RunSpec {
     /// (`step[1].gamma`).
     pub fn check(&self, cfg: &Config) -> Result<(), (String, String)> {
         if let Some(name) = &self.name {
-            if name.is_empty() || name.contains('/') || name == "." || name == ".." {
-                return Err((
-                    "name".into(),
-                    format!("{name:?} must be a non-empty file name without '/'"),
-                ));
-            }
+            crate::runtime::check_run_name(name).map_err(|e| ("name".to_string(), e))?;
         }
         self.apply(cfg).validate().map_err(|(key, reason)| {
             let key = match key.as_str() {
@@ -246,6 +241,9 @@ mod tests {
         assert_eq!(e.line, Some(3), "{e}");
         let e = RunSpec::parse("name = \"a/b\"\n", "n", &c).unwrap_err();
         assert_eq!(e.line, Some(1), "{e}");
+        // A name goes into file names and systemd's STATUS= line: no line breaks.
+        let e = RunSpec::parse("name = \"x\\nWATCHDOG_USEC=1\"\n", "n", &c).unwrap_err();
+        assert!(e.message.contains("not allowed"), "{e}");
         let e = RunSpec::parse("[[step]\n", "s", &c).unwrap_err();
         assert_eq!(e.line, Some(1), "{e}");
     }
