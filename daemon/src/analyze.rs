@@ -156,12 +156,23 @@ pub struct Output<'a> {
     pub report: &'a Report,
 }
 
+/// A `/control` record as decoded (the phase borrowed from the payload).
 #[derive(Debug, Deserialize)]
-struct CycleIn {
+struct CycleIn<'a> {
     t_s: f64,
     gamma: f64,
     drive_v: f64,
-    phase: String,
+    #[serde(borrow)]
+    phase: std::borrow::Cow<'a, str>,
+    frequency_hz: f64,
+}
+
+/// A cycle kept for the analysis (of the phases used, its time finite).
+#[derive(Debug)]
+struct Cycle {
+    t_s: f64,
+    gamma: f64,
+    drive_v: f64,
     frequency_hz: f64,
 }
 
@@ -239,8 +250,13 @@ pub fn run_from_log(
         topics: Some(vec!["/control".into(), "/truth".into()]),
         ..Filter::default()
     };
-    let mut cycles = Vec::new();
-    let mut truth = Vec::new();
+    // Only the cycles used are kept, and only what of them is used. `/truth` is read (its
+    // messages count in a cut file's warning) but decoded only for its K: decoding it costs
+    // half as much as `/control`.
+    let keep_truth = args.k_source == KSource::Truth;
+    let mut cycles = 0usize;
+    let mut used = Vec::new();
+    let mut truth: Vec<(f64, f64)> = Vec::new();
     let mut bad = 0usize;
     let mut notes = Vec::new();
     read_log(files, &filter, |ev| {
@@ -252,12 +268,22 @@ pub fn run_from_log(
             LogEvent::Message(ch, m) => {
                 if ch.topic == "/control" {
                     match serde_json::from_slice::<CycleIn>(&m.data) {
-                        Ok(c) => cycles.push(c),
+                        Ok(c) => {
+                            cycles += 1;
+                            if (args.all_phases || c.phase == "running") && c.t_s.is_finite() {
+                                used.push(Cycle {
+                                    t_s: c.t_s,
+                                    gamma: c.gamma,
+                                    drive_v: c.drive_v,
+                                    frequency_hz: c.frequency_hz,
+                                });
+                            }
+                        }
                         Err(_) => bad += 1,
                     }
-                } else {
+                } else if keep_truth {
                     match serde_json::from_slice::<TruthIn>(&m.data) {
-                        Ok(t) => truth.push(t),
+                        Ok(t) => truth.push((t.t_s, t.k_n)),
                         Err(_) => bad += 1,
                     }
                 }
@@ -268,11 +294,6 @@ pub fn run_from_log(
     if bad > 0 {
         notes.push(format!("{bad} /control or /truth messages did not decode"));
     }
-    let used: Vec<&CycleIn> = cycles
-        .iter()
-        .filter(|c| args.all_phases || c.phase == "running")
-        .filter(|c| c.t_s.is_finite())
-        .collect();
     let (Some(first), Some(last)) = (used.first(), used.last()) else {
         anyhow::bail!(
             "the log has no /control cycles{} to analyse ({} cycles in all)",
@@ -281,7 +302,7 @@ pub fn run_from_log(
             } else {
                 " in the running phase (try --all-phases)"
             },
-            cycles.len()
+            cycles
         );
     };
     let rate = args.sample_rate;
@@ -316,14 +337,13 @@ pub fn run_from_log(
             analysis::kinetic::synthetic_k_from_voltage(&vs, args.a_v)?
         }
         KSource::Truth => {
-            let pts: Vec<(f64, f64)> = truth.iter().map(|t| (t.t_s, t.k_n)).collect();
-            if pts.is_empty() {
+            if truth.is_empty() {
                 anyhow::bail!(
                     "--k-source truth: the log has no /truth records (not a simulated run); \
                      use --k-source voltage"
                 );
             }
-            let (kn, empty) = bin(&pts, t0, rate, n);
+            let (kn, empty) = bin(&truth, t0, rate, n);
             if empty > 0 {
                 notes.push(format!(
                     "{empty} of {n} bins had no /truth record and were interpolated"

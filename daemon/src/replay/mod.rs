@@ -10,9 +10,11 @@
 //!
 //! Within a file the recorder writes a `/samples` message (log time = its first frame) after
 //! the `/control` messages of the cycles it contains, and a rotated file's first messages may
-//! be older than the previous file's last: each file's messages are sorted by log time (stable,
-//! so equal times keep file order) and merged with what is left of the previous files. Memory
-//! holds at most two files' messages (files rotate by `recorder.rotate_size_bytes`).
+//! be older than the previous file's last: the messages are sorted by log time (stable, so
+//! equal times keep file and write order) as they stream in, chunk by chunk, in a reorder
+//! window that holds about one chunk's messages (see [`read_log`] for how, and for the
+//! warning when a log goes back in time further than that). Memory does not grow with the
+//! length of the log.
 //!
 //! # Rotated runs
 //! The recorder names a run's files `{name}_{NNN}.mcap` (`NNN` = 000, 001, ...). [`resolve_files`]

@@ -1,8 +1,12 @@
 //! Reading a run's log into messages in log-time order: the channels deduplicated over files,
-//! each file's record walk, the merge across rotated files, and the time and topic filter.
+//! each file's record walk, the merge in a bounded reorder window across rotated files, and
+//! the time and topic filter.
+//!
+//! See [`read_log`] for the order, the memory and the warnings.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::SyncSender;
 
 use mcap::records::Record as R;
 use serde::Serialize;
@@ -90,7 +94,7 @@ pub struct LogSummary {
     pub channels: Vec<LogChannel>,
     /// Per file, in reading order.
     pub files: Vec<FileSummary>,
-    /// Start of the log (earliest log time of the first file), ns.
+    /// Start of the log (earliest log time of the first file with messages), ns.
     pub start_ns: Option<u64>,
     /// Messages handed over.
     pub delivered: u64,
@@ -118,12 +122,21 @@ impl Channels {
     }
 }
 
-/// One file's messages, sorted by log time.
-struct FileRead {
-    summary: FileSummary,
+/// Payload bytes of top-level messages (a file without chunks) taken in as one batch, at most
+/// (about a chunk of the recorder's).
+const LOOSE_BATCH_BYTES: usize = 1 << 20;
+
+/// Messages read together: one chunk's, or a run of top-level messages.
+#[derive(Default)]
+struct Batch {
+    /// The selected topics' messages, in write order.
     messages: Vec<LogMessage>,
-    /// Earliest log time of any message (before the topic filter), ns.
-    min_log_time: Option<u64>,
+    /// Earliest log time of any of its messages (every topic), ns.
+    min: Option<u64>,
+    /// Payload bytes of its messages (every topic).
+    bytes: usize,
+    /// What it is, for warnings: `chunk #3 (chunk record) at byte 4107`.
+    origin: String,
 }
 
 /// Per-file state of the record walk.
@@ -132,15 +145,34 @@ struct FileState {
     schemas: HashMap<u16, (String, String)>,
     /// File channel id → global channel index, `None` if the topic is filtered out.
     channels: HashMap<u16, Option<usize>>,
-    messages: Vec<LogMessage>,
-    min_log_time: Option<u64>,
+    /// The chunk just read.
+    chunk: Batch,
+    /// Top-level messages not yet taken in.
+    loose: Batch,
+    /// Messages of the selected topics read.
+    messages: u64,
+    /// Latest log time of those, ns.
+    last: Option<u64>,
+    /// Earliest log time of any message (before the topic filter), ns.
+    min: Option<u64>,
+}
+
+/// What the reader handed out, for [`walk`]'s loop.
+#[derive(PartialEq, Eq)]
+enum Step {
+    /// A chunk: its messages are in [`FileState::chunk`].
+    Chunk,
+    /// A top-level record.
+    Record,
 }
 
 impl FileState {
-    /// Handle a schema, channel or message record (top level or inside a chunk).
+    /// Handle a schema, channel or message record (top level or inside a chunk); a message
+    /// goes to the chunk's batch or (top level) to the loose one.
     fn handle(
         &mut self,
         rec: R<'_>,
+        in_chunk: bool,
         all: &mut Channels,
         topics: Option<&[String]>,
     ) -> Result<(), String> {
@@ -178,15 +210,22 @@ impl FileState {
                         header.channel_id
                     )
                 })?;
-                self.min_log_time = Some(
-                    self.min_log_time
-                        .map_or(header.log_time, |m| m.min(header.log_time)),
-                );
+                let t = header.log_time;
+                self.min = Some(self.min.map_or(t, |m| m.min(t)));
+                let batch = if in_chunk {
+                    &mut self.chunk
+                } else {
+                    &mut self.loose
+                };
+                batch.min = Some(batch.min.map_or(t, |m| m.min(t)));
+                batch.bytes += data.len();
                 if let Some(channel) = idx {
-                    self.messages.push(LogMessage {
+                    self.messages += 1;
+                    self.last = Some(self.last.map_or(t, |m| m.max(t)));
+                    batch.messages.push(LogMessage {
                         channel,
                         sequence: header.sequence,
-                        log_time: header.log_time,
+                        log_time: t,
                         publish_time: header.publish_time,
                         data: data.into_owned(),
                     });
@@ -203,59 +242,60 @@ impl FileState {
         item: Item<'_>,
         all: &mut Channels,
         topics: Option<&[String]>,
-    ) -> Result<(), String> {
+    ) -> Result<Step, String> {
         match item {
-            Item::Record { record, .. } => self.handle(record, all, topics),
-            Item::Chunk(chunk) => chunk
-                .records
-                .into_iter()
-                .try_for_each(|r| self.handle(r, all, topics)),
+            Item::Record { offset, record } => {
+                if matches!(record, R::Message { .. }) && self.loose.min.is_none() {
+                    self.loose.origin = format!("the top-level messages from byte {offset}");
+                }
+                self.handle(record, false, all, topics)?;
+                Ok(Step::Record)
+            }
+            Item::Chunk(chunk) => {
+                self.chunk.origin = format!(
+                    "chunk #{} (chunk record) at byte {}",
+                    chunk.number, chunk.offset
+                );
+                for r in chunk.records {
+                    self.handle(r, true, all, topics)?;
+                }
+                Ok(Step::Chunk)
+            }
         }
     }
 }
 
-fn read_file(
-    path: &Path,
-    all: &mut Channels,
-    topics: Option<&[String]>,
-) -> Result<FileRead, LogError> {
-    let mut reader = LogReader::open(path)?;
-    let mut st = FileState::default();
-    while let Some(handled) = reader.read_next(|item| st.handle_item(item, all, topics))? {
-        handled.map_err(|reason| reader.malformed(reason))?;
-    }
-    let mut summary = FileSummary {
-        path: path.to_path_buf(),
-        bytes: reader.file_len(),
-        chunks: reader.chunks(),
-        complete: matches!(reader.end(), Some(End::Complete)),
-        ..FileSummary::default()
-    };
-    if let Some(End::Cut(cut)) = reader.end() {
-        let last = st.messages.iter().map(|m| m.log_time).max();
-        summary.warning = Some(format!(
-            "{}: {cut}; read {} complete chunks and {} messages{}{}",
-            path.display(),
-            summary.chunks,
-            st.messages.len(),
-            if topics.is_some() {
-                " of the selected topics"
-            } else {
-                ""
-            },
-            last.map_or(String::new(), |t| format!(
-                ", up to log time {:.3} s",
-                t as f64 * 1e-9
-            )),
-        ));
-    }
-    summary.messages = st.messages.len() as u64;
-    st.messages.sort_by_key(|m| m.log_time);
-    Ok(FileRead {
-        summary,
-        messages: st.messages,
-        min_log_time: st.min_log_time,
-    })
+/// Messages of a file handed over out of log-time order.
+#[derive(Default)]
+struct Late {
+    /// Batches that held some.
+    batches: u64,
+    /// How many.
+    messages: u64,
+}
+
+/// The consumer: `read_log`'s callback.
+type On<'a> = dyn FnMut(LogEvent<'_>) -> Result<(), LogError> + 'a;
+
+/// The reorder window over all files (see [`read_log`]).
+struct Merge<'f> {
+    filter: &'f Filter,
+    /// Messages read and not yet final: sorted by log time, equal times in reading order.
+    pending: VecDeque<LogMessage>,
+    /// Every message read with a log time below it has been handed over (or left out by the
+    /// time window), ns.
+    frontier: u64,
+    /// Log time of the last message handed over, ns.
+    last: Option<u64>,
+    /// The start of the log for the window: the earliest log time of the first file with
+    /// messages, as read so far; and that file's index.
+    t0: Option<(u64, usize)>,
+    /// The time window, `[start, end)` in ns, resolved when the first message is due.
+    window: Option<(u64, u64)>,
+    /// Whether the warning about an earlier start of the log was given.
+    t0_warned: bool,
+    /// Messages handed over.
+    delivered: u64,
 }
 
 fn to_ns(seconds: f64) -> u64 {
@@ -266,9 +306,308 @@ fn to_ns(seconds: f64) -> u64 {
     }
 }
 
+fn resolve(b: Option<TimeBound>, t0: u64, default: u64) -> u64 {
+    match b {
+        None => default,
+        Some(TimeBound::Relative(s)) if s < 0.0 => t0.saturating_sub(to_ns(-s)),
+        Some(TimeBound::Relative(s)) => t0.saturating_add(to_ns(s)),
+        Some(TimeBound::Absolute(s)) => to_ns(s),
+    }
+}
+
+impl<'f> Merge<'f> {
+    fn new(filter: &'f Filter) -> Self {
+        Merge {
+            filter,
+            pending: VecDeque::new(),
+            frontier: 0,
+            last: None,
+            t0: None,
+            window: None,
+            t0_warned: false,
+            delivered: 0,
+        }
+    }
+
+    fn window(&mut self) -> (u64, u64) {
+        if let Some(w) = self.window {
+            return w;
+        }
+        let t0 = self.t0.map_or(0, |t| t.0);
+        let w = (
+            resolve(self.filter.start, t0, 0),
+            resolve(self.filter.end, t0, u64::MAX),
+        );
+        self.window = Some(w);
+        w
+    }
+
+    /// Hand `m` over if it is in the time window.
+    fn deliver(
+        &mut self,
+        m: &LogMessage,
+        channels: &[LogChannel],
+        on: &mut On<'_>,
+    ) -> Result<(), LogError> {
+        let (start, end) = self.window();
+        if m.log_time >= start && m.log_time < end {
+            on(LogEvent::Message(&channels[m.channel], m))?;
+            self.delivered += 1;
+            self.last = Some(m.log_time);
+        }
+        Ok(())
+    }
+
+    /// Hand over the pending messages below `below` (all of them for `None`).
+    fn release(
+        &mut self,
+        below: Option<u64>,
+        channels: &[LogChannel],
+        on: &mut On<'_>,
+    ) -> Result<(), LogError> {
+        while self
+            .pending
+            .front()
+            .is_some_and(|m| below.is_none_or(|b| m.log_time < b))
+        {
+            let m = self.pending.pop_front().expect("a front message");
+            self.deliver(&m, channels, on)?;
+        }
+        Ok(())
+    }
+
+    /// Take in the batch just read from file number `file` (`path`).
+    fn add(
+        &mut self,
+        batch: &mut Batch,
+        file: usize,
+        path: &Path,
+        late: &mut Late,
+        channels: &[LogChannel],
+        on: &mut On<'_>,
+    ) -> Result<(), LogError> {
+        let mut messages = std::mem::take(&mut batch.messages);
+        let origin = std::mem::take(&mut batch.origin);
+        let min = batch.min.take();
+        batch.bytes = 0;
+        let Some(min) = min else {
+            return Ok(());
+        };
+        match self.t0 {
+            None => self.t0 = Some((min, file)),
+            Some((t0, f)) if f == file && min < t0 => {
+                if self.window.is_none() {
+                    self.t0 = Some((min, file));
+                } else if !self.t0_warned
+                    && [self.filter.start, self.filter.end]
+                        .iter()
+                        .any(|b| matches!(b, Some(TimeBound::Relative(_))))
+                {
+                    self.t0_warned = true;
+                    let w = format!(
+                        "{}: {origin} holds log time {:.3} s, before the start of the log taken \
+                         for the time window, {:.3} s (the file's chunks are not in log-time \
+                         order): the window stays relative to {:.3} s",
+                        path.display(),
+                        min as f64 * 1e-9,
+                        t0 as f64 * 1e-9,
+                        t0 as f64 * 1e-9,
+                    );
+                    on(LogEvent::Warning(&w))?;
+                }
+            }
+            Some(_) => {}
+        }
+        // Stable: equal log times keep the write order.
+        messages.sort_by_key(|m| m.log_time);
+        if min > self.frontier {
+            self.release(Some(min), channels, on)?;
+            self.frontier = min;
+        }
+        // Below the frontier (a chunk going back in time): before everything pending.
+        let early = messages.partition_point(|m| m.log_time < self.frontier);
+        let rest = messages.split_off(early);
+        if early > 0 {
+            let (start, _) = self.window();
+            let behind =
+                |m: &&LogMessage| m.log_time >= start && self.last.is_some_and(|l| m.log_time < l);
+            let n = messages.iter().filter(behind).count() as u64;
+            if n > 0 {
+                if late.batches == 0 {
+                    let first = messages.iter().find(behind).map_or(0, |m| m.log_time);
+                    let w = format!(
+                        "{}: {origin} holds {n} messages from log time {:.3} s that are earlier \
+                         than log time {:.3} s, already handed over: they follow it, out of \
+                         log-time order (the file's chunks go back in time further than the \
+                         reorder window of one chunk)",
+                        path.display(),
+                        first as f64 * 1e-9,
+                        self.last.unwrap_or(0) as f64 * 1e-9,
+                    );
+                    on(LogEvent::Warning(&w))?;
+                }
+                late.batches += 1;
+                late.messages += n;
+            }
+            for m in &messages {
+                self.deliver(m, channels, on)?;
+            }
+        }
+        merge_into(&mut self.pending, rest);
+        Ok(())
+    }
+}
+
+/// Merge the sorted `incoming` into the sorted `pending` (stable: equal times, `pending` first).
+fn merge_into(pending: &mut VecDeque<LogMessage>, incoming: Vec<LogMessage>) {
+    let Some(first) = incoming.first() else {
+        return;
+    };
+    let keep = pending.partition_point(|m| m.log_time <= first.log_time);
+    if keep == pending.len() {
+        pending.extend(incoming);
+    } else {
+        let tail: Vec<LogMessage> = pending.drain(keep..).collect();
+        pending.extend(merge(tail, incoming));
+    }
+}
+
+/// Batches read ahead of the consumer, at most (each about a chunk's messages).
+const IN_FLIGHT: usize = 4;
+
+/// What the reading thread hands to the merge, with the channels seen since the last one.
+struct Fed {
+    /// Channels new since the last `Fed`, in the order of [`LogSummary::channels`].
+    channels: Vec<LogChannel>,
+    what: FedKind,
+}
+
+enum FedKind {
+    /// The messages of a chunk (or of a run of top-level messages).
+    Batch(Batch),
+    /// The end of a file: its summary (with the warning if it was cut) and its earliest log
+    /// time (every topic).
+    FileEnd(FileSummary, Option<u64>),
+    /// A file could not be read: the walk is over.
+    Failed(LogError),
+}
+
+/// The reading thread: walk `files` and send what they hold to `tx`, until the end, an error
+/// or a consumer gone.
+fn walk(files: &[PathBuf], topics: Option<&[String]>, tx: &SyncSender<Fed>) {
+    let mut channels = Channels::default();
+    let mut sent = 0;
+    let mut send = |channels: &Channels, what: FedKind| {
+        let new = channels.list[sent..].to_vec();
+        sent = channels.list.len();
+        tx.send(Fed {
+            channels: new,
+            what,
+        })
+        .is_ok()
+    };
+    for path in files {
+        let mut reader = match LogReader::open(path) {
+            Ok(r) => r,
+            Err(e) => {
+                send(&channels, FedKind::Failed(e));
+                return;
+            }
+        };
+        let mut st = FileState::default();
+        loop {
+            let step = match reader.read_next(|item| st.handle_item(item, &mut channels, topics)) {
+                Ok(Some(Ok(step))) => step,
+                Ok(None) => break,
+                Ok(Some(Err(reason))) => {
+                    send(&channels, FedKind::Failed(reader.malformed(reason)));
+                    return;
+                }
+                Err(e) => {
+                    send(&channels, FedKind::Failed(e));
+                    return;
+                }
+            };
+            if (step == Step::Chunk || st.loose.bytes >= LOOSE_BATCH_BYTES)
+                && st.loose.min.is_some()
+                && !send(&channels, FedKind::Batch(std::mem::take(&mut st.loose)))
+            {
+                return;
+            }
+            if step == Step::Chunk
+                && !send(&channels, FedKind::Batch(std::mem::take(&mut st.chunk)))
+            {
+                return;
+            }
+        }
+        if st.loose.min.is_some() && !send(&channels, FedKind::Batch(std::mem::take(&mut st.loose)))
+        {
+            return;
+        }
+        let mut fs = FileSummary {
+            path: path.to_path_buf(),
+            bytes: reader.file_len(),
+            chunks: reader.chunks(),
+            messages: st.messages,
+            complete: matches!(reader.end(), Some(End::Complete)),
+            warning: None,
+        };
+        if let Some(End::Cut(cut)) = reader.end() {
+            fs.warning = Some(format!(
+                "{}: {cut}; read {} complete chunks and {} messages{}{}",
+                path.display(),
+                fs.chunks,
+                st.messages,
+                if topics.is_some() {
+                    " of the selected topics"
+                } else {
+                    ""
+                },
+                st.last.map_or(String::new(), |t| format!(
+                    ", up to log time {:.3} s",
+                    t as f64 * 1e-9
+                )),
+            ));
+        }
+        if !send(&channels, FedKind::FileEnd(fs, st.min)) {
+            return;
+        }
+    }
+}
+
 /// Read the messages of `files` (one run, in rotation order; see
 /// [`resolve_files`](super::resolve_files)) and hand them to `on`, in log-time order, with the
 /// filter applied, and warnings for cut files.
+///
+/// # Streaming in log-time order
+/// The files are walked in rotation order with [`LogReader`], one chunk at a time (in a file
+/// without chunks, a run of top-level messages of up to 1 MiB counts as one chunk), on a thread
+/// of its own that reads and decompresses a few chunks ahead of `on` (which is called on the
+/// caller's thread). Only the messages that a message not yet read could still precede are
+/// held: the *frontier* is the largest earliest log time (over every topic) of the chunks read
+/// so far; every message held below it is final and handed over, the others wait, sorted, for
+/// the next chunk or the end of the last file. This relies on the chunks' earliest log times
+/// not decreasing, which is how the recorder writes them: a `/samples` batch (stamped with its
+/// first frame) is written after the `/control` cycles it spans, so a chunk's messages are not
+/// in log-time order, but a batch spans far less than a chunk; and a rotated file goes on
+/// where the previous one ended, possibly slightly before its last message. Memory is then
+/// about one chunk's messages of the selected topics, a few chunks in flight and the reader's
+/// one chunk decompressed, whatever the length of the log.
+///
+/// The messages come in the order of reading everything first and sorting by log time, equal
+/// times in file order and, within a file, in write order. A chunk that goes back in time is
+/// taken as it comes: those of its messages that are below the frontier but not below the last
+/// log time handed over still come in their place; any below that (a file whose chunks are not
+/// in log-time order, e.g. one written by another tool) cannot: they are handed over at once,
+/// after what was already handed over, never dropped, and a [`LogEvent::Warning`] says so
+/// before them (once per file, naming the first such chunk; at the file's end a count if more
+/// chunks were). Likewise, the start of the log for a relative time window is the earliest log
+/// time of the first file with messages as read when the first message is due; a later, earlier
+/// message of that file gives a warning ([`LogSummary::start_ns`] is the whole file's earliest).
+///
+/// A cut file's warning comes when its end is reached, so after those of its messages that
+/// were already final. A malformed file ends the read with its error, after the messages handed
+/// over before it.
 ///
 /// # Errors
 /// [`LogError`] for an unreadable, non-MCAP or malformed file, or the consumer's error.
@@ -277,68 +616,60 @@ pub fn read_log(
     filter: &Filter,
     mut on: impl FnMut(LogEvent<'_>) -> Result<(), LogError>,
 ) -> Result<LogSummary, LogError> {
-    let mut channels = Channels::default();
-    let mut summary = LogSummary::default();
-    let mut pending: Vec<LogMessage> = Vec::new();
-    let mut window: Option<(u64, u64)> = None;
+    let on: &mut On<'_> = &mut on;
     let topics = filter.topics.as_deref();
-    let resolve = |b: Option<TimeBound>, t0: u64, default: u64| match b {
-        None => default,
-        Some(TimeBound::Relative(s)) if s < 0.0 => t0.saturating_sub(to_ns(-s)),
-        Some(TimeBound::Relative(s)) => t0.saturating_add(to_ns(s)),
-        Some(TimeBound::Absolute(s)) => to_ns(s),
-    };
-    let emit = |msgs: &[LogMessage],
-                window: (u64, u64),
-                channels: &Channels,
-                on: &mut dyn FnMut(LogEvent<'_>) -> Result<(), LogError>,
-                delivered: &mut u64|
-     -> Result<(), LogError> {
-        for m in msgs {
-            if m.log_time >= window.0 && m.log_time < window.1 {
-                on(LogEvent::Message(&channels.list[m.channel], m))?;
-                *delivered += 1;
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel(IN_FLIGHT);
+        std::thread::Builder::new()
+            .name("read_log".into())
+            .spawn_scoped(scope, move || walk(files, topics, &tx))
+            .map_err(|e| LogError::Io {
+                path: files
+                    .first()
+                    .map_or_else(String::new, |p| p.display().to_string()),
+                source: e,
+            })?;
+        let mut channels: Vec<LogChannel> = Vec::new();
+        let mut summary = LogSummary::default();
+        let mut merge = Merge::new(filter);
+        let mut late = Late::default();
+        // `rx` ends when the thread is done; returning early drops it, which stops the thread.
+        for fed in rx {
+            channels.extend(fed.channels);
+            let file = summary.files.len();
+            let path = files.get(file).map_or(Path::new(""), PathBuf::as_path);
+            match fed.what {
+                FedKind::Batch(mut batch) => {
+                    merge.add(&mut batch, file, path, &mut late, &channels, on)?;
+                }
+                FedKind::FileEnd(fs, min) => {
+                    if late.batches > 1 {
+                        let w = format!(
+                            "{}: in all {} messages of {} chunks were handed over out of \
+                             log-time order",
+                            path.display(),
+                            late.messages,
+                            late.batches
+                        );
+                        on(LogEvent::Warning(&w))?;
+                    }
+                    late = Late::default();
+                    if let Some(w) = &fs.warning {
+                        on(LogEvent::Warning(w))?;
+                    }
+                    if summary.start_ns.is_none() {
+                        summary.start_ns = min;
+                    }
+                    summary.files.push(fs);
+                }
+                FedKind::Failed(e) => return Err(e),
             }
         }
-        Ok(())
-    };
-    for path in files {
-        let fr = read_file(path, &mut channels, topics)?;
-        if let Some(w) = &fr.summary.warning {
-            on(LogEvent::Warning(w))?;
-        }
-        if window.is_none() {
-            if let Some(t0) = fr.min_log_time {
-                summary.start_ns = Some(t0);
-                window = Some((
-                    resolve(filter.start, t0, 0),
-                    resolve(filter.end, t0, u64::MAX),
-                ));
-            }
-        }
-        summary.files.push(fr.summary);
-        let mut incoming = fr.messages;
-        if let (Some(w), Some(first)) = (window, incoming.first()) {
-            // Everything older than the new file's first message is final.
-            let split = pending.partition_point(|m| m.log_time < first.log_time);
-            emit(
-                &pending[..split],
-                w,
-                &channels,
-                &mut on,
-                &mut summary.delivered,
-            )?;
-            let tail = pending.split_off(split);
-            pending = merge(tail, std::mem::take(&mut incoming));
-        } else {
-            pending = merge(pending, incoming);
-        }
-    }
-    if let Some(w) = window {
-        emit(&pending, w, &channels, &mut on, &mut summary.delivered)?;
-    }
-    summary.channels = channels.list;
-    Ok(summary)
+        merge.release(None, &channels, on)?;
+        summary.delivered = merge.delivered;
+        summary.channels = channels;
+        Ok(summary)
+    })
 }
 
 /// Stable merge of two sorted vectors (ties: `a` first).
@@ -370,30 +701,4 @@ fn merge(a: Vec<LogMessage>, b: Vec<LogMessage>) -> Vec<LogMessage> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn msg(t: u64, seq: u32) -> LogMessage {
-        LogMessage {
-            channel: 0,
-            sequence: seq,
-            log_time: t,
-            publish_time: t,
-            data: Vec::new(),
-        }
-    }
-
-    #[test]
-    fn merge_is_stable_and_sorted() {
-        let a = vec![msg(1, 0), msg(3, 1), msg(3, 2), msg(7, 3)];
-        let b = vec![msg(0, 10), msg(3, 11), msg(8, 12)];
-        let m: Vec<(u64, u32)> = merge(a, b)
-            .iter()
-            .map(|m| (m.log_time, m.sequence))
-            .collect();
-        assert_eq!(
-            m,
-            vec![(0, 10), (1, 0), (3, 1), (3, 2), (3, 11), (7, 3), (8, 12)]
-        );
-    }
-}
+mod tests;
