@@ -79,6 +79,28 @@ impl Error for LinkError {
     }
 }
 
+/// Read what `port` has into `chunk`, waiting at most one of its own timeouts: `Ok(0)` when
+/// nothing came (a timeout, a would-block or an interrupted read), the end of the stream an
+/// [`io::ErrorKind::UnexpectedEof`] error (an unplugged device).
+pub fn read_available(port: &mut impl Read, chunk: &mut [u8]) -> io::Result<usize> {
+    match port.read(chunk) {
+        Ok(0) => Err(io::Error::new(
+            io::ErrorKind::UnexpectedEof,
+            "end of stream",
+        )),
+        Ok(n) => Ok(n),
+        Err(e)
+            if matches!(
+                e.kind(),
+                io::ErrorKind::TimedOut | io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
+            ) =>
+        {
+            Ok(0)
+        }
+        Err(e) => Err(e),
+    }
+}
+
 /// Open the serial device `path` at `baud` (8N1) with reads that time out after
 /// `read_timeout`, the way every byte-stream driver here wants its port.
 pub fn open_serial(
@@ -201,26 +223,10 @@ impl<P: Read + Write> LineLink<P> {
     /// of bytes read; 0 means the port's own timeout passed with nothing.
     pub fn fill(&mut self, command: &str) -> Result<usize, LinkError> {
         let mut chunk = [0u8; 512];
-        match self.port.read(&mut chunk) {
-            Ok(0) => Err(self.io(
-                format!("waiting for the reply to `{command}`"),
-                io::Error::new(io::ErrorKind::UnexpectedEof, "end of stream"),
-            )),
-            Ok(n) => {
-                self.buf.extend_from_slice(&chunk[..n]);
-                Ok(n)
-            }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::TimedOut | io::ErrorKind::WouldBlock
-                ) =>
-            {
-                Ok(0)
-            }
-            Err(e) if e.kind() == io::ErrorKind::Interrupted => Ok(0),
-            Err(source) => Err(self.io(format!("waiting for the reply to `{command}`"), source)),
-        }
+        let n = read_available(&mut self.port, &mut chunk)
+            .map_err(|e| self.io(format!("waiting for the reply to `{command}`"), e))?;
+        self.buf.extend_from_slice(&chunk[..n]);
+        Ok(n)
     }
 
     /// Send `command` and return its one-line reply.

@@ -232,27 +232,10 @@ impl<P: Read + Write> DaqStream<P> {
 
     fn fill(&mut self, context: &str) -> Result<usize, LinkError> {
         let mut chunk = [0u8; 4096];
-        match self.port.read(&mut chunk) {
-            Ok(0) => Err(self.io(
-                format!("reading ({context})"),
-                io::Error::new(io::ErrorKind::UnexpectedEof, "end of stream"),
-            )),
-            Ok(n) => {
-                self.decoder.push(&chunk[..n]);
-                Ok(n)
-            }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::TimedOut
-                        | io::ErrorKind::WouldBlock
-                        | io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(0)
-            }
-            Err(source) => Err(self.io(format!("reading ({context})"), source)),
-        }
+        let n = crate::link::read_available(&mut self.port, &mut chunk)
+            .map_err(|e| self.io(format!("reading ({context})"), e))?;
+        self.decoder.push(&chunk[..n]);
+        Ok(n)
     }
 
     fn io(&self, context: String, source: io::Error) -> LinkError {

@@ -111,27 +111,10 @@ impl<P: Read + Write> ReplyLink<P> {
     /// Read what the port has (at most one port timeout of waiting); 0 if nothing came.
     fn fill(&mut self, command: &str) -> Result<usize, LinkError> {
         let mut chunk = [0u8; 256];
-        match self.port.read(&mut chunk) {
-            Ok(0) => Err(self.io(
-                format!("waiting for the reply to `{command}`"),
-                io::Error::new(io::ErrorKind::UnexpectedEof, "end of stream"),
-            )),
-            Ok(n) => {
-                self.buf.extend_from_slice(&chunk[..n]);
-                Ok(n)
-            }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::TimedOut
-                        | io::ErrorKind::WouldBlock
-                        | io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(0)
-            }
-            Err(source) => Err(self.io(format!("waiting for the reply to `{command}`"), source)),
-        }
+        let n = crate::link::read_available(&mut self.port, &mut chunk)
+            .map_err(|e| self.io(format!("waiting for the reply to `{command}`"), e))?;
+        self.buf.extend_from_slice(&chunk[..n]);
+        Ok(n)
     }
 
     fn io(&self, context: String, source: io::Error) -> LinkError {
