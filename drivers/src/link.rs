@@ -101,6 +101,15 @@ pub fn read_available(port: &mut impl Read, chunk: &mut [u8]) -> io::Result<usiz
     }
 }
 
+/// Write `command` and a LF in one write, and flush.
+pub fn write_line(port: &mut impl Write, command: &str) -> io::Result<()> {
+    let mut line = Vec::with_capacity(command.len() + 1);
+    line.extend_from_slice(command.as_bytes());
+    line.push(b'\n');
+    port.write_all(&line)?;
+    port.flush()
+}
+
 /// Open the serial device `path` at `baud` (8N1) with reads that time out after
 /// `read_timeout`, the way every byte-stream driver here wants its port.
 pub fn open_serial(
@@ -164,12 +173,7 @@ impl<P: Read + Write> LineLink<P> {
 
     /// Send one command line.
     pub fn send(&mut self, command: &str) -> Result<(), LinkError> {
-        let mut line = Vec::with_capacity(command.len() + 1);
-        line.extend_from_slice(command.as_bytes());
-        line.push(b'\n');
-        self.port
-            .write_all(&line)
-            .and_then(|()| self.port.flush())
+        write_line(&mut self.port, command)
             .map_err(|source| self.io(format!("sending `{command}`"), source))
     }
 

@@ -1,6 +1,9 @@
 //! Behaviour of the event-driven cell: no overlap, fixed point, sticking without stalling,
 //! determinism, impulse bookkeeping, external pieces, side walls, and one short physics run.
 
+mod common;
+
+use common::bits;
 use sim_plant::cell::protocols;
 use sim_plant::cell::{Boundary, Cell, CellError, DriveKind, GrainState, Parameters, Stuck};
 use sim_plant::wall::WallPiece;
@@ -87,19 +90,6 @@ fn grain_rests_below_gamma_one_and_bounces_above() {
     }
     assert!(cell.counters().plate_collisions - c0 > 50);
     assert!(max_h > 0.01, "{max_h}");
-}
-
-fn bits(c: &Cell) -> Vec<u64> {
-    c.snapshot()
-        .iter()
-        .flat_map(|s| {
-            s.r.iter()
-                .chain(&s.v)
-                .chain(&s.w)
-                .map(|x| x.to_bits())
-                .collect::<Vec<_>>()
-        })
-        .collect()
 }
 
 #[test]

@@ -9,6 +9,8 @@
 //! change that moves them is a change of the model (update them in the same commit and
 //! say why) or a bug.
 
+mod common;
+
 use sim_plant::cell::{Cell, Parameters};
 use sim_plant::wall::WallPiece;
 
@@ -27,26 +29,16 @@ fn fnv(words: impl IntoIterator<Item = u64>) -> u64 {
 /// Every grain's position, velocity and spin bits, then the event counters.
 fn digest(c: &Cell) -> u64 {
     let k = c.counters();
-    fnv(c
-        .snapshot()
-        .iter()
-        .flat_map(|s| {
-            s.r.iter()
-                .chain(&s.v)
-                .chain(&s.w)
-                .map(|x| x.to_bits())
-                .collect::<Vec<_>>()
-        })
-        .chain([
-            k.events,
-            k.stale,
-            k.pair_collisions,
-            k.plate_collisions,
-            k.wall_collisions,
-            k.crossings,
-            k.sticks,
-            k.releases,
-        ]))
+    fnv(common::bits(c).into_iter().chain([
+        k.events,
+        k.stale,
+        k.pair_collisions,
+        k.plate_collisions,
+        k.wall_collisions,
+        k.crossings,
+        k.sticks,
+        k.releases,
+    ]))
 }
 
 /// The experiment cell behind a plant-like drive: short parabolic pieces of a sinusoid

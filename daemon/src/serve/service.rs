@@ -64,6 +64,17 @@ struct Current {
     cancelled: bool,
 }
 
+impl Current {
+    /// As `status` and `list` show it.
+    fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "run": self.info,
+            "started_unix_s": self.started_unix_s,
+            "cancelled": self.cancelled,
+        })
+    }
+}
+
 /// What became of a run.
 #[derive(Debug, Clone, Serialize)]
 pub struct Finished {
@@ -469,13 +480,7 @@ impl Service {
         let line = self.status_line();
         let free = crate::record::disk_free_bytes(&self.out_dir);
         let st = self.state();
-        let current = st.current.as_ref().map(|c| {
-            serde_json::json!({
-                "run": c.info,
-                "started_unix_s": c.started_unix_s,
-                "cancelled": c.cancelled,
-            })
-        });
+        let current = st.current.as_ref().map(Current::to_json);
         let run = st.current.as_ref().and_then(|c| c.run.as_ref());
         let mut reply = serde_json::json!({
             "ok": true,
@@ -504,9 +509,7 @@ impl Service {
         let st = self.state();
         serde_json::json!({
             "ok": true,
-            "current": st.current.as_ref().map(|c| serde_json::json!({
-                "run": c.info, "started_unix_s": c.started_unix_s, "cancelled": c.cancelled,
-            })),
+            "current": st.current.as_ref().map(Current::to_json),
             "queue": st.queue.iter().map(|p| &p.info).collect::<Vec<_>>(),
             "finished": st.finished,
         })

@@ -53,12 +53,7 @@ impl<P: Read + Write> ReplyLink<P> {
         if self.out_of_step {
             self.resync(command)?;
         }
-        let mut line = Vec::with_capacity(command.len() + 1);
-        line.extend_from_slice(command.as_bytes());
-        line.push(b'\n');
-        self.port
-            .write_all(&line)
-            .and_then(|()| self.port.flush())
+        crate::link::write_line(&mut self.port, command)
             .map_err(|source| self.io(format!("sending `{command}`"), source))
     }
 
