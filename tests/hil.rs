@@ -1226,6 +1226,28 @@ fn serve_queue_keeps_the_generator_off_between_runs() {
         std::thread::sleep(Duration::from_millis(20));
     };
     assert_eq!(status.code(), Some(0), "{status}\n{}", stderr());
+    // The instruments go on recording the generator: wait until their record covers 0.2 s
+    // after the service's exit, so that "off after the last run" is checked over a stretch
+    // (the instruments' own record, not a count of samples that depends on timing).
+    let exited = daemon::serve::service::unix_now();
+    let last_logged = || {
+        std::fs::read_to_string(&truth_log).ok().and_then(|t| {
+            t.lines()
+                .last()?
+                .split_whitespace()
+                .next()?
+                .parse::<f64>()
+                .ok()
+        })
+    };
+    let wait_from = Instant::now();
+    while last_logged().is_none_or(|t| t < exited + 0.2) {
+        assert!(
+            wait_from.elapsed() < Duration::from_secs(10),
+            "the instruments' record stopped before the service's exit + 0.2 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 
     // Each run completed, with one MCAP file the crate's reader decodes to the end.
     let runs = list["finished"].as_array().unwrap();
