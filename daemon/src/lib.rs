@@ -35,6 +35,7 @@
 //! - [`runtime`]: `shakerd run`: wires the threads, signals and shutdown; the summary.
 //! - [`replay`]: `shakerd replay`: a log's messages in order, and re-control.
 //! - [`analyze`](mod@analyze): `shakerd analyze`: fluidization-time statistics of a log or CSV.
+//! - [`tune`]: `shakerd tune`: relay autotuning of the Γ loop, and its verification.
 #![warn(missing_docs)]
 
 pub mod analyze;
@@ -49,3 +50,4 @@ pub mod replay;
 pub mod rig;
 pub mod runtime;
 pub mod serve;
+pub mod tune;

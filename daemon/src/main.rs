@@ -3,10 +3,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
 use daemon::api::{self, Request};
-use daemon::config::{Config, EMBEDDED_DEFAULT, EMBEDDED_NAME};
+use daemon::config::Config;
 use daemon::control::Ending;
 use daemon::runtime::{self, RunOptions, Summary};
 #[cfg(feature = "sim")]
@@ -122,6 +122,10 @@ enum Cmd {
     Replay(daemon::replay::ReplayArgs),
     /// Fluidization-time statistics of a log (or a CSV time series).
     Analyze(daemon::analyze::AnalyzeArgs),
+    /// Relay autotuning of the Γ loop: a relay experiment around the setpoint (ultimate gain
+    /// and period from its limit cycle), PI gains by a named rule as a `[control]` fragment,
+    /// optionally verified against the config's gains in two closed-loop runs.
+    Tune(daemon::tune::TuneArgs),
     /// The dashboard page on a finished log: scrub through a recorded run in a browser.
     View(daemon::live::view::ViewArgs),
     /// Talk to a running daemon through its control socket.
@@ -188,6 +192,27 @@ fn print_summary(s: &Summary) {
         s.running_cycles
     );
     out!("largest |error|      {:.4}", s.max_abs_error);
+    let x = &s.excursions;
+    let side = |name: &str, sd: &daemon::control::excursions::SideStats| {
+        if sd.count == 0 {
+            format!("{name} none")
+        } else {
+            format!(
+                "{name} {} (largest {:.1} %, back within {} % in {:.3} s mean / {:.3} s max)",
+                sd.count,
+                sd.largest_percent,
+                x.recovered_percent,
+                sd.recovery_mean_s,
+                sd.recovery_max_s
+            )
+        }
+    };
+    out!(
+        "excursions > {} %     {}; {}",
+        x.start_percent,
+        side("above", &x.above),
+        side("below", &x.below)
+    );
     out!("transitions seen     {}", s.transitions);
     #[cfg(feature = "sim")]
     if let Some(st) = &s.stages {
@@ -235,22 +260,13 @@ fn real_main() -> Result<ExitCode> {
             live,
             json,
         } => {
-            let (cfg, text) = match &config {
-                Some(path) => {
-                    let text = std::fs::read_to_string(path)
-                        .with_context(|| format!("reading {}", path.display()))?;
-                    (Config::parse(&text, &path.display().to_string())?, text)
-                }
-                None => (
-                    Config::parse(EMBEDDED_DEFAULT, EMBEDDED_NAME)?,
-                    EMBEDDED_DEFAULT.to_string(),
-                ),
-            };
+            let (cfg, text) = Config::load_with_text(config.as_deref())?;
             let opts = RunOptions {
                 duration_s: duration,
                 out_dir: out,
                 socket,
                 open_loop_v: open_loop,
+                relay: None,
                 paced: paced.then_some(true),
                 name,
                 live: live.then_some(true),
@@ -301,6 +317,7 @@ fn real_main() -> Result<ExitCode> {
         }
         Cmd::Replay(args) => daemon::replay::main(&args),
         Cmd::Analyze(args) => daemon::analyze::main(&args),
+        Cmd::Tune(args) => daemon::tune::main(&args),
         Cmd::View(args) => daemon::live::view::main(&args),
         Cmd::Serve(args) => daemon::serve::main(&args),
         Cmd::Ctl { socket, request } => {

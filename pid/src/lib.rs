@@ -8,6 +8,8 @@
 //! - [`gains`]: the [`Gains`] value type (gains, setpoint weights, filter, limits), with units.
 //! - [`controller`]: the [`Pid`] state and its update, tracking, modes and retuning.
 //! - [`error`]: [`PidError`], returned instead of ever producing a NaN output.
+//! - [`relay`]: relay autotuning: the ultimate point from a relay's limit cycle, and PI
+//!   gains from it by a named rule.
 //!
 //! The control law, in the form of Åström & Hägglund (*Advanced PID Control*, 2006, §3.5 and
 //! §13), with setpoint `r`, measurement `y`, output `u`:
@@ -29,7 +31,9 @@
 pub mod controller;
 pub mod error;
 pub mod gains;
+pub mod relay;
 
 pub use controller::{Limit, Mode, Output, Pid, Terms};
 pub use error::PidError;
 pub use gains::Gains;
+pub use relay::{LimitCycle, Relay, RelayError, RelaySample, Rule};

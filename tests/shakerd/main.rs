@@ -6,6 +6,7 @@
 //! - `log`: the MCAP files (Rust reader, Python reader), SIGTERM, SIGKILL and recover.
 //! - `cli`: config errors and the command line.
 //! - `live`: the live view, from a Foxglove client, headless Chromium and raw HTTP.
+//! - `tune`: `shakerd tune`'s relay experiment against what the plant does with its gains.
 
 mod cli;
 mod exits;
@@ -14,4 +15,5 @@ mod live;
 mod log;
 mod run;
 mod serve;
+mod tune;
 mod util;

@@ -128,12 +128,23 @@ impl Config {
 
     /// Read and validate a configuration file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            file: file.clone(),
-            source,
-        })?;
-        Config::parse(&text, &file)
+        Config::load_with_text(Some(path)).map(|(c, _)| c)
+    }
+
+    /// The file at `path` (or the embedded default if `None`), validated, with its text
+    /// (which goes into the run's log).
+    pub fn load_with_text(path: Option<&Path>) -> Result<(Config, String), ConfigError> {
+        match path {
+            Some(path) => {
+                let file = path.display().to_string();
+                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+                    file: file.clone(),
+                    source,
+                })?;
+                Ok((Config::parse(&text, &file)?, text))
+            }
+            None => Ok((Config::embedded()?, EMBEDDED_DEFAULT.to_string())),
+        }
     }
 
     /// Parse and validate configuration text; `file` names it in errors.

@@ -38,11 +38,13 @@
 
 pub mod camera;
 mod command;
+pub mod excursions;
 pub mod gamma;
 mod latency;
 mod limiter;
 mod operator;
 mod outage;
+pub mod relay;
 pub mod schedule;
 pub mod source;
 mod status;
@@ -67,6 +69,7 @@ use pid::{Gains, Mode, Pid};
 use crate::config::Config;
 use crate::control::camera::{CameraScheduler, VideoOutcome};
 use crate::control::gamma::CycleMeasurement;
+use crate::control::relay::{RelayReport, RelaySettings, RelayStep, RelayTest};
 use crate::control::schedule::Schedule;
 use crate::control::source::{GammaSource, Measured, SourceFault};
 use crate::record::recorder::RecorderSink;
@@ -121,6 +124,8 @@ pub struct Controller {
     truth_buf: Vec<TruthRecord>,
     manual_hold: Option<f64>,
     open_loop_drive: Option<f64>,
+    /// `shakerd tune`'s relay experiment, if this run is one.
+    relay: Option<RelayTest>,
     duration_s: f64,
     soft_start_target: f64,
     resume_from_s: Option<f64>,
@@ -147,6 +152,8 @@ pub struct Controller {
     resume_at_s: Option<f64>,
     /// Γ statistics in the `running` phase.
     pub running_stats: Stats,
+    /// Γ's excursions from the setpoint in the `running` phase (not while the relay drives).
+    pub excursions: excursions::Excursions,
     /// Latency from the last sample of a cycle to its drive command.
     pub latency: LatencyHistogram,
     /// The host part of it: from the batch's arrival to the drive command.
@@ -247,6 +254,7 @@ impl Controller {
             truth_buf: Vec::with_capacity(1024),
             manual_hold: None,
             open_loop_drive,
+            relay: None,
             duration_s,
             soft_start_target: initial_setpoint,
             resume_from_s: None,
@@ -262,6 +270,7 @@ impl Controller {
             suspended_at_s: None,
             resume_at_s: None,
             running_stats: Stats::default(),
+            excursions: excursions::Excursions::default(),
             latency: LatencyHistogram::default(),
             host_latency: LatencyHistogram::default(),
             counters: Counters::default(),
@@ -275,6 +284,17 @@ impl Controller {
     /// `at_s`, for `dur` of wall time, as a wedged call would (no heartbeat meanwhile).
     pub fn inject_stall(&mut self, at_s: f64, dur: std::time::Duration) {
         self.stall = Some((at_s, dur));
+    }
+
+    /// Make this run `shakerd tune`'s relay experiment ([`relay`]): it starts with the
+    /// running phase and soft-stops the run when it is over.
+    pub fn set_relay(&mut self, settings: RelaySettings) {
+        self.relay = Some(RelayTest::new(settings));
+    }
+
+    /// The relay experiment's result, once it is over.
+    pub fn relay_report(&self) -> Option<&RelayReport> {
+        self.relay.as_ref().and_then(RelayTest::report)
     }
 
     /// What the Γ source is: `"daq"` or `"lockin"`.
@@ -689,7 +709,7 @@ impl Controller {
                     } else if let (Some(v), Phase::Running) = (self.open_loop_drive, self.phase) {
                         Some(v)
                     } else {
-                        None
+                        self.relay_step(m.end_s, g, sink)
                     };
                     let cmd = match target {
                         Some(v) => Some(v),
@@ -711,6 +731,9 @@ impl Controller {
                     };
                     if let Some(v) = cmd {
                         if let Ok(applied) = self.apply(rig, sink, v, false) {
+                            if let Some(r) = &mut self.relay {
+                                r.applied(applied);
+                            }
                             if self.pid.mode() == Mode::Automatic {
                                 let _ = self.pid.track(applied);
                             } else {
@@ -747,6 +770,9 @@ impl Controller {
                 if self.phase == Phase::Running && self.manual_hold.is_none() {
                     self.running_stats.push(m.gamma);
                     self.running_stats.push_error(self.setpoint - m.gamma);
+                    if !self.relay.as_ref().is_some_and(RelayTest::relaying) {
+                        self.excursions.push(m.end_s, m.gamma, self.setpoint);
+                    }
                 }
             }
             Phase::Stopping => {
@@ -771,6 +797,8 @@ impl Controller {
             pid_update,
             mode: if self.open_loop_drive.is_some() && self.phase == Phase::Running {
                 "open_loop"
+            } else if self.relay.as_ref().is_some_and(RelayTest::relaying) {
+                "relay"
             } else {
                 mode_name(self.pid.mode())
             },
@@ -782,6 +810,62 @@ impl Controller {
             accel_pp_v: m.accel_pp_v,
             latency_s: latency,
         }));
+    }
+
+    /// The relay experiment's drive at an update of the running phase (`None`: the PID
+    /// drives), with its events: the relay's start puts the PID in manual (it follows the
+    /// relay's drive, so its return is bumpless), its end hands back and soft-stops the run.
+    fn relay_step(&mut self, t_s: f64, gamma: f64, sink: &mut RecorderSink) -> Option<f64> {
+        if self.phase != Phase::Running {
+            return None;
+        }
+        let step = self
+            .relay
+            .as_mut()?
+            .step(t_s, gamma, self.setpoint, self.drive_v);
+        match step {
+            RelayStep::Pid => None,
+            RelayStep::Drive(v) => Some(v),
+            RelayStep::Started {
+                drive_v,
+                bias_v,
+                amplitude_v,
+                hysteresis,
+            } => {
+                self.pid.set_mode(Mode::Manual);
+                let msg = format!(
+                    "relay experiment: drive {bias_v:.4} ± {amplitude_v:.4} V on the sign of \
+                     the error, hysteresis {hysteresis:.2e} in Γ"
+                );
+                self.event(sink, "relay_start", Severity::Info, msg);
+                Some(drive_v)
+            }
+            RelayStep::Restarted(why) => {
+                let _ = self.pid.set_manual_output(self.drive_v);
+                self.pid.set_mode(Mode::Automatic);
+                self.event(sink, "relay_restart", Severity::Warning, why);
+                None
+            }
+            RelayStep::Finished => {
+                let _ = self.pid.set_manual_output(self.drive_v);
+                self.pid.set_mode(Mode::Automatic);
+                let (severity, msg) = match self.relay_report() {
+                    Some(RelayReport { cycle: Some(c), .. }) => (
+                        Severity::Info,
+                        format!(
+                            "limit cycle over {} periods: Tu = {:.4} s, Γ ± {:.4}, Ku = {:.3} V",
+                            c.periods, c.period_s, c.amplitude, c.ultimate_gain_v
+                        ),
+                    ),
+                    Some(RelayReport { error: Some(e), .. }) => {
+                        (Severity::Warning, format!("no limit cycle: {e}"))
+                    }
+                    _ => (Severity::Warning, "no limit cycle".to_string()),
+                };
+                self.soft_stop(sink, "relay_end", severity, msg);
+                None
+            }
+        }
     }
 
     /// A reading the Γ source's instrument flagged (the lock-in): an overload makes the

@@ -25,6 +25,7 @@ use drivers::{SampleSource, StreamInfo};
 use tokio_util::sync::CancellationToken;
 
 use crate::config::{Config, RigKind};
+use crate::control::relay::RelaySettings;
 use crate::control::{CommandQueue, Controller, Shared};
 use crate::io::source::Reopener;
 use crate::io::watchdog::Watchdog;
@@ -101,6 +102,9 @@ pub struct RunOptions {
     pub socket: Option<PathBuf>,
     /// Hold this constant drive (V) after the soft start instead of closing the loop.
     pub open_loop_v: Option<f64>,
+    /// Run `shakerd tune`'s relay experiment once running, then stop
+    /// ([`crate::control::relay`]).
+    pub relay: Option<RelaySettings>,
     /// Tie the plant to the wall clock (overrides `plant.pacing`).
     pub paced: Option<bool>,
     /// Run name (file prefix); default `run-<unix seconds>`.
@@ -187,6 +191,9 @@ pub fn check_options(cfg: &Config, opts: &RunOptions) -> Result<()> {
     }
     if let Some(name) = &opts.name {
         check_run_name(name).map_err(|e| anyhow::anyhow!("--name: {e}"))?;
+    }
+    if opts.relay.is_some() && opts.open_loop_v.is_some() {
+        bail!("a relay experiment closes its own loop: it cannot run with --open-loop");
     }
     Ok(())
 }
@@ -318,6 +325,9 @@ where
     let mut ctl = Controller::new(cfg, &stream, duration_s, opts.open_loop_v, shared.clone())?;
     if let Some((at_s, dur)) = stall {
         ctl.inject_stall(at_s, dur);
+    }
+    if let Some(r) = opts.relay {
+        ctl.set_relay(r);
     }
     let sensor_timeout = Duration::from_secs_f64(cfg.supervisor.sensor_timeout_s);
     let control = std::thread::Builder::new()
@@ -468,6 +478,7 @@ where
             0.0
         },
         max_abs_error: st.max_abs_error,
+        excursions: ctl.excursions.report(),
         running_cycles: st.n,
         cycles: ctl.counters.cycles,
         rejected_cycles: ctl.counters.rejected_cycles,
@@ -499,6 +510,7 @@ where
         paced,
         plant_drive_after_exit_v: None,
         open_loop: opts.open_loop_v.is_some(),
+        relay: ctl.relay_report().cloned(),
         sample_rate_hz: stream.sample_rate_hz,
         recorder: report,
         devices: None,

@@ -2,6 +2,8 @@
 
 use serde::Serialize;
 
+use crate::control::excursions::ExcursionReport;
+use crate::control::relay::RelayReport;
 use crate::control::Ending;
 use crate::record::recorder::RecorderReport;
 use crate::rig::devices::DevicesReport;
@@ -26,6 +28,8 @@ pub struct Summary {
     pub gamma_std_percent: f64,
     /// Largest |setpoint − Γ| over the same cycles.
     pub max_abs_error: f64,
+    /// Γ's excursions beyond 2 % of the setpoint, by side, and how fast they recovered.
+    pub excursions: ExcursionReport,
     /// Cycles in the `running` phase.
     pub running_cycles: u64,
     /// All measured cycles.
@@ -75,6 +79,8 @@ pub struct Summary {
     pub plant_drive_after_exit_v: Option<f64>,
     /// Whether the loop was open (constant drive).
     pub open_loop: bool,
+    /// The relay experiment of `shakerd tune`, if the run was one.
+    pub relay: Option<RelayReport>,
     /// Sample rate, in Hz.
     pub sample_rate_hz: f64,
     /// What the recorder wrote.
