@@ -99,7 +99,7 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    let tests: [(&str, fn()); 11] = [
+    let tests: [(&str, fn()); 12] = [
         (
             "nominal_run_holds_gamma_and_fires_the_triggers",
             nominal_run_holds_gamma_and_fires_the_triggers,
@@ -140,6 +140,10 @@ fn main() {
         (
             "t7_holds_gamma_loses_no_scan_and_survives_an_unplug",
             t7_holds_gamma_loses_no_scan_and_survives_an_unplug,
+        ),
+        (
+            "tune_finds_the_shakers_limit_cycle_through_the_instruments",
+            tune_finds_the_shakers_limit_cycle_through_the_instruments,
         ),
     ];
     let mut ran = 0;
@@ -1598,18 +1602,7 @@ fn plant_gamma_held(
         .parse::<f64>()
         .unwrap()
         / 1e9;
-    let truth: Vec<(f64, u64, f64)> = std::fs::read_to_string(truth_log)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let f: Vec<&str> = l.split_whitespace().collect();
-            (
-                f[0].parse().unwrap(),
-                f[1].parse().unwrap(),
-                f[2].parse().unwrap(),
-            )
-        })
-        .collect();
+    let truth = read_truth(truth_log);
     let [(a0, a1), (b0, b1)] = stretches;
     let mut held = truth_between(&truth, zero_s + a0, zero_s + a1);
     let before = held.len();
@@ -1622,6 +1615,88 @@ fn plant_gamma_held(
         .map(|g| (g / setpoint - 1.0).abs())
         .fold(0.0, f64::max);
     (held, before, mean, std, worst)
+}
+
+/// The instruments' truth log: (unix time, drive period, true Γ) per period.
+fn read_truth(truth_log: &Path) -> Vec<(f64, u64, f64)> {
+    std::fs::read_to_string(truth_log)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (
+                f[0].parse().unwrap(),
+                f[1].parse().unwrap(),
+                f[2].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+fn tune_finds_the_shakers_limit_cycle_through_the_instruments() {
+    // `shakerd tune` on the rig config: the relay's drive goes to the SCPI generator, Γ comes
+    // back from the DAQ. What the shaker did is the instruments' truth log.
+    let dir_probe = std::env::temp_dir().join(format!("shakerd-hil-{}-tune", std::process::id()));
+    let truth_log = dir_probe.join("truth.log");
+    let hil = start_with("tune", &[(TRUTH_LOG_ENV, truth_log.display().to_string())]);
+    let out = Command::new(system_tests::shakerd())
+        .arg("tune")
+        .arg("--config")
+        .arg(&hil.config)
+        .arg("--json")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "shakerd tune failed: {}\n{stderr}",
+        out.status
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let c = &r["relay"]["cycle"];
+    let (tu, ku) = (
+        c["period_s"].as_f64().unwrap(),
+        c["ultimate_gain_v"].as_f64().unwrap(),
+    );
+    println!(
+        "hil tune: relay {:.4} ± {:.4} V, {} periods, Tu {tu:.4} ± {:.4} s, Γ ± {:.4}, Ku {ku:.3} V, phase {:.0}°, proposed kp {} ti_s {}",
+        r["relay"]["bias_v"].as_f64().unwrap(),
+        r["relay"]["amplitude_v"].as_f64().unwrap(),
+        c["periods"],
+        c["period_sd_s"].as_f64().unwrap(),
+        c["amplitude"].as_f64().unwrap(),
+        c["phase_deg"].as_f64().unwrap(),
+        r["proposed"]["kp"],
+        r["proposed"]["ti_s"],
+    );
+    assert!(c["periods"].as_u64().unwrap() >= 20, "{r:#}");
+    // The shaker's true Γ oscillated at the period the daemon measured from the DAQ.
+    let file = PathBuf::from(r["relay_log"][0].as_str().unwrap());
+    let zero_s = util::run_metadata(&file)["log_time_zero_ns"]
+        .parse::<f64>()
+        .unwrap()
+        / 1e9;
+    let w = &r["relay"]["relay_window_s"];
+    let (t0, t1) = (w[0].as_f64().unwrap(), w[1].as_f64().unwrap());
+    let g = truth_between(&read_truth(&truth_log), zero_s + t0 + 0.2, zero_s + t1);
+    let (rms, period_s) = util::band_near(&g, tu);
+    assert!(
+        (period_s / tu - 1.0).abs() < 0.2,
+        "the shaker's Γ oscillated with period {period_s} s (rms {rms}), the relay reported {tu} s"
+    );
+    // And the run left the generator off.
+    let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
+    let last_cmd = log
+        .lines()
+        .rev()
+        .find(|l| !l.trim().eq_ignore_ascii_case("SYST:ERR?"))
+        .unwrap_or_default();
+    assert_eq!(
+        last_cmd.trim(),
+        "OUTP OFF",
+        "generator log tail: {log:.200}"
+    );
+    let _ = std::fs::remove_dir_all(&hil.dir);
 }
 
 fn lockin_holds_gamma_records_every_reading_and_survives_an_unplug() {

@@ -5,10 +5,8 @@
 use std::path::Path;
 use std::process::Command;
 
-use daemon::config::Config;
-use rustfft::num_complex::Complex;
-
 use crate::util;
+use daemon::config::Config;
 
 /// The plant's true Γ per drive period (`/truth`) from `from_s` on, from the log alone.
 fn true_gamma(log: &Path, from_s: f64, to_s: f64) -> Vec<f64> {
@@ -29,30 +27,6 @@ fn running_span(log: &Path) -> (f64, f64) {
         .map(|r| r["t_s"].as_f64().unwrap())
         .collect();
     (t[0], t[t.len() - 1])
-}
-
-/// The rms of `x` (sampled once per drive period) in the band of periods 0.7–1.4 `tu_s`,
-/// and the period of its strongest line in that band, in s.
-fn band_near(x: &[f64], tu_s: f64) -> (f64, f64) {
-    let n = x.len();
-    let mean = x.iter().sum::<f64>() / n as f64;
-    let mut buf: Vec<Complex<f64>> = x.iter().map(|v| Complex::new(v - mean, 0.0)).collect();
-    rustfft::FftPlanner::new()
-        .plan_fft_forward(n)
-        .process(&mut buf);
-    // Bin k is the period n / k samples of 1/70 s.
-    let period = |k: usize| n as f64 / k as f64 / 70.0;
-    let band: Vec<usize> = (1..n / 2)
-        .filter(|&k| (0.7 * tu_s..1.4 * tu_s).contains(&period(k)))
-        .collect();
-    // Parseval: a one-sided bin k holds 2 |X_k|² / n² of the variance.
-    let var: f64 = band.iter().map(|&k| 2.0 * buf[k].norm_sqr()).sum::<f64>() / (n * n) as f64;
-    let peak = band
-        .iter()
-        .copied()
-        .max_by(|a, b| buf[*a].norm().total_cmp(&buf[*b].norm()))
-        .expect("bins in the band");
-    (var.sqrt(), period(peak))
 }
 
 #[test]
@@ -112,7 +86,7 @@ fn tune_finds_the_gain_at_which_the_plant_starts_to_oscillate_and_writes_gains_t
         r["relay"]["relay_window_s"][1].as_f64().unwrap(),
     );
     let g = true_gamma(relay_log, t0 + 0.2, t1);
-    let (_, period_s) = band_near(&g, tu);
+    let (_, period_s) = util::band_near(&g, tu);
     assert!(
         (period_s / tu - 1.0).abs() < 0.2,
         "the plant's Γ oscillated with period {period_s} s, the relay reported {tu} s"
@@ -136,7 +110,7 @@ fn tune_finds_the_gain_at_which_the_plant_starts_to_oscillate_and_writes_gains_t
             to - from > 5.0,
             "kp = {f} Ku: running from {from} s to {to} s"
         );
-        near_tu.push(band_near(&true_gamma(log, from + 1.0, to), tu));
+        near_tu.push(util::band_near(&true_gamma(log, from + 1.0, to), tu));
     }
     let ((lo, _), (hi, p_hi)) = (near_tu[0], near_tu[1]);
     eprintln!("true Γ rms near Tu: {lo} at 0.5 Ku, {hi} at 1.5 Ku, peak at {p_hi} s; Tu {tu} s");

@@ -271,3 +271,30 @@ pub fn summary_of(out: &std::process::Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)))
 }
+
+/// The rms of `x` (sampled once per drive period) in the band of periods 0.7–1.4 `tu_s`,
+/// and the period of its strongest line in that band, in s.
+pub fn band_near(x: &[f64], tu_s: f64) -> (f64, f64) {
+    let n = x.len();
+    let mean = x.iter().sum::<f64>() / n as f64;
+    let mut buf: Vec<rustfft::num_complex::Complex<f64>> = x
+        .iter()
+        .map(|v| rustfft::num_complex::Complex::new(v - mean, 0.0))
+        .collect();
+    rustfft::FftPlanner::new()
+        .plan_fft_forward(n)
+        .process(&mut buf);
+    // Bin k is the period n / k samples of 1/70 s.
+    let period = |k: usize| n as f64 / k as f64 / 70.0;
+    let band: Vec<usize> = (1..n / 2)
+        .filter(|&k| (0.7 * tu_s..1.4 * tu_s).contains(&period(k)))
+        .collect();
+    // Parseval: a one-sided bin k holds 2 |X_k|² / n² of the variance.
+    let var: f64 = band.iter().map(|&k| 2.0 * buf[k].norm_sqr()).sum::<f64>() / (n * n) as f64;
+    let peak = band
+        .iter()
+        .copied()
+        .max_by(|a, b| buf[*a].norm().total_cmp(&buf[*b].norm()))
+        .expect("bins in the band");
+    (var.sqrt(), period(peak))
+}
