@@ -824,6 +824,14 @@ fn daq_silent_mid_run_turns_the_generator_off() {
     assert_eq!(s["ending"], "fault", "{s:#}");
     assert_eq!(status.code(), Some(4), "{status}\n{stderr}");
     // …and the generator's last command (besides the error queries) is `OUTP OFF`.
+    assert_generator_left_off(&hil);
+    let _ = std::fs::remove_dir_all(&hil.dir);
+}
+
+/// `[devices.reconnect]` enabled, with short waits (0.25 s, ×2, at most 1 s).
+/// The generator's last command (besides error queries) was `OUTP OFF`: what the
+/// instrument was left doing.
+fn assert_generator_left_off(hil: &Hil) {
     let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
     let last_cmd = log
         .lines()
@@ -835,10 +843,8 @@ fn daq_silent_mid_run_turns_the_generator_off() {
         "OUTP OFF",
         "generator log tail: {log:.200}"
     );
-    let _ = std::fs::remove_dir_all(&hil.dir);
 }
 
-/// `[devices.reconnect]` enabled, with short waits (0.25 s, ×2, at most 1 s).
 fn reconnect_enabled(give_up_after_s: f64) -> impl FnOnce(&mut toml::Table) {
     move |doc: &mut toml::Table| {
         let mut r = toml::Table::new();
@@ -1685,17 +1691,7 @@ fn tune_finds_the_shakers_limit_cycle_through_the_instruments() {
         "the shaker's Γ oscillated with period {period_s} s (rms {rms}), the relay reported {tu} s"
     );
     // And the run left the generator off.
-    let log = std::fs::read_to_string(hil.dir.join("generator.log")).unwrap();
-    let last_cmd = log
-        .lines()
-        .rev()
-        .find(|l| !l.trim().eq_ignore_ascii_case("SYST:ERR?"))
-        .unwrap_or_default();
-    assert_eq!(
-        last_cmd.trim(),
-        "OUTP OFF",
-        "generator log tail: {log:.200}"
-    );
+    assert_generator_left_off(&hil);
     let _ = std::fs::remove_dir_all(&hil.dir);
 }
 
