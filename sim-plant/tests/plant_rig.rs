@@ -506,6 +506,71 @@ fn the_shared_handles_drive_one_plant() {
     assert!((shared.lock().drive_amplitude_v() - 2.0).abs() < 1e-12);
 }
 
+/// #18: in a paced run the drive command must not wait on the plant's lock while the
+/// source thread steps the MD. Here the test thread itself holds the plant, so a handle that
+/// waited for the lock would never return. The amplitude is programmed by the holder at its
+/// next step, at the plant time a locked call made then would have used: the samples that
+/// follow are the same bits as a single owner's programmed at that time. Pulses fired
+/// meanwhile wait in the plant for a poll made once it is free.
+#[test]
+fn the_shared_handles_never_wait_on_a_held_plant() {
+    let cfg = config();
+    let mut alone = Plant::from_config(&cfg, 4).expect("plant");
+    let shared = Plant::from_config(&cfg, 4).expect("plant").into_shared();
+    let (mut drive, mut samples, mut trigger) =
+        (shared.drive(), shared.samples(), shared.trigger());
+    let (mut a, mut b) = (SampleBatch::default(), SampleBatch::default());
+    alone.read_batch(&mut a).expect("batch");
+    samples.read_batch(&mut b).expect("batch");
+    let pattern = drivers::TriggerPattern {
+        start_s: 0.002,
+        pair_spacing_s: 0.004,
+        period_s: 0.2,
+        pairs: 1,
+    };
+    alone.arm(&pattern).expect("arm");
+    trigger.arm(&pattern).expect("arm");
+    let mut fired = Vec::new();
+    {
+        let mut held = shared.lock();
+        let before = held.generator().programmed_v();
+        drive.set_amplitude(2.0).expect("posted without the lock");
+        let e = drive
+            .set_amplitude(-1.0)
+            .expect_err("checked without the lock");
+        assert_eq!(e.kind(), ErrorKind::InvalidArgument);
+        assert_eq!(
+            held.generator().programmed_v(),
+            before,
+            "programmed past the holder"
+        );
+        alone.set_amplitude(2.0).expect("amplitude");
+        held.step().expect("step");
+        alone.step().expect("step");
+        assert_eq!(
+            held.generator().programmed_v().to_bits(),
+            alone.generator().programmed_v().to_bits()
+        );
+        held.advance_to(0.01).expect("advance");
+        trigger.poll_fired(&mut fired).expect("poll while held");
+        assert!(fired.is_empty(), "collected while held: {fired:?}");
+    }
+    alone.advance_to(0.01).expect("advance");
+    trigger.poll_fired(&mut fired).expect("poll");
+    let mut fired_alone = Vec::new();
+    alone.poll_fired(&mut fired_alone).expect("poll");
+    assert_eq!(fired.len(), 2);
+    assert_eq!(fired, fired_alone);
+    for _ in 0..50 {
+        alone.read_batch(&mut a).expect("batch");
+        samples.read_batch(&mut b).expect("batch");
+        assert_eq!(a.first_index, b.first_index);
+        let bits = |x: &SampleBatch| x.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a), bits(&b), "batch at {}", a.first_index);
+    }
+    assert!((shared.lock().drive_amplitude_v() - 2.0).abs() < 1e-12);
+}
+
 #[test]
 fn generator_amplitude_changes_at_the_next_zero_crossing_or_at_once() {
     let cfg = config();

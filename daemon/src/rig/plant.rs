@@ -33,9 +33,15 @@ impl Rig for PlantRig {
     fn trigger(&mut self) -> &mut PlantTrigger {
         &mut self.trigger
     }
+    /// Drains nothing while a paced run's source thread steps the MD (the records wait in
+    /// the plant for the next batch): the control thread never waits on the MD. In virtual
+    /// time the plant is always free.
     fn drain_truth(&mut self, out: &mut Vec<TruthRecord>, running: Option<(f64, f64)>) {
         self.truth.clear();
-        self.plant.lock().drain_truth(&mut self.truth);
+        match self.plant.try_lock() {
+            Some(mut p) => p.drain_truth(&mut self.truth),
+            None => return,
+        }
         if let Some((t0, t1)) = running {
             for g in &self.truth {
                 if g.end_time_s >= t0 && g.end_time_s <= t1 && g.state != CellState::NoGrains {

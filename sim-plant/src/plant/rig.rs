@@ -15,6 +15,10 @@
 //! 5. Ground truth accumulates; each completed drive period yields a [`GroundTruth`].
 //! 6. The amplifier's detectors and power loop update; a pending generator amplitude
 //!    becomes current once its zero crossing has passed.
+//!
+//! Before phase 1, a drive amplitude posted through a [`PlantDrive`] while another thread
+//! held the plant (a paced run's source thread, stepping the MD through a batch) is
+//! programmed into the generator (the plant's drive mailbox).
 
 use super::accelerometer::Accelerometer;
 use super::amplifier::Amplifier;
@@ -33,7 +37,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
 use std::f64::consts::TAU;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 use std::time::{Duration, Instant};
 
 /// The grains' state over one drive period, from the ground-truth K.
@@ -130,6 +135,38 @@ pub struct Plant {
     pace_start: Option<Instant>,
     failed: Option<String>,
     rotations: Rotations,
+    /// Drive amplitudes posted by [`PlantDrive`] handles, taken at each step's start.
+    posted: Arc<DriveMailbox>,
+}
+
+/// A single-slot mailbox for the generator's programmed amplitude (volts peak of the
+/// instrument), lock-free: a [`PlantDrive`] posts into it without waiting on the plant's
+/// lock, the plant takes it when it next holds its state (at the start of a coupling step,
+/// or when a [`SharedPlant`] handle locks it). A newer amplitude replaces one not yet taken,
+/// as a second programming at the same plant time would have replaced the first.
+#[derive(Debug)]
+pub(crate) struct DriveMailbox(AtomicU64);
+
+impl DriveMailbox {
+    /// The empty slot: a NaN, which no checked amplitude is.
+    const EMPTY: u64 = u64::MAX;
+
+    fn new() -> DriveMailbox {
+        DriveMailbox(AtomicU64::new(Self::EMPTY))
+    }
+
+    /// Post a checked programmed amplitude.
+    fn post(&self, programmed_v: f64) {
+        self.0.store(programmed_v.to_bits(), Ordering::Release);
+    }
+
+    /// The amplitude posted since the last take, if any.
+    fn take(&self) -> Option<f64> {
+        match self.0.swap(Self::EMPTY, Ordering::Acquire) {
+            Self::EMPTY => None,
+            bits => Some(f64::from_bits(bits)),
+        }
+    }
 }
 
 /// `(cos, sin)` of the drive phase advances the step needs, fixed by `h`, the DAQ rate and
@@ -284,6 +321,7 @@ impl Plant {
             pace_start: None,
             failed: None,
             rotations: Rotations::new(cfg),
+            posted: Arc::new(DriveMailbox::new()),
             cfg: cfg.clone(),
         })
     }
@@ -291,7 +329,23 @@ impl Plant {
     /// Split into three device handles sharing this plant (plus [`SharedPlant`] itself for
     /// ground truth and faults).
     pub fn into_shared(self) -> SharedPlant {
-        SharedPlant(Arc::new(Mutex::new(self)))
+        SharedPlant {
+            drive: DriveLimits {
+                real_per_programmed: self.generator.real_per_programmed(),
+                max_programmed_v: self.cfg.generator.max_programmed_v,
+            },
+            posted: self.posted.clone(),
+            plant: Arc::new(Mutex::new(self)),
+        }
+    }
+
+    /// Program the amplitude a [`PlantDrive`] posted, if any, at the plant's time now (it
+    /// reaches the output as [`DriveOutput::set_amplitude`] says).
+    fn take_posted(&mut self) {
+        if let Some(programmed) = self.posted.take() {
+            let now = self.time_s();
+            self.generator.program(programmed, now);
+        }
     }
 
     /// The configuration the plant was built from.
@@ -403,6 +457,7 @@ impl Plant {
         if let Some(reason) = &self.failed {
             return Err(PlantError::Failed(reason.clone()));
         }
+        self.take_posted();
         match self.step_inner() {
             Ok(()) => Ok(()),
             Err(e) => {
@@ -707,17 +762,37 @@ impl Plant {
     }
 
     fn check_amplitude(&self, volts_peak: f64) -> Result<f64, PlantError> {
+        DriveLimits {
+            real_per_programmed: self.generator.real_per_programmed(),
+            max_programmed_v: self.cfg.generator.max_programmed_v,
+        }
+        .check(volts_peak)
+    }
+}
+
+/// What a drive amplitude is checked against: the generator's fixed output-load factor and
+/// its largest programmable amplitude.
+#[derive(Debug, Clone, Copy)]
+struct DriveLimits {
+    real_per_programmed: f64,
+    max_programmed_v: f64,
+}
+
+impl DriveLimits {
+    /// The programmed amplitude for `volts_peak` at the amplifier input, or why it is
+    /// refused.
+    fn check(&self, volts_peak: f64) -> Result<f64, PlantError> {
         if !volts_peak.is_finite() || volts_peak < 0.0 {
             return Err(PlantError::InvalidArgument(format!(
                 "drive amplitude {volts_peak} V: must be finite and non-negative"
             )));
         }
-        let programmed = volts_peak / self.generator.real_per_programmed();
-        if programmed > self.cfg.generator.max_programmed_v {
+        let programmed = volts_peak / self.real_per_programmed;
+        if programmed > self.max_programmed_v {
             return Err(PlantError::InvalidArgument(format!(
                 "drive amplitude {volts_peak} V needs {programmed:.4} V programmed, above the \
                  generator's {} V",
-                self.cfg.generator.max_programmed_v
+                self.max_programmed_v
             )));
         }
         Ok(programmed)
@@ -858,13 +933,34 @@ impl TriggerOutput for Plant {
 
 /// One plant shared by several owners (the daemon's drive, sample and trigger paths).
 #[derive(Debug, Clone)]
-pub struct SharedPlant(Arc<Mutex<Plant>>);
+pub struct SharedPlant {
+    plant: Arc<Mutex<Plant>>,
+    /// The plant's drive mailbox, reached without its lock.
+    posted: Arc<DriveMailbox>,
+    /// What the drive handles check amplitudes against without the lock.
+    drive: DriveLimits,
+}
 
 impl SharedPlant {
     /// Lock the plant (for ground truth, frames, faults). Never hold it across a blocking
-    /// wait: the sample handle needs it to run the plant.
+    /// wait: the sample handle needs it to run the plant. A drive amplitude posted while
+    /// another owner held it is programmed first, so the holder sees the latest command.
     pub fn lock(&self) -> MutexGuard<'_, Plant> {
-        self.0.lock().unwrap_or_else(|e| e.into_inner())
+        let mut p = self.plant.lock().unwrap_or_else(|e| e.into_inner());
+        p.take_posted();
+        p
+    }
+
+    /// The plant, locked, if no other owner holds it now (a paced source thread stepping
+    /// the MD through a batch does); as [`SharedPlant::lock`] otherwise.
+    pub fn try_lock(&self) -> Option<MutexGuard<'_, Plant>> {
+        let mut p = match self.plant.try_lock() {
+            Ok(p) => p,
+            Err(TryLockError::Poisoned(e)) => e.into_inner(),
+            Err(TryLockError::WouldBlock) => return None,
+        };
+        p.take_posted();
+        Some(p)
     }
 
     /// A drive-output handle.
@@ -887,14 +983,23 @@ impl SharedPlant {
     }
 }
 
-/// [`DriveOutput`] handle of a [`SharedPlant`].
+/// [`DriveOutput`] handle of a [`SharedPlant`]. It never waits on the plant's lock: a
+/// checked amplitude goes into the plant's mailbox, programmed at once if the plant is free,
+/// else by its holder at the start of the next coupling step (in a paced run, while the
+/// source thread steps the MD through a batch), i.e. at the same plant time as if this
+/// handle had waited for the lock, or earlier. The generator then applies it as
+/// [`Plant`]'s [`DriveOutput::set_amplitude`] does (at the next zero crossing by default).
 #[derive(Debug, Clone)]
 pub struct PlantDrive(SharedPlant);
 
 impl DriveOutput for PlantDrive {
     type Error = PlantError;
     fn set_amplitude(&mut self, volts_peak: f64) -> Result<(), PlantError> {
-        self.0.lock().set_amplitude(volts_peak)
+        let programmed = self.0.drive.check(volts_peak)?;
+        self.0.posted.post(programmed);
+        // Free (always, in virtual time): programmed now, as a locked call would have.
+        drop(self.0.try_lock());
+        Ok(())
     }
 }
 
@@ -939,7 +1044,13 @@ impl TriggerOutput for PlantTrigger {
     fn disarm(&mut self) -> Result<(), PlantError> {
         self.0.lock().disarm()
     }
+    /// Collects nothing while another owner holds the plant (a paced run's source thread
+    /// stepping the MD): the pulses wait in the plant for a later poll, so that a control
+    /// thread polling every batch never waits on the MD.
     fn poll_fired(&mut self, out: &mut Vec<FiredTrigger>) -> Result<(), PlantError> {
-        self.0.lock().poll_fired(out)
+        match self.0.try_lock() {
+            Some(mut p) => p.poll_fired(out),
+            None => Ok(()),
+        }
     }
 }
