@@ -14,8 +14,13 @@ use drivers::{SampleBatch, SampleSource};
 
 use crate::io::drive::{ReconnectReport, Reopen};
 
-/// Batches (and messages) in flight between the source and the control thread.
-const QUEUE_LEN: usize = 64;
+/// Batches (and messages) in flight between the source and the control thread: how long
+/// the host may hold the control thread off before samples are lost. The batches are short
+/// (the embedded plant's 10 frames at 10.24 kHz, ~1 ms; the HIL DAQ's 16-frame blocks,
+/// 1.6 ms), so this is 1–1.6 s of them; at 64 it was 62 ms, and a loaded host (load 5 on 2
+/// cores) held a normal-priority control thread off longer than that, losing samples and
+/// the reference in paced runs.
+const QUEUE_LEN: usize = 1024;
 
 /// What the source thread hands the control thread, in order: batches of the stream and,
 /// around a loss, what became of the source.
@@ -68,7 +73,7 @@ pub struct SourceThread<S> {
     /// Abandon the source, or let it be reopened; dropped, the thread stops.
     pub to_source: Sender<ToSource>,
     /// Frames of batches dropped because the control thread had not taken the previous
-    /// `QUEUE_LEN` (64) yet.
+    /// `QUEUE_LEN` (1024) yet.
     pub overflow: Arc<AtomicU64>,
     handle: std::io::Result<JoinHandle<Option<S>>>,
 }
