@@ -209,6 +209,18 @@ fn print_summary(s: &Summary) {
         s.wall_s,
         s.cpu_s
     );
+    if s.realtime.requested {
+        let r = &s.realtime;
+        out!(
+            "realtime             {}",
+            match (r.fifo, r.memory_locked, r.priority) {
+                (true, true, Some(p)) => format!("SCHED_FIFO {p}, memory locked"),
+                (true, false, Some(p)) => format!("SCHED_FIFO {p}, memory not locked"),
+                (false, true, _) => "normal scheduler (refused), memory locked".into(),
+                _ => "normal scheduler (refused)".into(),
+            }
+        );
+    }
     out!("events               {}", s.events.join(", "));
     if let Some(e) = &s.recorder.error {
         out!(

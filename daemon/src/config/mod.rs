@@ -11,6 +11,7 @@ mod devices;
 mod limits;
 mod live;
 mod protocol;
+mod realtime;
 mod recorder;
 mod run;
 mod sensor;
@@ -32,6 +33,7 @@ pub use devices::{
 pub use limits::LimitsConfig;
 pub use live::LiveConfig;
 pub use protocol::{ProtocolConfig, Step, VideoWindow};
+pub use realtime::RealtimeConfig;
 pub use recorder::RecorderConfig;
 pub use run::RunConfig;
 pub use sensor::SensorConfig;
@@ -71,6 +73,8 @@ pub struct Config {
     pub api: ApiConfig,
     /// `[live]`: the live view (Foxglove WebSocket server and dashboard).
     pub live: LiveConfig,
+    /// `[realtime]`: real-time scheduling of the control thread and locked memory.
+    pub realtime: RealtimeConfig,
     /// `[plant]`: the in-process simulated plant ([`PlantTable`], whose keys are
     /// documented in `configs/sim.toml`). Absent means no in-process plant. Ignored by the
     /// daemon when `[devices]` is present (see [`Config::rig_kind`]).

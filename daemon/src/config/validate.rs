@@ -27,6 +27,7 @@ impl Config {
         }
         camera(self)?;
         live(self)?;
+        realtime(self)?;
         protocol(self)
     }
 }
@@ -774,6 +775,15 @@ fn live(c: &Config) -> Checked {
     )
 }
 
+fn realtime(c: &Config) -> Checked {
+    let p = c.realtime.priority;
+    check(
+        (1..=99).contains(&p),
+        "realtime.priority",
+        format!("must lie in 1..=99, the SCHED_FIFO priorities (got {p})"),
+    )
+}
+
 fn protocol(c: &Config) -> Checked {
     let k = &c.camera;
     let in_bounds = |key: String, g: f64| -> Checked {
@@ -1010,6 +1020,38 @@ mod tests {
         assert_eq!(key, "live.dashboard_rate_hz");
         let e = Config::parse("[live]\naddress = \"localhost:80\"\n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("address"), "{e}");
+    }
+
+    #[test]
+    fn the_realtime_priority_is_a_sched_fifo_one() {
+        let c = Config::parse("", "x.toml").unwrap();
+        assert!(!c.realtime.enabled);
+        assert_eq!(c.realtime.priority, 40);
+        assert!(c.realtime.lock_memory);
+        for bad in [0, 100] {
+            let e = Config::parse(
+                &format!("[realtime]\nenabled = true\npriority = {bad}\n"),
+                "rt.toml",
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.starts_with("rt.toml: key `realtime.priority`"), "{e}");
+            assert!(
+                e.contains("1..=99") && e.contains(&format!("got {bad}")),
+                "{e}"
+            );
+        }
+        let e = Config::parse("[realtime]\npriority = -1\n", "rt.toml").unwrap_err();
+        assert!(e.to_string().contains("priority"), "{e}");
+        let e = Config::parse("[realtime]\nenable = true\n", "rt.toml").unwrap_err();
+        assert!(e.to_string().contains("enable"), "{e}");
+        let c = Config::parse(
+            "[realtime]\nenabled = true\npriority = 99\nlock_memory = false\n",
+            "x.toml",
+        )
+        .unwrap();
+        assert!(c.realtime.enabled && !c.realtime.lock_memory);
+        assert_eq!(c.realtime.priority, 99);
     }
 
     /// The generator and the lock-in as the Γ source, the rest defaults.

@@ -327,6 +327,19 @@ impl Controller {
         }
     }
 
+    /// Log an event about the host the run found (what became of `[realtime]`), as the
+    /// control path logs its own: in the log, the summary's events and, through the
+    /// recorder, on stderr.
+    pub fn host_event(
+        &mut self,
+        sink: &mut RecorderSink,
+        kind: &'static str,
+        severity: Severity,
+        message: String,
+    ) {
+        self.event(sink, kind, severity, message);
+    }
+
     fn event(
         &mut self,
         sink: &mut RecorderSink,

@@ -1,7 +1,8 @@
 //! `shakerd run`: wires the plant, the control thread, the recorder, the watchdog, the API
 //! and the signals together, and summarises the run.
 //!
-//! Threads: `control` (the control path, [`crate::control`]); in a paced run a `source`
+//! Threads: `control` (the control path, [`crate::control`]; under `SCHED_FIFO` with
+//! `[realtime] enabled`, [`realtime`]); in a paced run a `source`
 //! thread that reads the sample source and hands batches over an SPSC ring (in virtual time
 //! the control thread reads the plant itself, in lock step, so a run is deterministic for a
 //! seed); with `[devices]`, a `drive` thread that owns the function generator and takes the
@@ -10,9 +11,11 @@
 //! and the main thread running tokio for signals and the API.
 
 mod loops;
+pub mod realtime;
 pub(crate) mod signals;
 mod summary;
 
+pub use realtime::RealtimeReport;
 pub use summary::{process_cpu_s, Summary};
 
 use std::path::PathBuf;
@@ -30,6 +33,7 @@ use crate::io::source::Reopener;
 use crate::io::watchdog::Watchdog;
 use crate::live::LiveServer;
 use crate::record::recorder::{self, FileHeader};
+use crate::record::records::Severity;
 #[cfg(feature = "sim")]
 use crate::rig::plant;
 use crate::rig::{devices, Rig};
@@ -320,10 +324,32 @@ where
         ctl.inject_stall(at_s, dur);
     }
     let sensor_timeout = Duration::from_secs_f64(cfg.supervisor.sensor_timeout_s);
+    let rt_cfg = cfg.realtime.clone();
     let control = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || {
             let mut rig = rig;
+            // Before the drive is first touched: the whole control path runs under it.
+            let rt = realtime::apply(&rt_cfg);
+            if let Some(why) = &rt.refused {
+                ctl.host_event(
+                    &mut sink,
+                    "realtime_refused",
+                    Severity::Warning,
+                    why.clone(),
+                );
+            } else if rt.requested {
+                let msg = format!(
+                    "the control thread under SCHED_FIFO priority {}{}",
+                    rt_cfg.priority,
+                    if rt.memory_locked {
+                        ", memory locked"
+                    } else {
+                        ""
+                    }
+                );
+                ctl.host_event(&mut sink, "realtime", Severity::Info, msg);
+            }
             // A panic on the control path still ends with the drive off, said in the log.
             let body = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 ctl.start(&mut rig, &mut sink);
@@ -354,7 +380,7 @@ where
             ctl.shared.control_done.store(true, Ordering::Release);
             let dropped = sink.dropped();
             sink.close();
-            (ctl, dropped, rig, source)
+            (ctl, dropped, rig, source, rt)
         })?;
     // Signals and the API on tokio, until the control thread is done (a service's run: the
     // service's).
@@ -429,7 +455,7 @@ where
             }
         });
     }
-    let (ctl, dropped_records, rig, source) = match control.join() {
+    let (ctl, dropped_records, rig, source, realtime) = match control.join() {
         Ok(done) => done,
         Err(_) => {
             // Died outside its own panic handling (making the drive safe or closing the
@@ -497,6 +523,7 @@ where
         wall_s: wall0.elapsed().as_secs_f64(),
         cpu_s: process_cpu_s() - cpu0,
         paced,
+        realtime,
         plant_drive_after_exit_v: None,
         open_loop: opts.open_loop_v.is_some(),
         sample_rate_hz: stream.sample_rate_hz,

@@ -7,6 +7,7 @@ use crate::record::recorder::RecorderReport;
 use crate::rig::devices::DevicesReport;
 #[cfg(feature = "sim")]
 use crate::rig::plant::StageReport;
+use crate::runtime::realtime::RealtimeReport;
 
 /// The run's summary (`--json` prints it as is).
 #[derive(Debug, Clone, Serialize)]
@@ -69,6 +70,9 @@ pub struct Summary {
     pub cpu_s: f64,
     /// Whether the plant was paced to the wall clock.
     pub paced: bool,
+    /// What the control thread got of `[realtime]`: `SCHED_FIFO`, locked memory, or why
+    /// not.
+    pub realtime: RealtimeReport,
     /// The simulated plant's drive amplitude (V peak at the amplifier input) two drive
     /// periods after the daemon let go of it: what the last make-safe did to the world
     /// (simulation only; `None` on instruments, or if the plant could not be advanced).
