@@ -176,8 +176,7 @@ impl Cell {
         self.g.traj_ver[j] = self.g.traj_ver[j].wrapping_add(1);
         self.finite(i)?;
         self.finite(j)?;
-        self.schedule(i);
-        self.schedule(j);
+        self.schedule_pair(i, j);
         Ok(())
     }
 

@@ -10,7 +10,8 @@
 //! 1. **predict** (`predict.rs`): a grain's earliest event from now — pair contact with the
 //!    grains of the 3 × 3 neighbouring cells (`cell_list.rs`), plate contact (`wall_motion.rs`:
 //!    closed-form quadratics on parabolic pieces, a safeguarded root solve on the sinusoid),
-//!    side wall, cell crossing, release from sticking, or a re-check at the horizon;
+//!    side wall, cell crossing, release from sticking, or a re-check at the horizon; the
+//!    pair scan (`pair_search.rs`) serves both partners of a pair event in one pass;
 //! 2. **queue** (`queue.rs`): one event per grain in a tournament tree, stale pair events
 //!    recognised by the partner's trajectory counter;
 //! 3. **process** (`events.rs`): advance the grains involved to the event time, apply the
@@ -50,6 +51,7 @@ pub mod fixed_point;
 pub mod init;
 pub mod math;
 pub mod observables;
+mod pair_search;
 pub mod params;
 mod plate_band;
 mod predict;

@@ -1,6 +1,7 @@
 //! Phase 1, prediction: a grain's earliest event from now.
 
 use super::math::{earliest_gap_root, safeguarded_root, SafeRoot, Vec3};
+use super::pair_search::{Search, ALL};
 use super::queue::kind;
 use super::state::Stuck;
 use super::wall_motion::WallMotion;
@@ -32,7 +33,30 @@ impl Cell {
         if self.g.k[i].stuck == Stuck::Free {
             self.refresh_plate_cache(i);
         }
-        let (best, rest) = self.predict(i, crossed);
+        let prediction = self.predict(i, crossed);
+        self.commit(i, prediction);
+    }
+
+    /// [`Cell::schedule`] for both partners of a pair event, `i` then `j`, with one pass
+    /// over their neighbour cells when they are adjacent (the same predictions).
+    pub(super) fn schedule_pair(&mut self, i: usize, j: usize) {
+        for k in [i, j] {
+            if self.g.k[k].stuck == Stuck::Free {
+                self.refresh_plate_cache(k);
+            }
+        }
+        let (mut a, mut b) = (self.search_start(i, None), self.search_start(j, None));
+        if !self.search_pairs_joint(&mut a, &mut b) {
+            self.search_pairs(&mut a, ALL, ALL);
+            self.search_pairs(&mut b, ALL, ALL);
+        }
+        let (pa, pb) = (self.search_end(&a), self.search_end(&b));
+        self.commit(i, pa);
+        self.commit(j, pb);
+    }
+
+    /// Make grain `i`'s prediction `(best, rest)` its live event and kept candidate.
+    fn commit(&mut self, i: usize, (best, rest): (Option<(f64, u32)>, (f64, u32))) {
         let ver = |k: u32| {
             if k < kind::FIRST_SPECIAL {
                 self.g.traj_ver[k as usize]
@@ -204,6 +228,22 @@ impl Cell {
         i: usize,
         crossed: Option<(usize, isize)>,
     ) -> (Option<(f64, u32)>, (f64, u32)) {
+        let mut s = self.search_start(i, crossed);
+        let (xs, ys): (&[isize], &[isize]) = match crossed {
+            Some((0, d)) => (if d > 0 { &[1] } else { &[-1] }, ALL),
+            Some((_, d)) => (ALL, if d > 0 { &[1] } else { &[-1] }),
+            None => (ALL, ALL),
+        };
+        // Pairs. Pruning by the plate event is safe (the plate contact re-predicts
+        // everything); pruning by a crossing would not be, as crossings keep `rest`.
+        self.search_pairs(&mut s, xs, ys);
+        self.search_end(&s)
+    }
+
+    /// The events of grain `i` other than pairs and crossings, to start its prediction:
+    /// its plate contact (from the cache) or the end of its sticking window, its side walls,
+    /// or after a crossing (`crossed`) its kept candidate.
+    pub(super) fn search_start(&self, i: usize, crossed: Option<(usize, isize)>) -> Search {
         let now = self.now;
         let lz = self.params.lz;
         let (ri, vi) = self.g.at(i, now, &self.wall, lz);
@@ -242,85 +282,69 @@ impl Cell {
             }
         };
         let c = self.g.cell[i] as usize;
-        let (nx, ny) = (self.cells.nx, self.cells.ny);
+        let nx = self.cells.nx;
         let (cx, cy) = (c % nx, c / nx);
-        let walls = !self.periodic;
-        let (xs, ys): (&[isize], &[isize]) = match crossed {
-            Some((0, d)) => {
-                rest = (self.pair_cand[i].t, self.pair_cand[i].kind);
-                (if d > 0 { &[1] } else { &[-1] }, &[-1, 0, 1])
+        if crossed.is_some() {
+            rest = (self.pair_cand[i].t, self.pair_cand[i].kind);
+        } else if self.params.boundary == Boundary::Walls {
+            // Side walls (grain centres stay in [0.5, L − 0.5]).
+            let (lx, ly) = (self.params.lx, self.params.ly);
+            if vi.x < 0.0 {
+                take(
+                    now + ((ri.x - 0.5) / -vi.x).max(0.0),
+                    kind::WALL_X_LO,
+                    &mut rest,
+                );
+            } else if vi.x > 0.0 {
+                take(
+                    now + ((lx - 0.5 - ri.x) / vi.x).max(0.0),
+                    kind::WALL_X_HI,
+                    &mut rest,
+                );
             }
-            Some((_, d)) => {
-                rest = (self.pair_cand[i].t, self.pair_cand[i].kind);
-                (&[-1, 0, 1], if d > 0 { &[1] } else { &[-1] })
-            }
-            None => {
-                // Side walls (grain centres stay in [0.5, L − 0.5]).
-                let (lx, ly) = (self.params.lx, self.params.ly);
-                if self.params.boundary == Boundary::Walls {
-                    if vi.x < 0.0 {
-                        take(
-                            now + ((ri.x - 0.5) / -vi.x).max(0.0),
-                            kind::WALL_X_LO,
-                            &mut rest,
-                        );
-                    } else if vi.x > 0.0 {
-                        take(
-                            now + ((lx - 0.5 - ri.x) / vi.x).max(0.0),
-                            kind::WALL_X_HI,
-                            &mut rest,
-                        );
-                    }
-                    if vi.y < 0.0 {
-                        take(
-                            now + ((ri.y - 0.5) / -vi.y).max(0.0),
-                            kind::WALL_Y_LO,
-                            &mut rest,
-                        );
-                    } else if vi.y > 0.0 {
-                        take(
-                            now + ((ly - 0.5 - ri.y) / vi.y).max(0.0),
-                            kind::WALL_Y_HI,
-                            &mut rest,
-                        );
-                    }
-                }
-                (&[-1, 0, 1], &[-1, 0, 1])
-            }
-        };
-        // Pairs. Pruning by the plate event is safe (the plate contact re-predicts
-        // everything); pruning by a crossing would not be, as crossings keep `rest`.
-        for &dy in ys {
-            let mut ccy = cy as isize + dy;
-            if ccy < 0 || ccy >= ny as isize {
-                if walls {
-                    continue;
-                }
-                ccy = ccy.rem_euclid(ny as isize);
-            }
-            for &dx in xs {
-                let mut ccx = cx as isize + dx;
-                if ccx < 0 || ccx >= nx as isize {
-                    if walls {
-                        continue;
-                    }
-                    ccx = ccx.rem_euclid(nx as isize);
-                }
-                let cc = ccy as usize * nx + ccx as usize;
-                self.cells.for_each_in(cc, |j| {
-                    let j = j as usize;
-                    if j == i {
-                        return;
-                    }
-                    let limit = rest.0.min(plate.0);
-                    if let Some(t) = self.pair_contact(&ri, &vi, si, window_i, j, limit) {
-                        take(t, j as u32, &mut rest);
-                    }
-                });
+            if vi.y < 0.0 {
+                take(
+                    now + ((ri.y - 0.5) / -vi.y).max(0.0),
+                    kind::WALL_Y_LO,
+                    &mut rest,
+                );
+            } else if vi.y > 0.0 {
+                take(
+                    now + ((ly - 0.5 - ri.y) / vi.y).max(0.0),
+                    kind::WALL_Y_HI,
+                    &mut rest,
+                );
             }
         }
+        Search {
+            i,
+            r: ri,
+            v: vi,
+            stuck: si,
+            window: window_i,
+            plate,
+            rest,
+            limit: rest.0.min(plate.0),
+            cx,
+            cy,
+        }
+    }
+
+    /// Finish a prediction after its pair search: the earliest of its events and its cell
+    /// crossings, and its best event other than plates and crossings.
+    pub(super) fn search_end(&self, s: &Search) -> (Option<(f64, u32)>, (f64, u32)) {
+        let now = self.now;
+        let (ri, vi, cx, cy) = (s.r, s.v, s.cx, s.cy);
+        let (nx, ny) = (self.cells.nx, self.cells.ny);
+        let walls = !self.periodic;
+        let take = |t: f64, k: u32, best: &mut (f64, u32)| {
+            if t < best.0 {
+                *best = (t, k);
+            }
+        };
+        let rest = s.rest;
         let mut best = rest;
-        take(plate.0, plate.1, &mut best);
+        take(s.plate.0, s.plate.1, &mut best);
         // Cell crossings.
         if vi.x > 0.0 && !(walls && cx + 1 == nx) {
             take(
@@ -369,108 +393,6 @@ impl Cell {
         }
         d
     }
-
-    /// Contact time of a grain (state `ri`, `vi`, `si` now, its sticking window ending at
-    /// `window_i`) and grain `j`, if before `limit`.
-    #[inline]
-    fn pair_contact(
-        &self,
-        ri: &Vec3,
-        vi: &Vec3,
-        si: Stuck,
-        window_i: f64,
-        j: usize,
-        limit: f64,
-    ) -> Option<f64> {
-        let now = self.now;
-        let lz = self.params.lz;
-        let (rj, vj) = self.g.at(j, now, &self.wall, lz);
-        let dr = self.min_image(rj - ri);
-        let dv = vj - vi;
-        let sj = self.g.k[j].stuck;
-        if si == Stuck::Free && sj == Stuck::Free {
-            let b = dr.dot(&dv);
-            if b >= 0.0 {
-                return None;
-            }
-            let c = dr.norm_squared() - 1.0;
-            if c <= 0.0 {
-                // Touching (or overlapping by rounding) and approaching: contact now.
-                return (now < limit).then_some(now);
-            }
-            // The root c / (−b + √disc) is at least c / (−2b) (disc ≤ b²): a contact that
-            // late cannot beat `limit`, and needs no square root.
-            if c >= (limit - now) * (-2.0 * b) {
-                return None;
-            }
-            let v2 = dv.norm_squared();
-            let disc = b * b - v2 * c;
-            if disc < 0.0 {
-                return None;
-            }
-            let t = now + c / (-b + disc.sqrt());
-            return (t < limit).then_some(t);
-        }
-        // At least one grain moves with a plate: the gap is not a quadratic; solve it with
-        // the safeguarded root finder over the common window.
-        let window_j = if sj == Stuck::Free {
-            f64::INFINITY
-        } else {
-            self.stuck_window(sj, now).0
-        };
-        let end = window_i.min(window_j).min(limit);
-        if end.is_nan() || end <= now {
-            return None;
-        }
-        let s_end = end - now;
-        let (hx, hy, vx, vy) = (dr.x, dr.y, dv.x, dv.y);
-        let h2 = hx * hx + hy * hy;
-        let hb = hx * vx + hy * vy;
-        if h2 >= 1.0 && hb >= 0.0 {
-            return None;
-        }
-        let vh2 = vx * vx + vy * vy;
-        // Horizontal closest approach within the window must come within 1σ.
-        let smin = if vh2 > 0.0 {
-            (-hb / vh2).clamp(0.0, s_end)
-        } else {
-            0.0
-        };
-        if h2 + 2.0 * hb * smin + vh2 * smin * smin >= 1.0 {
-            return None;
-        }
-        let wall = self.wall;
-        let zi0 = ri.z;
-        let zj0 = rj.z;
-        let (vzi, vzj) = (vi.z, vj.z);
-        let zf = |st: Stuck, z0: f64, vz0: f64, s: f64| -> (f64, f64) {
-            match st {
-                Stuck::Free => (z0 + s * (vz0 - 0.5 * s), vz0 - s),
-                Stuck::Bottom => (wall.z(now + s) + 0.5, wall.u(now + s)),
-                Stuck::Lid => (wall.z(now + s) + lz - 0.5, wall.u(now + s)),
-            }
-        };
-        let bacc = 1.0 + wall.acc_bound();
-        let dzv0 = (vzj - vzi).abs();
-        let m = 2.0 * (vh2 + (dzv0 + bacc * s_end).powi(2) + bacc);
-        let f = |s: f64| {
-            let (zi, wi) = zf(si, zi0, vzi, s);
-            let (zj, wj) = zf(sj, zj0, vzj, s);
-            let (x, y) = (hx + vx * s, hy + vy * s);
-            let dz = zj - zi;
-            let dzv = wj - wi;
-            (
-                x * x + y * y + dz * dz - 1.0,
-                2.0 * (x * vx + y * vy + dz * dzv),
-            )
-        };
-        match safeguarded_root(f, m, s_end) {
-            SafeRoot::Found(s) => Some(after(now, s)),
-            // Grazing: look again from there (a conservative event with this partner).
-            SafeRoot::Unfinished(s) => Some(after(now, s)),
-            SafeRoot::None => None,
-        }
-    }
 }
 
 /// The clock time `s > 0` after `now`, never `now` itself (`s = 0`, a contact now, stays
@@ -479,7 +401,7 @@ impl Cell {
 /// 5e-12 ahead would be processed at `now`, before the gap has closed: the pair (or plate) is
 /// found not approaching and predicted again at `now`, without end. The next representable
 /// time is where the contact is.
-fn after(now: f64, s: f64) -> f64 {
+pub(super) fn after(now: f64, s: f64) -> f64 {
     let t = now + s;
     if t <= now && s > 0.0 {
         now.next_up()

@@ -39,6 +39,19 @@ pub(crate) struct Kinematics {
     pub stuck: Stuck,
 }
 
+impl Kinematics {
+    /// Position and velocity at time `t` of a free grain (on its parabola).
+    #[inline(always)]
+    pub fn free_at(&self, t: f64) -> (Vec3, Vec3) {
+        let Kinematics { r, v, t: ti, .. } = *self;
+        let dt = t - ti;
+        (
+            Vec3::new(r.x + v.x * dt, r.y + v.y * dt, r.z + dt * (v.z - 0.5 * dt)),
+            Vec3::new(v.x, v.y, v.z - dt),
+        )
+    }
+}
+
 /// All grains: the kinematics each prediction scans, then arrays of the rest.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct Grains {
@@ -73,10 +86,7 @@ impl Grains {
         let Kinematics { r, v, t: ti, stuck } = self.k[i];
         let dt = t - ti;
         match stuck {
-            Stuck::Free => (
-                Vec3::new(r.x + v.x * dt, r.y + v.y * dt, r.z + dt * (v.z - 0.5 * dt)),
-                Vec3::new(v.x, v.y, v.z - dt),
-            ),
+            Stuck::Free => self.k[i].free_at(t),
             Stuck::Bottom => (
                 Vec3::new(r.x + v.x * dt, r.y + v.y * dt, wall.z(t) + 0.5),
                 Vec3::new(v.x, v.y, wall.u(t)),
