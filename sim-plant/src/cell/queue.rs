@@ -106,15 +106,28 @@ impl EventQueue {
 
     /// Give grain `i` the key `key` and replay the matches above its leaf, up to the first
     /// node whose winner (grain and key) does not change: nothing above it changes either.
+    /// Each match is the path's winner so far against the sibling subtree's; a tie goes to
+    /// the left (lower grains).
     #[inline(always)]
     fn update(&mut self, i: u32, key: u64) {
         let mut node = self.leaves + i as usize;
-        self.tree[node].0 = key;
+        let mut w = (key, i);
+        self.tree[node] = w;
         while node > 1 {
-            let l = self.tree[node & !1];
-            let r = self.tree[node | 1];
+            let sib = self.tree[node ^ 1];
+            let left = node & 1 == 0;
+            w = if left {
+                if sib.0 < w.0 {
+                    sib
+                } else {
+                    w
+                }
+            } else if w.0 < sib.0 {
+                w
+            } else {
+                sib
+            };
             node >>= 1;
-            let w = if r.0 < l.0 { r } else { l };
             if self.tree[node] == w {
                 break;
             }
