@@ -41,15 +41,22 @@ impl Cell {
     /// outer.
     pub(super) fn search_pairs(&self, s: &mut Search, xs: &[isize], ys: &[isize]) {
         let (nx, ny) = (self.cells.nx as isize, self.cells.ny as isize);
+        // The columns once for all rows (at most 3).
+        let mut cols = [0usize; 3];
+        let mut n_cols = 0;
+        for &dx in xs {
+            if let Some(ccx) = self.wrap(s.cx as isize + dx, nx) {
+                cols[n_cols] = ccx;
+                n_cols += 1;
+            }
+        }
         for &dy in ys {
             let Some(ccy) = self.wrap(s.cy as isize + dy, ny) else {
                 continue;
             };
-            for &dx in xs {
-                let Some(ccx) = self.wrap(s.cx as isize + dx, nx) else {
-                    continue;
-                };
-                self.cells.for_each_in(ccy * nx as usize + ccx, |k| {
+            let row = ccy * nx as usize;
+            for &ccx in &cols[..n_cols] {
+                self.cells.for_each_in(row + ccx, |k| {
                     let k = k as usize;
                     if k != s.i {
                         let (rk, vk, sk) = self.neighbour_now(k);
@@ -71,18 +78,24 @@ impl Cell {
         let Some(oy) = self.cell_offset(a.cy, b.cy, ny) else {
             return false;
         };
+        // The union's columns once for all rows (at most 4): index, in a's block, in b's.
+        let mut cols = [(0usize, false, false); 4];
+        let mut n_cols = 0;
+        for dx in ox.min(0) - 1..=ox.max(0) + 1 {
+            if let Some(ccx) = self.wrap(a.cx as isize + dx, nx) {
+                cols[n_cols] = (ccx, dx.abs() <= 1, (dx - ox).abs() <= 1);
+                n_cols += 1;
+            }
+        }
         for dy in oy.min(0) - 1..=oy.max(0) + 1 {
             let Some(ccy) = self.wrap(a.cy as isize + dy, ny) else {
                 continue;
             };
             let (ya, yb) = (dy.abs() <= 1, (dy - oy).abs() <= 1);
-            for dx in ox.min(0) - 1..=ox.max(0) + 1 {
-                let Some(ccx) = self.wrap(a.cx as isize + dx, nx) else {
-                    continue;
-                };
-                let in_a = ya && dx.abs() <= 1;
-                let in_b = yb && (dx - ox).abs() <= 1;
-                self.cells.for_each_in(ccy * nx as usize + ccx, |k| {
+            let row = ccy * nx as usize;
+            for &(ccx, xa, xb) in &cols[..n_cols] {
+                let (in_a, in_b) = (ya && xa, yb && xb);
+                self.cells.for_each_in(row + ccx, |k| {
                     let k = k as usize;
                     let (ta, tb) = (in_a && k != a.i, in_b && k != b.i);
                     if ta || tb {
