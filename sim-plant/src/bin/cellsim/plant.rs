@@ -218,9 +218,7 @@ pub fn open_loop_report(
             let c = &mut cost[k];
             c.simulated_s += batch_frames as f64 / cfg.daq.sample_rate_hz;
             c.wall_s += batch_start.elapsed().as_secs_f64();
-            if let (Some(a), Some(b)) = (cpu_mark, cpu_now) {
-                c.cpu_s += b - a;
-            }
+            c.cpu_s += cpu_now - cpu_mark;
             if let (Some(a), Some(b)) = (counters_mark, counters_now) {
                 c.add(&a, &b);
             }
@@ -249,7 +247,7 @@ pub fn open_loop_report(
         records.append(&mut fresh);
     }
     let wall = started.elapsed().as_secs_f64();
-    let cpu = process_cpu_s().map(|c| c - cpu_start.unwrap_or(0.0));
+    let cpu = process_cpu_s() - cpu_start;
     if let Some(mut w) = trace {
         w.flush()?;
     }
@@ -268,7 +266,7 @@ pub fn open_loop_report(
         "wall_s": wall,
         "real_time_factor": simulated / wall,
         "cpu_s": cpu,
-        "real_time_factor_cpu": cpu.map(|c| simulated / c),
+        "real_time_factor_cpu": simulated / cpu,
         "grains": grains,
         "amplifier_mode": cfg.amplifier.mode,
         "drive_amplitude_v": plant.drive_amplitude_v(),
@@ -353,15 +351,12 @@ impl StateCost {
     }
 }
 
-/// CPU time of this process (user + system), in s, from `/proc/self/stat` (Linux only; the
-/// machine may be shared, so the wall-clock factor alone understates the plant's speed).
-fn process_cpu_s() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
-    let rest = stat.rsplit_once(')')?.1;
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let utime: f64 = fields.get(11)?.parse().ok()?;
-    let stime: f64 = fields.get(12)?.parse().ok()?;
-    // The kernel's USER_HZ is 100 on every Linux the project targets.
-    Some((utime + stime) / 100.0)
+/// CPU time of this process (user + system), in s, from the process CPU clock (the machine
+/// may be shared, so the wall-clock factor alone understates the plant's speed). It is read
+/// after every batch: a syscall, where reading `/proc/self/stat` cost ~8 % of a run.
+fn process_cpu_s() -> f64 {
+    use nix::time::{clock_gettime, ClockId};
+    // The clock exists on every Linux; NaN (not a panic) if it ever failed.
+    clock_gettime(ClockId::CLOCK_PROCESS_CPUTIME_ID)
+        .map_or(f64::NAN, |t| t.tv_sec() as f64 + 1e-9 * t.tv_nsec() as f64)
 }
