@@ -113,10 +113,13 @@ impl Cell {
     }
 
     fn finite(&self, i: usize) -> Result<(), CellError> {
-        let (r, v, w) = (self.g.k[i].r, self.g.k[i].v, self.g.w[i]);
-        // 0·x is ±0 for every finite x and NaN for ±∞ and NaN: one sum tests all nine.
-        let z = r * 0.0 + v * 0.0 + w * 0.0;
-        if z.x == 0.0 && z.y == 0.0 && z.z == 0.0 {
+        let ok = self.g.k[i]
+            .r
+            .iter()
+            .chain(self.g.k[i].v.iter())
+            .chain(self.g.w[i].iter())
+            .all(|x| x.is_finite());
+        if ok {
             Ok(())
         } else {
             Err(CellError::NonFinite { i, t: self.now })
