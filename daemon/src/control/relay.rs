@@ -120,7 +120,8 @@ impl From<LimitCycle> for CycleReport {
 enum Stage {
     /// The PID holds the setpoint; the second half is measured.
     Settling {
-        since_s: f64,
+        /// The first update it saw.
+        since_s: Option<f64>,
         drive: Stats,
         gamma: Stats,
     },
@@ -141,7 +142,7 @@ enum Stage {
 
 fn settling() -> Stage {
     Stage::Settling {
-        since_s: f64::NAN,
+        since_s: None,
         drive: Stats::default(),
         gamma: Stats::default(),
     }
@@ -211,10 +212,7 @@ impl RelayTest {
                 drive,
                 gamma: g,
             } => {
-                if since_s.is_nan() {
-                    *since_s = t_s;
-                }
-                let age = t_s - *since_s;
+                let age = t_s - *since_s.get_or_insert(t_s);
                 if age >= 0.5 * s.settle_s {
                     drive.push(drive_v);
                     g.push(gamma);
@@ -228,7 +226,7 @@ impl RelayTest {
                 let hysteresis = s.hysteresis.unwrap_or(HYSTERESIS_SIGMAS * settled_sd);
                 let Ok(mut relay) = Relay::new(bias_v, amplitude_v, hysteresis) else {
                     self.finish(
-                        t_s,
+                        (t_s, t_s),
                         (bias_v, amplitude_v, hysteresis, settled_sd),
                         Err(format!(
                             "no relay: bias {bias_v} V, half swing {amplitude_v} V, \
@@ -303,10 +301,7 @@ impl RelayTest {
                         *settled_sd,
                     );
                     let window = (*since_s, t_s);
-                    self.finish(window.0, params, Err(why));
-                    if let Some(r) = &mut self.report {
-                        r.relay_window_s = window;
-                    }
+                    self.finish(window, params, Err(why));
                     return RelayStep::Finished;
                 }
                 let complete = ups.saturating_sub(1);
@@ -333,10 +328,7 @@ impl RelayTest {
                         s.periods,
                     )
                     .map_err(|e| e.to_string());
-                    self.finish(window.0, params, result);
-                    if let Some(r) = &mut self.report {
-                        r.relay_window_s = window;
-                    }
+                    self.finish(window, params, result);
                     return RelayStep::Finished;
                 }
                 *pending = Some((t_s, gamma, relay.is_high()));
@@ -365,7 +357,7 @@ impl RelayTest {
 
     fn finish(
         &mut self,
-        since_s: f64,
+        relay_window_s: (f64, f64),
         (bias_v, amplitude_v, hysteresis, settled_gamma_sd): (f64, f64, f64, f64),
         result: Result<LimitCycle, String>,
     ) {
@@ -378,7 +370,7 @@ impl RelayTest {
             amplitude_v,
             hysteresis,
             settled_gamma_sd,
-            relay_window_s: (since_s, since_s),
+            relay_window_s,
             restarts: self.restarts,
             cycle,
             error,
