@@ -246,14 +246,17 @@ pub fn run_from_log(
     if !(args.a_v.is_finite() && args.a_v > 0.0) {
         anyhow::bail!("--a-v must be finite and > 0 V⁻¹, got {}", args.a_v);
     }
+    // Only the cycles used are kept, and only what of them is used; `/truth` (as many
+    // messages as `/control`) is read only for its K.
+    let keep_truth = args.k_source == KSource::Truth;
+    let mut topics = vec!["/control".to_string()];
+    if keep_truth {
+        topics.push("/truth".into());
+    }
     let filter = Filter {
-        topics: Some(vec!["/control".into(), "/truth".into()]),
+        topics: Some(topics),
         ..Filter::default()
     };
-    // Only the cycles used are kept, and only what of them is used. `/truth` is read (its
-    // messages count in a cut file's warning) but decoded only for its K: decoding it costs
-    // half as much as `/control`.
-    let keep_truth = args.k_source == KSource::Truth;
     let mut cycles = 0usize;
     let mut used = Vec::new();
     let mut truth: Vec<(f64, f64)> = Vec::new();

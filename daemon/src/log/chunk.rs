@@ -11,9 +11,22 @@ use super::reader::op_name;
 /// Largest uncompressed chunk accepted, bytes (the recorder writes 1 MiB chunks by default).
 pub const MAX_CHUNK_BYTES: u64 = 1 << 30;
 
-/// Room reserved for a chunk's decompressed bytes before decompressing: more grows as the
-/// data really decompresses, so a corrupt size reserves at most this much.
+/// Room reserved for a chunk's decompressed bytes before decompressing. A chunk that declares
+/// at most this much is decompressed in one call into that room (one more byte tells "too
+/// long" from "exactly right"); a larger one streams, its memory growing only as the data
+/// really decompresses, so a corrupt size reserves at most this much.
 const INITIAL_RESERVE: u64 = 16 << 20;
+
+/// The zstd context, kept between chunks (its tables and window are allocated once).
+pub(crate) struct Zstd(zstd::bulk::Decompressor<'static>);
+
+impl Zstd {
+    pub(crate) fn new() -> Result<Self, String> {
+        zstd::bulk::Decompressor::new()
+            .map(Zstd)
+            .map_err(|e| format!("zstd: {e}"))
+    }
+}
 
 /// The records field of a chunk, uncompressed: `data` itself, or decompressed into `plain`.
 ///
@@ -24,6 +37,7 @@ pub(crate) fn decompress<'a>(
     header: &ChunkHeader,
     data: &'a [u8],
     plain: &'a mut Vec<u8>,
+    zstd: &mut Zstd,
 ) -> Result<&'a [u8], String> {
     let want = header.uncompressed_size;
     if want > MAX_CHUNK_BYTES {
@@ -33,9 +47,17 @@ pub(crate) fn decompress<'a>(
     }
     let out: &[u8] = match header.compression.as_str() {
         "" => data,
+        "zstd" if want < INITIAL_RESERVE => {
+            plain.clear();
+            plain.reserve(want as usize + 1);
+            zstd.0
+                .decompress_to_buffer(data, plain)
+                .map_err(|e| format!("zstd: {e}"))?;
+            plain
+        }
         "zstd" => {
             plain.clear();
-            plain.reserve(want.min(INITIAL_RESERVE) as usize);
+            plain.reserve(INITIAL_RESERVE as usize);
             let decoder =
                 zstd::stream::read::Decoder::with_buffer(data).map_err(|e| format!("zstd: {e}"))?;
             // One byte more than declared tells "too long" from "exactly right".

@@ -14,8 +14,13 @@
 //!
 //! Memory: the largest record (at most [`MAX_RECORD_BYTES`]) plus one chunk decompressed (at
 //! most [`MAX_CHUNK_BYTES`](super::MAX_CHUNK_BYTES)) and its parsed records, whatever the
-//! size of the file.
+//! size of the file; with [`LogReader::decompress_ahead`], plus the chunks in flight.
+//!
+//! Decompression is most of the cost of reading a log (the recorder's samples compress only
+//! about 1.5:1, so zstd spends its time on literals): [`LogReader::decompress_ahead`] moves it
+//! to threads of their own, a few chunks ahead, the items and errors unchanged.
 
+use std::borrow::Cow;
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
@@ -27,6 +32,11 @@ use mcap::McapError;
 use super::check::check_record;
 use super::chunk;
 use super::error::{io_err, LogError};
+
+mod ahead;
+
+use ahead::{Ahead, Pending};
+pub use ahead::{MAX_AHEAD_BYTES, MAX_AHEAD_THREADS};
 
 /// Largest record accepted, bytes (the chunk records the recorder writes are about 1 MiB).
 pub const MAX_RECORD_BYTES: u64 = 1 << 30;
@@ -157,6 +167,23 @@ enum State {
 /// # }
 /// ```
 pub struct LogReader<R> {
+    framing: Framing<R>,
+    /// The current chunk, decompressed (kept between chunks to reuse its memory).
+    plain: Vec<u8>,
+    /// The zstd context, made at the first compressed chunk and kept.
+    zstd: Option<chunk::Zstd>,
+    /// Chunks decompressed ahead on threads of their own, if asked for.
+    ahead: Option<Ahead>,
+    /// Chunks handed out.
+    chunks: u64,
+    /// Offset and description of the item last handed out.
+    last: (u64, String),
+    /// An error was handed out: the walk is over.
+    failed: bool,
+}
+
+/// The file's records, framed by the crate's reader and parsed, chunks still compressed.
+struct Framing<R> {
     input: R,
     path: String,
     /// The file's size when opened, or where it was found to end.
@@ -166,22 +193,33 @@ pub struct LogReader<R> {
     /// Byte offset of the next top-level record.
     offset: u64,
     records: LinearReader,
-    /// The current chunk, decompressed (kept between chunks to reuse its memory).
-    plain: Vec<u8>,
+    /// Chunks framed.
     chunks: u64,
     /// Past the data end record.
     summary: bool,
-    /// Offset and description of the item last handed out.
-    last: (u64, String),
     state: State,
+}
+
+/// A top-level record or a chunk still compressed, as framed.
+enum Raw<'a> {
+    Record {
+        offset: u64,
+        record: Record<'a>,
+    },
+    Chunk {
+        offset: u64,
+        number: u64,
+        header: ChunkHeader,
+        data: Cow<'a, [u8]>,
+    },
 }
 
 impl<R> std::fmt::Debug for LogReader<R> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("LogReader")
-            .field("path", &self.path)
-            .field("total", &self.total)
-            .field("offset", &self.offset)
+            .field("path", &self.framing.path)
+            .field("total", &self.framing.total)
+            .field("offset", &self.framing.offset)
             .finish_non_exhaustive()
     }
 }
@@ -231,28 +269,46 @@ impl<R: Read + Seek> LogReader<R> {
             .with_emit_chunks(true)
             .with_record_length_limit(MAX_RECORD_BYTES as usize);
         Ok(LogReader {
-            input,
-            path: path.to_string(),
-            total,
-            fed: 8,
-            offset: 8,
-            records: LinearReader::new_with_options(options),
+            framing: Framing {
+                input,
+                path: path.to_string(),
+                total,
+                fed: 8,
+                offset: 8,
+                records: LinearReader::new_with_options(options),
+                chunks: 0,
+                summary: false,
+                state: State::Reading,
+            },
             plain: Vec::new(),
+            zstd: None,
+            ahead: None,
             chunks: 0,
-            summary: false,
             last: (0, String::new()),
-            state: State::Reading,
+            failed: false,
         })
+    }
+
+    /// Decompress chunks ahead of the consumer on `threads` threads of their own (at most
+    /// [`MAX_AHEAD_THREADS`]; 0 or 1 keeps decompressing on the caller's thread), up to
+    /// `2 × threads` chunks and [`MAX_AHEAD_BYTES`] of top-level records ahead. The items, their
+    /// order, the end and the errors are the same: only the work moves. Memory grows by the
+    /// chunks in flight, compressed and decompressed.
+    #[must_use]
+    pub fn decompress_ahead(mut self, threads: usize) -> Self {
+        let threads = threads.min(MAX_AHEAD_THREADS);
+        self.ahead = (threads > 1).then(|| Ahead::new(threads));
+        self
     }
 
     /// The file, as given.
     pub fn path(&self) -> &str {
-        &self.path
+        &self.framing.path
     }
 
     /// Bytes in the file (its size when opened).
     pub fn file_len(&self) -> u64 {
-        self.total
+        self.framing.total
     }
 
     /// Chunks handed out so far.
@@ -262,7 +318,10 @@ impl<R: Read + Seek> LogReader<R> {
 
     /// How the walk ended; `None` while reading, or after an error.
     pub fn end(&self) -> Option<&End> {
-        match &self.state {
+        if self.failed || self.ahead.as_ref().is_some_and(|a| !a.queue.is_empty()) {
+            return None;
+        }
+        match &self.framing.state {
             State::Done(end) => Some(end),
             _ => None,
         }
@@ -273,7 +332,7 @@ impl<R: Read + Seek> LogReader<R> {
     /// that was not defined before it).
     pub fn malformed(&self, reason: impl Into<String>) -> LogError {
         LogError::Malformed {
-            path: self.path.clone(),
+            path: self.framing.path.clone(),
             offset: self.last.0,
             record: self.last.1.clone(),
             reason: reason.into(),
@@ -290,12 +349,134 @@ impl<R: Read + Seek> LogReader<R> {
     pub fn read_next<T>(&mut self, f: impl FnOnce(Item<'_>) -> T) -> Result<Option<T>, LogError> {
         let result = self.step(f);
         if result.is_err() {
-            self.state = State::Failed;
+            self.failed = true;
         }
         result
     }
 
     fn step<T>(&mut self, f: impl FnOnce(Item<'_>) -> T) -> Result<Option<T>, LogError> {
+        if self.failed {
+            return Ok(None);
+        }
+        let Some(ahead) = &mut self.ahead else {
+            let (plain, zstd) = (&mut self.plain, &mut self.zstd);
+            let (chunks, last) = (&mut self.chunks, &mut self.last);
+            // A chunk that does not open: its offset, number and the reason.
+            type Fault = (u64, u64, String);
+            let next = self.framing.next(|raw| -> Result<T, Fault> {
+                // Outlives `item`: an uncompressed chunk's records borrow it.
+                let chunk_data;
+                let item = match raw {
+                    Raw::Record { offset, record } => Item::Record { offset, record },
+                    Raw::Chunk {
+                        offset,
+                        number,
+                        header,
+                        data,
+                    } => {
+                        chunk_data = data;
+                        let fault = |reason| (offset, number, reason);
+                        let zstd = match zstd {
+                            Some(z) => z,
+                            slot => slot.insert(chunk::Zstd::new().map_err(fault)?),
+                        };
+                        let plain =
+                            chunk::decompress(&header, &chunk_data, plain, zstd).map_err(fault)?;
+                        let records = chunk::records(plain).map_err(fault)?;
+                        Item::Chunk(Chunk {
+                            offset,
+                            number,
+                            header,
+                            records,
+                        })
+                    }
+                };
+                Ok(hand_out(item, chunks, last, f))
+            })?;
+            return match next {
+                None => Ok(None),
+                Some(Ok(t)) => Ok(Some(t)),
+                Some(Err((offset, number, reason))) => {
+                    Err(malformed_chunk(&self.framing.path, offset, number, reason))
+                }
+            };
+        };
+        ahead.fill(&mut self.framing);
+        let item = match ahead.queue.pop_front() {
+            None => return Ok(None),
+            Some(Pending::Failed(e)) => return Err(e),
+            Some(Pending::Record {
+                offset,
+                record,
+                bytes,
+            }) => {
+                ahead.record_bytes -= bytes;
+                Item::Record { offset, record }
+            }
+            Some(Pending::Chunk {
+                offset,
+                number,
+                header,
+                opened,
+            }) => {
+                ahead.chunks -= 1;
+                let path = &self.framing.path;
+                let malformed = |reason| malformed_chunk(path, offset, number, reason);
+                let opened = opened.recv().map_err(|_| {
+                    malformed("its decompression thread stopped before it was done".into())
+                })?;
+                ahead.give_back(opened.spare);
+                let plain = opened.plain.map_err(malformed)?;
+                ahead.give_back(std::mem::replace(&mut self.plain, plain));
+                let records = chunk::records(&self.plain).map_err(malformed)?;
+                Item::Chunk(Chunk {
+                    offset,
+                    number,
+                    header,
+                    records,
+                })
+            }
+        };
+        Ok(Some(hand_out(item, &mut self.chunks, &mut self.last, f)))
+    }
+}
+
+/// Count `item` and remember what it was (for [`LogReader::malformed`]), then hand it to `f`.
+fn hand_out<T>(
+    item: Item<'_>,
+    chunks: &mut u64,
+    last: &mut (u64, String),
+    f: impl FnOnce(Item<'_>) -> T,
+) -> T {
+    if matches!(item, Item::Chunk(_)) {
+        *chunks += 1;
+    }
+    *last = (item.offset(), item.describe());
+    f(item)
+}
+
+/// A [`LogError::Malformed`] for chunk `number` at `offset` of `path`.
+fn malformed_chunk(path: &str, offset: u64, number: u64, reason: String) -> LogError {
+    LogError::Malformed {
+        path: path.to_string(),
+        offset,
+        record: format!("chunk #{number} (chunk record)"),
+        reason,
+    }
+}
+
+impl<R: Read + Seek> Framing<R> {
+    /// Hand the next top-level record or chunk of the data section to `f` and return what it
+    /// returns; `Ok(None)` at the end. After an error the walk is over.
+    fn next<T>(&mut self, f: impl FnOnce(Raw<'_>) -> T) -> Result<Option<T>, LogError> {
+        let result = self.frame(f);
+        if result.is_err() {
+            self.state = State::Failed;
+        }
+        result
+    }
+
+    fn frame<T>(&mut self, f: impl FnOnce(Raw<'_>) -> T) -> Result<Option<T>, LogError> {
         loop {
             if !matches!(self.state, State::Reading) {
                 return Ok(None);
@@ -335,9 +516,7 @@ impl<R: Read + Seek> LogReader<R> {
             check_record(opcode, data).map_err(|r| malformed(name(), r))?;
             let record =
                 mcap::parse_record(opcode, data).map_err(|e| malformed(name(), e.to_string()))?;
-            // Outlives `item`: an uncompressed chunk's records borrow it.
-            let chunk_data;
-            let item = match record {
+            let raw = match record {
                 Record::Footer(_) => {
                     self.state = State::Done(End::Complete);
                     continue;
@@ -348,24 +527,17 @@ impl<R: Read + Seek> LogReader<R> {
                 }
                 _ if self.summary => continue,
                 Record::Chunk { header, data } => {
-                    chunk_data = data;
                     self.chunks += 1;
-                    let number = self.chunks;
-                    let what = || format!("chunk #{number} (chunk record)");
-                    let plain = chunk::decompress(&header, &chunk_data, &mut self.plain)
-                        .map_err(|r| malformed(what(), r))?;
-                    let records = chunk::records(plain).map_err(|r| malformed(what(), r))?;
-                    Item::Chunk(Chunk {
+                    Raw::Chunk {
                         offset,
-                        number,
+                        number: self.chunks,
                         header,
-                        records,
-                    })
+                        data,
+                    }
                 }
-                record => Item::Record { offset, record },
+                record => Raw::Record { offset, record },
             };
-            self.last = (item.offset(), item.describe());
-            return Ok(Some(f(item)));
+            return Ok(Some(f(raw)));
         }
     }
 

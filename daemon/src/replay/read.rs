@@ -492,6 +492,12 @@ enum FedKind {
     Failed(LogError),
 }
 
+/// Threads that decompress chunks ahead of the reading thread: one per core, so that on two
+/// cores the decompression (most of the reading) runs beside the consumer's decoding.
+fn ahead_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+}
+
 /// The reading thread: walk `files` and send what they hold to `tx`, until the end, an error
 /// or a consumer gone.
 fn walk(files: &[PathBuf], topics: Option<&[String]>, tx: &SyncSender<Fed>) {
@@ -508,7 +514,7 @@ fn walk(files: &[PathBuf], topics: Option<&[String]>, tx: &SyncSender<Fed>) {
     };
     for path in files {
         let mut reader = match LogReader::open(path) {
-            Ok(r) => r,
+            Ok(r) => r.decompress_ahead(ahead_threads()),
             Err(e) => {
                 send(&channels, FedKind::Failed(e));
                 return;
@@ -582,8 +588,9 @@ fn walk(files: &[PathBuf], topics: Option<&[String]>, tx: &SyncSender<Fed>) {
 /// # Streaming in log-time order
 /// The files are walked in rotation order with [`LogReader`], one chunk at a time (in a file
 /// without chunks, a run of top-level messages of up to 1 MiB counts as one chunk), on a thread
-/// of its own that reads and decompresses a few chunks ahead of `on` (which is called on the
-/// caller's thread). Only the messages that a message not yet read could still precede are
+/// of its own that reads a few chunks ahead of `on` (which is called on the caller's thread),
+/// with the chunks decompressed on one more thread per core
+/// ([`LogReader::decompress_ahead`]). Only the messages that a message not yet read could still precede are
 /// held: the *frontier* is the largest earliest log time (over every topic) of the chunks read
 /// so far; every message held below it is final and handed over, the others wait, sorted, for
 /// the next chunk or the end of the last file. This relies on the chunks' earliest log times

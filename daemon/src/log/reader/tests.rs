@@ -16,10 +16,32 @@ fn walk(buf: &[u8], name: &str) -> (Holds, Result<End, LogError>) {
     walk_input(Cursor::new(buf), buf.len() as u64, name)
 }
 
-fn walk_input<R: Read + Seek>(input: R, total: u64, name: &str) -> (Holds, Result<End, LogError>) {
+/// [`walk_one`] with the chunks decompressed on the caller's thread and ahead on two threads:
+/// the same items, end and error either way.
+fn walk_input<R: Read + Seek + Clone>(
+    input: R,
+    total: u64,
+    name: &str,
+) -> (Holds, Result<End, LogError>) {
+    let inline = walk_one(input.clone(), total, name, 1);
+    let ahead = walk_one(input, total, name, 2);
+    assert_eq!(
+        format!("{inline:?}"),
+        format!("{ahead:?}"),
+        "{name}: read ahead on two threads, the walk differs"
+    );
+    inline
+}
+
+fn walk_one<R: Read + Seek>(
+    input: R,
+    total: u64,
+    name: &str,
+    threads: usize,
+) -> (Holds, Result<End, LogError>) {
     let mut h = Holds::default();
     let mut reader = match LogReader::new(input, total, name) {
-        Ok(r) => r,
+        Ok(r) => r.decompress_ahead(threads),
         Err(e) => return (h, Err(e)),
     };
     let mut topics = BTreeMap::new();
@@ -231,6 +253,7 @@ fn a_record_length_of_u64_max_is_a_cut_whose_length_was_never_written() {
 }
 
 /// A file of `total` bytes: `prefix`, then zeros, never held in memory.
+#[derive(Clone)]
 struct Sparse {
     prefix: Vec<u8>,
     total: u64,
