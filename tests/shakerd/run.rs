@@ -212,3 +212,52 @@ fn quick_start_run_shows_a_transition_and_a_video() {
     let msgs = util::read_mcap(&s.recorder.files[0], false);
     assert_eq!(util::json(&msgs, "/triggers").len(), 100);
 }
+
+/// A paced plant simulates a little ahead of the control thread: every period it simulated
+/// in the `running` phase still reaches the log's `/truth` and the summary's stage analysis,
+/// as many as an independent reader counts in the log between the phase's start and the
+/// stop (the last ones drained at exit, when the plant may have been busy).
+#[test]
+fn a_paced_run_analyses_every_period_of_its_running_phase() {
+    let text = config_text("", &[], "");
+    let cfg = daemon::config::Config::parse(&text, "paced_stages").unwrap();
+    let opts = daemon::runtime::RunOptions {
+        duration_s: Some(8.0),
+        out_dir: Some(util::out_dir("paced_stages")),
+        paced: Some(true),
+        name: Some("paced_stages".into()),
+        ..Default::default()
+    };
+    let s = daemon::runtime::run(&cfg, &text, &opts).unwrap_or_else(|e| panic!("{e:#}"));
+    assert!(s.paced);
+    let st = s.stages.as_ref().expect("a plant run reports its stages");
+    let msgs = util::read_mcap(&s.recorder.files[0], false);
+    let event_t = |kind: &str| {
+        util::json(&msgs, "/events")
+            .iter()
+            .find(|e| e["kind"] == kind)
+            .and_then(|e| e["t_s"].as_f64())
+            .unwrap_or_else(|| panic!("no {kind} event"))
+    };
+    let (start, stop) = (event_t("running"), event_t("duration_reached"));
+    let truth = util::json(&msgs, "/truth");
+    let in_phase = truth
+        .iter()
+        .filter(|t| t["has_grains"] == true)
+        .filter(|t| (start..=stop).contains(&t["t_s"].as_f64().unwrap()))
+        .count();
+    // The phase starts at the end of the cycle that reached the setpoint, its event at the
+    // end of that batch: a period either way.
+    assert!(
+        st.periods.abs_diff(in_phase) <= 2,
+        "the stage analysis covers {} periods, the log holds {in_phase} in [{start}, {stop}] s",
+        st.periods
+    );
+    // The log's truth goes on to the end of the run.
+    let last = truth.last().unwrap()["t_s"].as_f64().unwrap();
+    let safe = event_t("safe");
+    assert!(
+        last > safe - 2.0 / 70.0,
+        "the last /truth period ends at {last} s, the drive was safe at {safe} s"
+    );
+}

@@ -74,7 +74,7 @@ use crate::control::schedule::Schedule;
 use crate::control::source::{GammaSource, Measured, SourceFault};
 use crate::record::recorder::RecorderSink;
 use crate::record::records::{CycleState, Event, Record, Severity, TriggerRecord, TruthRecord};
-use crate::rig::Rig;
+use crate::rig::{Rig, RunningSoFar};
 
 /// Valid cycles needed before the loop closes.
 const LOCK_CYCLES: u32 = 3;
@@ -513,15 +513,26 @@ impl Controller {
             self.ramp_down(rig, sink, dt);
         }
         self.batch_checks(sink);
-        self.collect_truth(rig, sink);
+        self.collect_truth(rig, sink, false);
         self.poll_camera(rig, sink);
         self.publish_status(sink);
     }
 
-    fn collect_truth<R: Rig>(&mut self, rig: &mut R, sink: &mut RecorderSink) {
+    /// Record the plant's ground truth produced so far (with `wait`, the last of the run:
+    /// also what a busy plant still holds).
+    pub(crate) fn collect_truth<R: Rig>(
+        &mut self,
+        rig: &mut R,
+        sink: &mut RecorderSink,
+        wait: bool,
+    ) {
         self.truth_buf.clear();
-        let running = self.running_window();
-        rig.drain_truth(&mut self.truth_buf, running);
+        let running = self.protocol_t0.map(|t0| RunningSoFar {
+            start_s: t0,
+            end_s: self.stop_t_s.unwrap_or(self.t_now_s),
+            stopped: self.stop_t_s.is_some(),
+        });
+        rig.drain_truth(&mut self.truth_buf, running, wait);
         for &t in &self.truth_buf {
             sink.push(Record::Truth(t));
         }

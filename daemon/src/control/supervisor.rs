@@ -17,6 +17,9 @@ impl Controller {
         self.phase = Phase::Safe;
         self.drive_v = 0.0;
         self.stop_t_s.get_or_insert(self.t_now_s);
+        // What a busy plant still held (a paced run's source thread may have had it at the
+        // last batch): into the log and the stage analysis.
+        self.collect_truth(rig, sink, true);
         let (severity, msg) = match &res {
             Ok(()) => (
                 Severity::Info,

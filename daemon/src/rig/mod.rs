@@ -15,6 +15,18 @@ use crate::config::{Config, RigKind};
 
 use crate::record::records::TruthRecord;
 
+/// The device-time span of the `running` phase as far as the control thread has got.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunningSoFar {
+    /// Its start, s.
+    pub start_s: f64,
+    /// Its end: the stop, once it came; else the end of the last batch processed (a paced
+    /// plant may already have simulated past it).
+    pub end_s: f64,
+    /// Whether `end_s` is the stop.
+    pub stopped: bool,
+}
+
 /// The devices the control thread commands.
 pub trait Rig {
     /// The drive output.
@@ -26,9 +38,16 @@ pub trait Rig {
     /// The trigger box.
     fn trigger(&mut self) -> &mut Self::Trigger;
     /// Append the ground truth produced since the last call (simulated plants only);
-    /// `running` is the device-time span of the `running` phase so far (from its start to
-    /// the stop, or now), which the plant's stage analysis covers.
-    fn drain_truth(&mut self, _out: &mut Vec<TruthRecord>, _running: Option<(f64, f64)>) {}
+    /// `running` is the `running` phase as far as the control thread has got, which the
+    /// plant's stage analysis covers. With `wait` (the last call of a run), wait for a plant
+    /// that is busy instead of leaving its records for the next call.
+    fn drain_truth(
+        &mut self,
+        _out: &mut Vec<TruthRecord>,
+        _running: Option<RunningSoFar>,
+        _wait: bool,
+    ) {
+    }
     /// The sample stream was reopened and its device clock restarted: its time 0 is
     /// `offset_s` on the run's clock. Devices on the DAQ's clock (the trigger box) shift
     /// their times by it.

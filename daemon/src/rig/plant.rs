@@ -2,13 +2,15 @@
 //! box commanded in process, its ground truth recorded on `/truth`, and after the run the
 //! stage analysis of what the grains did.
 
+use std::collections::VecDeque;
+
 use anyhow::{bail, Context, Result};
 use drivers::{DriveOutput, SampleSource};
 use serde::Serialize;
 use sim_plant::plant::stages::{MeanSd, StageSummary, StageTracker};
-use sim_plant::plant::{CellState, Plant, PlantDrive, PlantTrigger, SharedPlant};
+use sim_plant::plant::{CellState, GroundTruth, Plant, PlantDrive, PlantTrigger, SharedPlant};
 
-use super::Rig;
+use super::{Rig, RunningSoFar};
 use crate::config::Config;
 use crate::record::records::TruthRecord;
 use crate::runtime::{run_with, RunOptions, Summary};
@@ -18,7 +20,10 @@ struct PlantRig {
     plant: SharedPlant,
     drive: PlantDrive,
     trigger: PlantTrigger,
-    truth: Vec<sim_plant::plant::GroundTruth>,
+    truth: Vec<GroundTruth>,
+    /// Periods simulated past the end of the `running` phase so far, in order: not yet known
+    /// to be in it (see [`PlantRig::stage_periods`]).
+    ahead: VecDeque<GroundTruth>,
     /// The stage analysis of the summary, fed with the `running` phase's periods as they
     /// come (bounded memory, whatever the run's length).
     stages: StageTracker,
@@ -34,19 +39,27 @@ impl Rig for PlantRig {
         &mut self.trigger
     }
     /// Drains nothing while a paced run's source thread steps the MD (the records wait in
-    /// the plant for the next batch): the control thread never waits on the MD. In virtual
-    /// time the plant is always free.
-    fn drain_truth(&mut self, out: &mut Vec<TruthRecord>, running: Option<(f64, f64)>) {
+    /// the plant for the next batch, or for the run's last call, which waits): the control
+    /// thread never waits on the MD. In virtual time the plant is always free.
+    fn drain_truth(
+        &mut self,
+        out: &mut Vec<TruthRecord>,
+        running: Option<RunningSoFar>,
+        wait: bool,
+    ) {
         self.truth.clear();
-        match self.plant.try_lock() {
-            Some(mut p) => p.drain_truth(&mut self.truth),
-            None => return,
+        match (wait, self.plant.try_lock()) {
+            (_, Some(mut p)) => p.drain_truth(&mut self.truth),
+            (true, None) => self.plant.lock().drain_truth(&mut self.truth),
+            (false, None) => return,
         }
-        if let Some((t0, t1)) = running {
-            for g in &self.truth {
-                if g.end_time_s >= t0 && g.end_time_s <= t1 && g.state != CellState::NoGrains {
-                    self.stages.push(g);
-                }
+        match running {
+            Some(r) => self.stage_periods(r),
+            // Before the phase: the newest few wait, in case they end after its start.
+            None => {
+                self.ahead.extend(self.truth.iter().copied());
+                let extra = self.ahead.len().saturating_sub(AHEAD_BEFORE_RUNNING);
+                self.ahead.drain(..extra);
             }
         }
         out.extend(self.truth.iter().map(|g| TruthRecord {
@@ -66,6 +79,38 @@ impl Rig for PlantRig {
             absorbing: g.state == CellState::Absorbing,
             has_grains: g.state != CellState::NoGrains,
         }));
+    }
+}
+
+impl PlantRig {
+    /// Feed the stage analysis the periods just drained that end in the `running` phase, in
+    /// order. A paced plant simulates ahead of the control thread, so a period may end after
+    /// the phase's end so far: it waits (in `ahead`) until the control thread has got there,
+    /// or the stop leaves it out.
+    fn stage_periods(&mut self, r: RunningSoFar) {
+        let in_phase =
+            |g: &GroundTruth| g.end_time_s >= r.start_s && g.state != CellState::NoGrains;
+        while let Some(g) = self.ahead.front() {
+            if g.end_time_s > r.end_s {
+                if r.stopped {
+                    self.ahead.clear();
+                }
+                break;
+            }
+            let g = self.ahead.pop_front().expect("a front period");
+            if in_phase(&g) {
+                self.stages.push(&g);
+            }
+        }
+        for g in &self.truth {
+            if g.end_time_s > r.end_s || !self.ahead.is_empty() {
+                if !r.stopped {
+                    self.ahead.push_back(*g);
+                }
+            } else if in_phase(g) {
+                self.stages.push(g);
+            }
+        }
     }
 }
 
@@ -95,6 +140,7 @@ pub(crate) fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> R
         trigger: shared_plant.trigger(),
         plant: shared_plant.clone(),
         truth: Vec::with_capacity(1024),
+        ahead: VecDeque::new(),
         stages: StageTracker::new(truth_threshold, STAGE_WINDOW, STAGE_SETTLE),
     };
     let mut wd_drive = shared_plant.drive();
@@ -170,6 +216,10 @@ pub struct StageReport {
     /// Fraction of periods in absorbing stages.
     pub absorbing_fraction: f64,
 }
+
+/// Periods kept before the `running` phase starts, at most: more than a paced plant simulates
+/// ahead of the control thread.
+const AHEAD_BEFORE_RUNNING: usize = 64;
 
 /// Smoothing window of the stage detection, in drive periods (as `cellsim plant`'s default).
 const STAGE_WINDOW: usize = 35;
