@@ -21,10 +21,13 @@ const INITIAL_RESERVE: u64 = 16 << 20;
 pub(crate) struct Zstd(zstd::bulk::Decompressor<'static>);
 
 impl Zstd {
-    pub(crate) fn new() -> Result<Self, String> {
-        zstd::bulk::Decompressor::new()
-            .map(Zstd)
-            .map_err(|e| format!("zstd: {e}"))
+    /// The context kept in `slot`, made there the first time.
+    pub(crate) fn kept(slot: &mut Option<Zstd>) -> Result<&mut Zstd, String> {
+        if slot.is_none() {
+            let made = zstd::bulk::Decompressor::new().map_err(|e| format!("zstd: {e}"))?;
+            *slot = Some(Zstd(made));
+        }
+        Ok(slot.as_mut().expect("made above"))
     }
 }
 

@@ -376,10 +376,7 @@ impl<R: Read + Seek> LogReader<R> {
                     } => {
                         chunk_data = data;
                         let fault = |reason| (offset, number, reason);
-                        let zstd = match zstd {
-                            Some(z) => z,
-                            slot => slot.insert(chunk::Zstd::new().map_err(fault)?),
-                        };
+                        let zstd = chunk::Zstd::kept(zstd).map_err(fault)?;
                         let plain =
                             chunk::decompress(&header, &chunk_data, plain, zstd).map_err(fault)?;
                         let records = chunk::records(plain).map_err(fault)?;

@@ -223,11 +223,8 @@ fn open(job: Job, zstd: &mut Option<chunk::Zstd>) -> (Opened, SyncSender<Opened>
         mut out,
         reply,
     } = job;
-    let checked = match zstd {
-        Some(z) => Ok(z),
-        slot => chunk::Zstd::new().map(|z| slot.insert(z)),
-    }
-    .and_then(|z| chunk::decompress(&header, &data, &mut out, z).map(|_| ()));
+    let checked = chunk::Zstd::kept(zstd)
+        .and_then(|z| chunk::decompress(&header, &data, &mut out, z).map(|_| ()));
     // An uncompressed chunk's records are its data itself.
     let (plain, spare) = if header.compression.is_empty() {
         (data, out)
