@@ -527,11 +527,11 @@ impl Controller {
         wait: bool,
     ) {
         self.truth_buf.clear();
-        let running = self.protocol_t0.map(|t0| RunningSoFar {
-            start_s: t0,
+        let running = RunningSoFar {
+            start_s: self.protocol_t0,
             end_s: self.stop_t_s.unwrap_or(self.t_now_s),
             stopped: self.stop_t_s.is_some(),
-        });
+        };
         rig.drain_truth(&mut self.truth_buf, running, wait);
         for &t in &self.truth_buf {
             sink.push(Record::Truth(t));

@@ -17,9 +17,6 @@ impl Controller {
         self.phase = Phase::Safe;
         self.drive_v = 0.0;
         self.stop_t_s.get_or_insert(self.t_now_s);
-        // What a busy plant still held (a paced run's source thread may have had it at the
-        // last batch): into the log and the stage analysis.
-        self.collect_truth(rig, sink, true);
         let (severity, msg) = match &res {
             Ok(()) => (
                 Severity::Info,
@@ -32,6 +29,18 @@ impl Controller {
         };
         self.event(sink, "drive_off", severity, msg);
         self.final_off = Some(res);
+        // What a busy plant still held (a paced run's source thread may have had it at the
+        // last batch): into the log and the stage analysis. Not safety: a panic in it is
+        // said and the exit goes on.
+        let drained = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            self.collect_truth(rig, sink, true);
+        }));
+        if let Err(panic) = drained {
+            tracing::error!(
+                "the last ground-truth drain panicked: {}",
+                crate::runtime::panic_message(&*panic)
+            );
+        }
         self.publish_status(sink);
     }
 

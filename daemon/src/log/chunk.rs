@@ -12,9 +12,9 @@ use super::reader::op_name;
 pub const MAX_CHUNK_BYTES: u64 = 1 << 30;
 
 /// Room reserved for a chunk's decompressed bytes before decompressing. A chunk that declares
-/// at most this much is decompressed in one call into that room (one more byte tells "too
-/// long" from "exactly right"); a larger one streams, its memory growing only as the data
-/// really decompresses, so a corrupt size reserves at most this much.
+/// less is decompressed in one call into that room (one more byte tells "too long" from
+/// "exactly right"); a larger one streams, its memory growing only as the data really
+/// decompresses, so a corrupt size reserves at most this much.
 const INITIAL_RESERVE: u64 = 16 << 20;
 
 /// The zstd context, kept between chunks (its tables and window are allocated once).
@@ -40,7 +40,7 @@ pub(crate) fn decompress<'a>(
     header: &ChunkHeader,
     data: &'a [u8],
     plain: &'a mut Vec<u8>,
-    zstd: &mut Zstd,
+    zstd: &mut Option<Zstd>,
 ) -> Result<&'a [u8], String> {
     let want = header.uncompressed_size;
     if want > MAX_CHUNK_BYTES {
@@ -53,9 +53,18 @@ pub(crate) fn decompress<'a>(
         "zstd" if want < INITIAL_RESERVE => {
             plain.clear();
             plain.reserve(want as usize + 1);
-            zstd.0
+            // zstd fills at most the buffer's capacity, which a buffer reused from a larger
+            // chunk has more of: past `want` either way, the same message.
+            Zstd::kept(zstd)?
+                .0
                 .decompress_to_buffer(data, plain)
-                .map_err(|e| format!("zstd: {e}"))?;
+                .map_err(|e| {
+                    if e.to_string().contains("buffer is too small") {
+                        more_than(want)
+                    } else {
+                        format!("zstd: {e}")
+                    }
+                })?;
             plain
         }
         "zstd" => {
@@ -74,7 +83,7 @@ pub(crate) fn decompress<'a>(
     };
     if out.len() as u64 != want {
         return Err(if out.len() as u64 > want {
-            format!("decompresses to more than the {want} bytes its header says")
+            more_than(want)
         } else {
             format!("decompresses to {} bytes, header says {want}", out.len())
         });
@@ -83,6 +92,10 @@ pub(crate) fn decompress<'a>(
         return Err("Chunk CRC failed (uncompressed data)".into());
     }
     Ok(out)
+}
+
+fn more_than(want: u64) -> String {
+    format!("decompresses to more than the {want} bytes its header says")
 }
 
 /// Parse every record of a chunk's uncompressed records field.

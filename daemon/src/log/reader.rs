@@ -205,6 +205,8 @@ enum Raw<'a> {
     Record {
         offset: u64,
         record: Record<'a>,
+        /// Its length in the file (header included).
+        bytes: usize,
     },
     Chunk {
         offset: u64,
@@ -294,8 +296,13 @@ impl<R: Read + Seek> LogReader<R> {
     /// `2 × threads` chunks and [`MAX_AHEAD_BYTES`] of top-level records ahead. The items, their
     /// order, the end and the errors are the same: only the work moves. Memory grows by the
     /// chunks in flight, compressed and decompressed.
+    /// Call it before the first [`Self::read_next`] (it starts a new queue).
     #[must_use]
     pub fn decompress_ahead(mut self, threads: usize) -> Self {
+        debug_assert!(
+            self.framing.offset == 8,
+            "decompress_ahead after the walk began"
+        );
         let threads = threads.min(MAX_AHEAD_THREADS);
         self.ahead = (threads > 1).then(|| Ahead::new(threads));
         self
@@ -367,7 +374,7 @@ impl<R: Read + Seek> LogReader<R> {
                 // Outlives `item`: an uncompressed chunk's records borrow it.
                 let chunk_data;
                 let item = match raw {
-                    Raw::Record { offset, record } => Item::Record { offset, record },
+                    Raw::Record { offset, record, .. } => Item::Record { offset, record },
                     Raw::Chunk {
                         offset,
                         number,
@@ -376,7 +383,6 @@ impl<R: Read + Seek> LogReader<R> {
                     } => {
                         chunk_data = data;
                         let fault = |reason| (offset, number, reason);
-                        let zstd = chunk::Zstd::kept(zstd).map_err(fault)?;
                         let plain =
                             chunk::decompress(&header, &chunk_data, plain, zstd).map_err(fault)?;
                         let records = chunk::records(plain).map_err(fault)?;
@@ -532,7 +538,11 @@ impl<R: Read + Seek> Framing<R> {
                         data,
                     }
                 }
-                record => Raw::Record { offset, record },
+                record => Raw::Record {
+                    offset,
+                    record,
+                    bytes: RECORD_HEADER as usize + data.len(),
+                },
             };
             return Ok(Some(f(raw)));
         }

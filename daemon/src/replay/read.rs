@@ -590,8 +590,8 @@ fn walk(files: &[PathBuf], topics: Option<&[String]>, tx: &SyncSender<Fed>) {
 /// without chunks, a run of top-level messages of up to 1 MiB counts as one chunk), on a thread
 /// of its own that reads a few chunks ahead of `on` (which is called on the caller's thread),
 /// with the chunks decompressed on one more thread per core
-/// ([`LogReader::decompress_ahead`]). Only the messages that a message not yet read could still precede are
-/// held: the *frontier* is the largest earliest log time (over every topic) of the chunks read
+/// ([`LogReader::decompress_ahead`]). Only the messages that a message not yet read could
+/// still precede are held: the *frontier* is the largest earliest log time (over every topic) of the chunks read
 /// so far; every message held below it is final and handed over, the others wait, sorted, for
 /// the next chunk or the end of the last file. This relies on the chunks' earliest log times
 /// not decreasing, which is how the recorder writes them: a `/samples` batch (stamped with its

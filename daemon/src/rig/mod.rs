@@ -18,10 +18,10 @@ use crate::record::records::TruthRecord;
 /// The device-time span of the `running` phase as far as the control thread has got.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RunningSoFar {
-    /// Its start, s.
-    pub start_s: f64,
-    /// Its end: the stop, once it came; else the end of the last batch processed (a paced
-    /// plant may already have simulated past it).
+    /// Its start on the protocol's clock (moved on by a pause), s; `None` before it started.
+    pub start_s: Option<f64>,
+    /// How far the control thread has got: the stop, once it came; else the end of the last
+    /// batch processed (a paced plant may already have simulated past it).
     pub end_s: f64,
     /// Whether `end_s` is the stop.
     pub stopped: bool,
@@ -38,16 +38,10 @@ pub trait Rig {
     /// The trigger box.
     fn trigger(&mut self) -> &mut Self::Trigger;
     /// Append the ground truth produced since the last call (simulated plants only);
-    /// `running` is the `running` phase as far as the control thread has got, which the
-    /// plant's stage analysis covers. With `wait` (the last call of a run), wait for a plant
+    /// `running` is the `running` phase as far as the control thread has got (which the
+    /// plant's stage analysis covers). With `wait` (the last call of a run), wait for a plant
     /// that is busy instead of leaving its records for the next call.
-    fn drain_truth(
-        &mut self,
-        _out: &mut Vec<TruthRecord>,
-        _running: Option<RunningSoFar>,
-        _wait: bool,
-    ) {
-    }
+    fn drain_truth(&mut self, _out: &mut Vec<TruthRecord>, _running: RunningSoFar, _wait: bool) {}
     /// The sample stream was reopened and its device clock restarted: its time 0 is
     /// `offset_s` on the run's clock. Devices on the DAQ's clock (the trigger box) shift
     /// their times by it.

@@ -41,27 +41,14 @@ impl Rig for PlantRig {
     /// Drains nothing while a paced run's source thread steps the MD (the records wait in
     /// the plant for the next batch, or for the run's last call, which waits): the control
     /// thread never waits on the MD. In virtual time the plant is always free.
-    fn drain_truth(
-        &mut self,
-        out: &mut Vec<TruthRecord>,
-        running: Option<RunningSoFar>,
-        wait: bool,
-    ) {
+    fn drain_truth(&mut self, out: &mut Vec<TruthRecord>, running: RunningSoFar, wait: bool) {
         self.truth.clear();
         match (wait, self.plant.try_lock()) {
             (_, Some(mut p)) => p.drain_truth(&mut self.truth),
             (true, None) => self.plant.lock().drain_truth(&mut self.truth),
             (false, None) => return,
         }
-        match running {
-            Some(r) => self.stage_periods(r),
-            // Before the phase: the newest few wait, in case they end after its start.
-            None => {
-                self.ahead.extend(self.truth.iter().copied());
-                let extra = self.ahead.len().saturating_sub(AHEAD_BEFORE_RUNNING);
-                self.ahead.drain(..extra);
-            }
-        }
+        self.stage_periods(running);
         out.extend(self.truth.iter().map(|g| TruthRecord {
             t_s: g.end_time_s,
             cycle: g.cycle,
@@ -84,12 +71,14 @@ impl Rig for PlantRig {
 
 impl PlantRig {
     /// Feed the stage analysis the periods just drained that end in the `running` phase, in
-    /// order. A paced plant simulates ahead of the control thread, so a period may end after
-    /// the phase's end so far: it waits (in `ahead`) until the control thread has got there,
-    /// or the stop leaves it out.
+    /// order. A paced plant simulates ahead of the control thread (by at most the batches in
+    /// the source queue), so a period may end after the control thread's time, before the
+    /// phase has started or in it: it waits (in `ahead`) until the control thread has got
+    /// there, or the stop leaves it out.
     fn stage_periods(&mut self, r: RunningSoFar) {
-        let in_phase =
-            |g: &GroundTruth| g.end_time_s >= r.start_s && g.state != CellState::NoGrains;
+        let in_phase = |g: &GroundTruth| {
+            r.start_s.is_some_and(|t0| g.end_time_s >= t0) && g.state != CellState::NoGrains
+        };
         while let Some(g) = self.ahead.front() {
             if g.end_time_s > r.end_s {
                 if r.stopped {
@@ -216,10 +205,6 @@ pub struct StageReport {
     /// Fraction of periods in absorbing stages.
     pub absorbing_fraction: f64,
 }
-
-/// Periods kept before the `running` phase starts, at most: more than a paced plant simulates
-/// ahead of the control thread.
-const AHEAD_BEFORE_RUNNING: usize = 64;
 
 /// Smoothing window of the stage detection, in drive periods (as `cellsim plant`'s default).
 const STAGE_WINDOW: usize = 35;

@@ -20,8 +20,8 @@ use super::{chunk, Framing, LogError, Raw};
 /// Decompression threads, at most.
 pub const MAX_AHEAD_THREADS: usize = 8;
 
-/// Top-level records held ahead of the consumer, at most, bytes of payload (a file of top-level
-/// messages without chunks is read ahead about this far).
+/// Top-level records held ahead of the consumer, at most, bytes in the file (a file of
+/// top-level messages without chunks is read ahead about this far, plus one record).
 pub const MAX_AHEAD_BYTES: usize = 4 << 20;
 
 /// A chunk's decompressed records field, or why it is unreadable; and a buffer to reuse.
@@ -43,7 +43,7 @@ pub(super) enum Pending {
     Record {
         offset: u64,
         record: Record<'static>,
-        /// Its payload bytes, for [`MAX_AHEAD_BYTES`].
+        /// Its bytes in the file, for [`MAX_AHEAD_BYTES`].
         bytes: usize,
     },
     Chunk {
@@ -65,8 +65,10 @@ pub(super) struct Ahead {
     pub(super) queue: VecDeque<Pending>,
     /// Chunks in the queue.
     pub(super) chunks: usize,
-    /// Payload bytes of the top-level records in the queue.
+    /// Bytes in the file of the top-level records in the queue.
     pub(super) record_bytes: usize,
+    /// The zstd context of [`Ahead::submit`] when no worker is left.
+    zstd: Option<chunk::Zstd>,
     /// Buffers to reuse (a chunk's data, a decompressed chunk), at most [`Self::max_chunks`]
     /// × 2 + 2: a few MiB, and no page faults of a fresh allocation per chunk.
     spare: Vec<Vec<u8>>,
@@ -74,8 +76,7 @@ pub(super) struct Ahead {
 
 impl Ahead {
     /// `threads` workers; a worker that cannot be started leaves the others (and with none,
-    /// the chunks are decompressed on the caller's thread by a worker-less queue: see
-    /// [`Ahead::fill`]).
+    /// the chunks are decompressed on the caller's thread: see [`Ahead::submit`]).
     pub(super) fn new(threads: usize) -> Self {
         let mut jobs = Vec::new();
         let mut workers = Vec::new();
@@ -96,6 +97,7 @@ impl Ahead {
             queue: VecDeque::new(),
             chunks: 0,
             record_bytes: 0,
+            zstd: None,
             spare: Vec::new(),
         }
     }
@@ -117,19 +119,15 @@ impl Ahead {
     pub(super) fn fill<R: Read + Seek>(&mut self, framing: &mut Framing<R>) {
         while self.chunks < self.max_chunks() && self.record_bytes < MAX_AHEAD_BYTES {
             let next = framing.next(|raw| match raw {
-                Raw::Record { offset, record } => {
-                    let bytes = match &record {
-                        Record::Message { data, .. } | Record::Attachment { data, .. } => {
-                            data.len()
-                        }
-                        _ => 0,
-                    } + 64;
-                    Pending::Record {
-                        offset,
-                        record: record.into_owned(),
-                        bytes,
-                    }
-                }
+                Raw::Record {
+                    offset,
+                    record,
+                    bytes,
+                } => Pending::Record {
+                    offset,
+                    record: record.into_owned(),
+                    bytes,
+                },
                 Raw::Chunk {
                     offset,
                     number,
@@ -188,7 +186,7 @@ impl Ahead {
                 }
             }
         }
-        let (opened_here, reply) = open(job, &mut None);
+        let (opened_here, reply) = open(job, &mut self.zstd);
         let _ = reply.send(opened_here);
         opened
     }
@@ -223,8 +221,7 @@ fn open(job: Job, zstd: &mut Option<chunk::Zstd>) -> (Opened, SyncSender<Opened>
         mut out,
         reply,
     } = job;
-    let checked = chunk::Zstd::kept(zstd)
-        .and_then(|z| chunk::decompress(&header, &data, &mut out, z).map(|_| ()));
+    let checked = chunk::decompress(&header, &data, &mut out, zstd).map(|_| ());
     // An uncompressed chunk's records are its data itself.
     let (plain, spare) = if header.compression.is_empty() {
         (data, out)

@@ -192,6 +192,28 @@ fn a_chunk_declaring_a_terabyte_uncompressed_is_malformed_at_its_offset() {
 }
 
 #[test]
+fn a_chunk_holding_more_than_it_declares_is_malformed_whatever_buffer_it_lands_in() {
+    // Chunk #3 comes after two that left the reader a buffer larger than it declares; read
+    // ahead, it lands in a fresh one: the same message either way (`walk` compares them).
+    for compression in [Some(Compression::Zstd), None] {
+        let mut buf = write_log(300, 512, compression);
+        let at = chunk_at(&buf, 3);
+        let field = at + 9 + 16;
+        buf[field..field + 8].copy_from_slice(&100u64.to_le_bytes());
+        let (got, end) = walk(&buf, "short.mcap");
+        let e = end.unwrap_err().to_string();
+        assert!(
+            e.contains(&format!(
+                "short.mcap: malformed chunk #3 (chunk record) at byte {at}: decompresses to \
+                 more than the 100 bytes its header says"
+            )),
+            "{compression:?}: {e}"
+        );
+        assert_eq!(got.per_topic, holds(&buf, at).per_topic);
+    }
+}
+
+#[test]
 fn a_chunk_declaring_more_than_it_holds_allocates_what_it_holds() {
     // 900 MB, under the limit: the decompression reserves what the data holds, not that.
     let mut buf = write_log(300, 512, Some(Compression::Zstd));
