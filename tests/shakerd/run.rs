@@ -255,9 +255,9 @@ fn a_paced_run_analyses_every_period_of_its_running_phase() {
     );
     // The log's truth goes on to the end of the run.
     let last = truth.last().unwrap()["t_s"].as_f64().unwrap();
-    let safe = event_t("safe");
+    let (safe, period) = (event_t("safe"), 1.0 / cfg.sensor.drive_frequency_hz);
     assert!(
-        last > safe - 2.0 / 70.0,
+        last > safe - 2.0 * period,
         "the last /truth period ends at {last} s, the drive was safe at {safe} s"
     );
 }

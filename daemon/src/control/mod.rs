@@ -323,9 +323,12 @@ impl Controller {
     }
 
     /// Device-time span of the `running` phase so far: from its start to the stop (or now).
-    pub fn running_window(&self) -> Option<(f64, f64)> {
-        self.protocol_t0
-            .map(|t0| (t0, self.stop_t_s.unwrap_or(self.t_now_s)))
+    pub fn running_so_far(&self) -> RunningSoFar {
+        RunningSoFar {
+            start_s: self.protocol_t0,
+            end_s: self.stop_t_s.unwrap_or(self.t_now_s),
+            stopped: self.stop_t_s.is_some(),
+        }
     }
 
     /// Whether the run is over (drive safe).
@@ -527,11 +530,7 @@ impl Controller {
         wait: bool,
     ) {
         self.truth_buf.clear();
-        let running = RunningSoFar {
-            start_s: self.protocol_t0,
-            end_s: self.stop_t_s.unwrap_or(self.t_now_s),
-            stopped: self.stop_t_s.is_some(),
-        };
+        let running = self.running_so_far();
         rig.drain_truth(&mut self.truth_buf, running, wait);
         for &t in &self.truth_buf {
             sink.push(Record::Truth(t));

@@ -21,8 +21,8 @@ struct PlantRig {
     drive: PlantDrive,
     trigger: PlantTrigger,
     truth: Vec<GroundTruth>,
-    /// Periods simulated past the end of the `running` phase so far, in order: not yet known
-    /// to be in it (see [`PlantRig::stage_periods`]).
+    /// Periods drained but simulated past the control thread's time, in order: not yet known
+    /// to be in the `running` phase (see [`PlantRig::stage_periods`]).
     ahead: VecDeque<GroundTruth>,
     /// The stage analysis of the summary, fed with the `running` phase's periods as they
     /// come (bounded memory, whatever the run's length).
@@ -79,26 +79,18 @@ impl PlantRig {
         let in_phase = |g: &GroundTruth| {
             r.start_s.is_some_and(|t0| g.end_time_s >= t0) && g.state != CellState::NoGrains
         };
-        while let Some(g) = self.ahead.front() {
+        self.ahead.extend(self.truth.iter().copied());
+        while let Some(g) = self.ahead.pop_front() {
             if g.end_time_s > r.end_s {
-                if r.stopped {
-                    self.ahead.clear();
-                }
+                self.ahead.push_front(g);
                 break;
             }
-            let g = self.ahead.pop_front().expect("a front period");
             if in_phase(&g) {
                 self.stages.push(&g);
             }
         }
-        for g in &self.truth {
-            if g.end_time_s > r.end_s || !self.ahead.is_empty() {
-                if !r.stopped {
-                    self.ahead.push_back(*g);
-                }
-            } else if in_phase(g) {
-                self.stages.push(g);
-            }
+        if r.stopped {
+            self.ahead.clear();
         }
     }
 }
@@ -145,7 +137,8 @@ pub(crate) fn run_plant(cfg: &Config, config_text: &str, opts: &RunOptions) -> R
         None,
     )?;
     let stages = ctl
-        .running_window()
+        .running_so_far()
+        .start_s
         .map(|_| stage_report(rig.stages.finish()))
         .filter(|r| r.periods > 0);
     summary.transitions = stages.as_ref().map_or(0, |r| {
