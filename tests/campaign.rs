@@ -387,3 +387,92 @@ fn an_amplitude_grid_reports_tau_of_gamma() {
         "{c}"
     );
 }
+
+/// A closed-loop campaign runs shakerd on the simulated rig per setpoint and seed and sums
+/// what the runs' own summaries (the files shakerd wrote beside their logs) report: the
+/// running phase's periods, fluid periods, transitions and refluidizations, with ⟨τ⟩ as
+/// fluid periods per transition, and the fit refused, with its reason, on two setpoints.
+#[test]
+fn a_closed_loop_campaign_sums_the_runs_stages_into_tau_of_gamma() {
+    let t = Scratch::new();
+    let file = t.write(
+        "loop.toml",
+        "name = \"loop\"\nprotocol = \"closed-loop\"\nparams = \"sim\"\nrealizations = 2\n\
+         [settings]\nduration = 20\n[grid]\n\"control.setpoint\" = [2.9, 2.75]\n",
+    );
+    let dir = t.path("loop");
+    let c = plan_run_collect(&file, &dir);
+    let points = c["tables"]["points"].as_array().expect("points");
+    assert_eq!(points.len(), 2, "{c}");
+    let tasks = cellsim_ok(&["campaign", "status", s(&dir), "--json"]);
+    let tasks = json(&tasks);
+    for p in points {
+        let setpoint = p["point"]["control.setpoint"].as_f64().unwrap();
+        // The summaries of this point's runs, as shakerd wrote them.
+        let mut summaries = Vec::new();
+        for id in 0..4 {
+            let r = result(&dir, id);
+            if r["task"]["point"]["control.setpoint"].as_f64() == Some(setpoint) {
+                let run = dir.join(format!("runs/task-{id:06}/attempt-0/summary.json"));
+                let text = std::fs::read_to_string(&run)
+                    .unwrap_or_else(|e| panic!("{}: {e} ({tasks})", run.display()));
+                summaries.push(json(&text));
+            }
+        }
+        assert_eq!(summaries.len(), 2, "{p}");
+        let sum = |f: &dyn Fn(&Value) -> f64| summaries.iter().map(f).sum::<f64>();
+        let periods = sum(&|v| v["stages"]["periods"].as_f64().unwrap());
+        let fluid = sum(&|v| {
+            let n = v["stages"]["periods"].as_f64().unwrap();
+            (n * (1.0 - v["stages"]["absorbing_fraction"].as_f64().unwrap())).round()
+        });
+        let transitions = sum(&|v| v["stages"]["transitions_to_absorbing"].as_f64().unwrap());
+        assert_eq!(p["periods"].as_f64(), Some(periods), "{p}");
+        assert_eq!(p["fluid_periods"].as_f64(), Some(fluid), "{p}");
+        assert_eq!(p["transitions"].as_f64(), Some(transitions), "{p}");
+        let gamma = sum(&|v| v["gamma_mean"].as_f64().unwrap()) / 2.0;
+        assert!((p["gamma"].as_f64().unwrap() - gamma).abs() < 1e-12, "{p}");
+        // The PID held the setpoint; 20 s at 70 Hz is ≈ 1300 running periods a run.
+        assert!((gamma / setpoint - 1.0).abs() < 0.005, "{p}");
+        assert!(periods > 2000.0, "{p}");
+        if transitions > 0.0 {
+            let tau = p["tau"].as_f64().unwrap();
+            assert!((tau - fluid / transitions).abs() < 1e-9, "{p}");
+            let se = p["tau_std_error"].as_f64().unwrap();
+            assert!((se - tau / transitions.sqrt()).abs() < 1e-9, "{p}");
+        } else {
+            assert!(p["tau"].is_null(), "{p}");
+            let bound = p["tau_lower_bound_95"].as_f64().unwrap();
+            assert!((bound - fluid / 20f64.ln()).abs() < 1e-9, "{p}");
+        }
+    }
+    // At Γ = 2.9 the rig's grains synchronize within a few hundred periods (sim.toml's
+    // calibration): the runs there made transitions.
+    let high = points
+        .iter()
+        .find(|p| p["point"]["control.setpoint"] == 2.9)
+        .unwrap();
+    assert!(high["transitions"].as_u64().unwrap() >= 1, "{high}");
+    let tg = c["tables"]["tau_of_gamma"].as_array().expect("⟨τ⟩(Γ)");
+    assert_eq!(tg.len(), 1, "{c}");
+    // In order of the Γ measured: 2.75 first, though the grid lists 2.9 first.
+    let ix: Vec<u64> = tg[0]["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i.as_u64().unwrap())
+        .collect();
+    let g = |i: u64| points[i as usize]["gamma"].as_f64().unwrap();
+    assert_eq!(ix.len(), 2);
+    assert!(g(ix[0]) < g(ix[1]), "{c}");
+    assert!(tg[0]["fits"].is_null(), "{c}");
+    assert!(
+        tg[0]["note"].as_str().unwrap().contains("at least 4"),
+        "{c}"
+    );
+    let text = cellsim_ok(&["campaign", "collect", s(&dir)]);
+    assert!(
+        text.contains("⟨τ⟩ T") && text.contains("control.setpoint=2.9"),
+        "{text}"
+    );
+}

@@ -2,9 +2,10 @@
 //!
 //! A *variant* is a grid point without its series key: `n` for the homogeneous protocol
 //! (⟨τ⟩(N) per variant, with the paper's double-exponential fit), `radius` for the nucleus
-//! protocol (λ(R) per variant with the tanh fit of R_c and Δ, then R_c(N) across `n`). The
-//! other protocols get a table of their numeric outputs per point (mean and standard
-//! deviation over the realizations).
+//! protocol (λ(R) per variant with the tanh fit of R_c and Δ, then R_c(N) across `n`),
+//! `control.setpoint` for closed-loop runs of the simulated rig (⟨τ⟩(Γ) per variant, see
+//! [`closed_loop`]). The other protocols get a table of their numeric outputs per point
+//! (mean and standard deviation over the realizations).
 //!
 //! Every result file is checked (complete, this campaign's, this task's) before it is used;
 //! tasks without a result are listed as missing, never guessed.
@@ -19,6 +20,9 @@ use serde::{Deserialize, Serialize};
 use crate::spec::Protocol;
 use crate::store::{point_label, Meta, Store, TaskResult};
 use crate::CampaignError;
+
+mod closed_loop;
+pub use closed_loop::ClosedLoopPoint;
 
 /// A grid point or a variant: key → value.
 pub type Point = BTreeMap<String, toml::Value>;
@@ -185,6 +189,14 @@ pub enum Tables {
         /// R_c against N per variant without n.
         rc_of_n: Vec<RcOfN>,
     },
+    /// The simulated rig under the PID: per point, and ⟨τ⟩(Γ) per variant without
+    /// `control.setpoint`.
+    ClosedLoop {
+        /// Per grid point.
+        points: Vec<ClosedLoopPoint>,
+        /// ⟨τ⟩(Γ) per variant, Γ as measured.
+        tau_of_gamma: Vec<TauOfGamma>,
+    },
     /// Any other protocol.
     Generic {
         /// Per grid point.
@@ -230,6 +242,7 @@ pub fn collect(store: &Store, meta: &Meta) -> Result<Collected, CampaignError> {
     let tables = match meta.protocol {
         Protocol::Homogeneous => homogeneous(&results)?,
         Protocol::Nucleus => nucleus(&results)?,
+        Protocol::ClosedLoop => closed_loop::closed_loop(&results)?,
         _ => generic(&results),
     };
     Ok(Collected {
@@ -372,31 +385,55 @@ fn fitted_tau(st: &analysis::sweep::CensoredTimes) -> Option<(f64, f64)> {
 /// ⟨τ⟩(Γ) per variant without `amplitude`, for the variants with at least two Γ.
 fn tau_of_gamma(points: &[HomogeneousPoint]) -> Vec<TauOfGamma> {
     let refs: Vec<&Point> = points.iter().map(|p| &p.point).collect();
+    let (with_gamma, without): (Vec<_>, Vec<_>) = variants(&refs, "amplitude")
+        .into_iter()
+        .filter(|(_, ix)| ix.len() >= 2)
+        .partition(|(_, ix)| ix.iter().all(|&i| points[i].gamma.is_some()));
+    let older = without.into_iter().map(|(variant, points)| TauOfGamma {
+        variant,
+        points,
+        fits: None,
+        note: Some("results without Γ in their output (an older program): no ⟨τ⟩(Γ)".into()),
+        left_out: Vec::new(),
+    });
+    let fitted = fit_tau_of_gamma(
+        with_gamma,
+        |i| points[i].gamma.unwrap_or(f64::NAN),
+        |i| fitted_tau(&points[i].stats),
+        |i| {
+            let st = &points[i].stats;
+            format!(
+                "{} of {} absorbed, ⟨τ⟩ > {} T",
+                st.absorbed,
+                st.runs,
+                num(st.lower_bound_95, 0)
+            )
+        },
+    );
+    older.chain(fitted).collect()
+}
+
+/// The experiment's laws fitted to ⟨τ⟩(Γ) of each variant with at least two points: Γ of
+/// point `i` is `gamma(i)`, its ⟨τ⟩ and standard error `tau(i)` (`None`: only a bound,
+/// which `bound(i)` words, and the point is left out of the fit).
+fn fit_tau_of_gamma(
+    variants: Vec<(Point, Vec<usize>)>,
+    gamma: impl Fn(usize) -> f64,
+    tau: impl Fn(usize) -> Option<(f64, f64)>,
+    bound: impl Fn(usize) -> String,
+) -> Vec<TauOfGamma> {
     let mut out = Vec::new();
-    for (variant, mut ix) in variants(&refs, "amplitude") {
+    for (variant, mut ix) in variants {
         if ix.len() < 2 {
             continue;
         }
-        if ix.iter().any(|&i| points[i].gamma.is_none()) {
-            out.push(TauOfGamma {
-                variant,
-                points: ix,
-                fits: None,
-                note: Some(
-                    "results without Γ in their output (an older program): no ⟨τ⟩(Γ)".into(),
-                ),
-                left_out: Vec::new(),
-            });
-            continue;
-        }
-        let g = |i: usize| points[i].gamma.unwrap_or(f64::NAN);
-        ix.sort_by(|&a, &b| g(a).total_cmp(&g(b)));
+        ix.sort_by(|&a, &b| gamma(a).total_cmp(&gamma(b)));
         let fitted: Vec<analysis::lifetime::LifetimePoint> = ix
             .iter()
             .filter_map(|&i| {
-                let (mean_tau, std_error) = fitted_tau(&points[i].stats)?;
+                let (mean_tau, std_error) = tau(i)?;
                 Some(analysis::lifetime::LifetimePoint {
-                    gamma: g(i),
+                    gamma: gamma(i),
                     mean_tau,
                     std_error,
                 })
@@ -404,17 +441,8 @@ fn tau_of_gamma(points: &[HomogeneousPoint]) -> Vec<TauOfGamma> {
             .collect();
         let left_out = ix
             .iter()
-            .filter(|&&i| fitted_tau(&points[i].stats).is_none())
-            .map(|&i| {
-                let st = &points[i].stats;
-                format!(
-                    "Γ = {:.4}: {} of {} absorbed, ⟨τ⟩ > {} T",
-                    g(i),
-                    st.absorbed,
-                    st.runs,
-                    num(st.lower_bound_95, 0)
-                )
-            })
+            .filter(|&&i| tau(i).is_none())
+            .map(|&i| format!("Γ = {:.4}: {}", gamma(i), bound(i)))
             .collect();
         let (fits, note) = match analysis::lifetime::fit_lifetime(&fitted) {
             Ok(f) => (Some(f), None),
@@ -558,41 +586,45 @@ fn numbers(v: &serde_json::Value, prefix: &str, depth: usize, out: &mut BTreeMap
     }
 }
 
-fn generic(results: &[TaskResult]) -> Tables {
-    let mut points = Vec::new();
-    for (point, rs) in by_point(results) {
-        let mut values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
-        for r in &rs {
-            let mut m = BTreeMap::new();
-            numbers(&r.output, "", 1, &mut m);
-            for (k, v) in m {
-                values.entry(k).or_default().push(v);
-            }
+/// Mean and standard deviation of every numeric output of the realizations `rs`.
+fn figures(rs: &[&TaskResult]) -> BTreeMap<String, Figure> {
+    let mut values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for r in rs {
+        let mut m = BTreeMap::new();
+        numbers(&r.output, "", 1, &mut m);
+        for (k, v) in m {
+            values.entry(k).or_default().push(v);
         }
-        let figures = values
-            .into_iter()
-            .map(|(k, xs)| {
-                let n = xs.len();
-                let mean = xs.iter().sum::<f64>() / n as f64;
-                let std = (n > 1).then(|| {
-                    (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
-                });
-                (
-                    k,
-                    Figure {
-                        count: n,
-                        mean,
-                        std,
-                    },
-                )
-            })
-            .collect();
-        points.push(GenericPoint {
+    }
+    values
+        .into_iter()
+        .map(|(k, xs)| {
+            let n = xs.len();
+            let mean = xs.iter().sum::<f64>() / n as f64;
+            let std = (n > 1).then(|| {
+                (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+            });
+            (
+                k,
+                Figure {
+                    count: n,
+                    mean,
+                    std,
+                },
+            )
+        })
+        .collect()
+}
+
+fn generic(results: &[TaskResult]) -> Tables {
+    let points = by_point(results)
+        .into_iter()
+        .map(|(point, rs)| GenericPoint {
+            figures: figures(&rs),
             point,
             runs: rs.len(),
-            figures,
-        });
-    }
+        })
+        .collect();
     Tables::Generic { points }
 }
 
@@ -608,6 +640,56 @@ fn num(x: Option<f64>, prec: usize) -> String {
     match x {
         Some(v) if v.is_finite() => format!("{v:.prec$}"),
         _ => "—".into(),
+    }
+}
+
+/// The ⟨τ⟩(Γ) fits, or why there are none, one line each.
+fn write_tau_of_gamma(s: &mut String, tau_of_gamma: &[TauOfGamma]) {
+    for v in tau_of_gamma {
+        for l in &v.left_out {
+            let _ = writeln!(
+                s,
+                "⟨τ⟩(Γ) [{}]: left out of the fit: {l}",
+                label(&v.variant)
+            );
+        }
+        let Some(fits) = &v.fits else {
+            let _ = writeln!(
+                s,
+                "⟨τ⟩(Γ) [{}]: no fit: {}",
+                label(&v.variant),
+                v.note.as_deref().unwrap_or("?")
+            );
+            continue;
+        };
+        for (name, fit) in [
+            ("exp[a + exp(c(Γ0 − Γ))]", &fits.double_exponential),
+            ("a + exp(c(Γ0 − Γ))", &fits.single_exponential),
+        ] {
+            let Some(f) = fit else { continue };
+            let ps: Vec<String> = f
+                .params
+                .iter()
+                .map(|p| {
+                    format!(
+                        "{} = {} ± {}",
+                        p.name,
+                        num(Some(p.value), 3),
+                        num(p.sigma, 3)
+                    )
+                })
+                .collect();
+            let _ = writeln!(
+                s,
+                "⟨τ⟩(Γ) [{}] {name}: {}, χ²/ν = {}",
+                label(&v.variant),
+                ps.join(", "),
+                num(f.reduced_chi2, 2)
+            );
+        }
+        for n in &fits.notes {
+            let _ = writeln!(s, "⟨τ⟩(Γ) [{}]: {n}", label(&v.variant));
+        }
     }
 }
 
@@ -691,52 +773,7 @@ pub fn text(c: &Collected) -> String {
                     }
                 }
             }
-            for v in tau_of_gamma {
-                for l in &v.left_out {
-                    let _ = writeln!(
-                        s,
-                        "⟨τ⟩(Γ) [{}]: left out of the fit: {l}",
-                        label(&v.variant)
-                    );
-                }
-                let Some(fits) = &v.fits else {
-                    let _ = writeln!(
-                        s,
-                        "⟨τ⟩(Γ) [{}]: no fit: {}",
-                        label(&v.variant),
-                        v.note.as_deref().unwrap_or("?")
-                    );
-                    continue;
-                };
-                for (name, fit) in [
-                    ("exp[a + exp(c(Γ0 − Γ))]", &fits.double_exponential),
-                    ("a + exp(c(Γ0 − Γ))", &fits.single_exponential),
-                ] {
-                    let Some(f) = fit else { continue };
-                    let ps: Vec<String> = f
-                        .params
-                        .iter()
-                        .map(|p| {
-                            format!(
-                                "{} = {} ± {}",
-                                p.name,
-                                num(Some(p.value), 3),
-                                num(p.sigma, 3)
-                            )
-                        })
-                        .collect();
-                    let _ = writeln!(
-                        s,
-                        "⟨τ⟩(Γ) [{}] {name}: {}, χ²/ν = {}",
-                        label(&v.variant),
-                        ps.join(", "),
-                        num(f.reduced_chi2, 2)
-                    );
-                }
-                for n in &fits.notes {
-                    let _ = writeln!(s, "⟨τ⟩(Γ) [{}]: {n}", label(&v.variant));
-                }
-            }
+            write_tau_of_gamma(&mut s, tau_of_gamma);
         }
         Tables::Nucleus {
             points,
@@ -801,6 +838,13 @@ pub fn text(c: &Collected) -> String {
                     }
                 }
             }
+        }
+        Tables::ClosedLoop {
+            points,
+            tau_of_gamma,
+        } => {
+            closed_loop::write_points(&mut s, points);
+            write_tau_of_gamma(&mut s, tau_of_gamma);
         }
         Tables::Generic { points } => {
             for p in points {
@@ -907,7 +951,7 @@ pub fn plot(c: &Collected, dir: &Path) -> Result<Vec<PathBuf>, CampaignError> {
             let stem = format!("{}-rc-vs-n", c.name);
             written.extend(sp::plot_critical_radius(&rc, dir, &stem, &formats).map_err(fig)?);
         }
-        Tables::Generic { .. } => {}
+        Tables::ClosedLoop { .. } | Tables::Generic { .. } => {}
     }
     Ok(written)
 }
