@@ -285,6 +285,12 @@ struct Merge<'f> {
     /// Every message read with a log time below it has been handed over (or left out by the
     /// time window), ns.
     frontier: u64,
+    /// The largest log time read so far, in file and write order, ns.
+    latest: Option<u64>,
+    /// How far a message's log time has been below [`Merge::latest`] when it was read, at most,
+    /// ns: the recorder writes a `/samples` batch after the cycles it spans, so about one
+    /// batch's span. The frontier stays this far behind the chunks' earliest times.
+    lateness: u64,
     /// Log time of the last message handed over, ns.
     last: Option<u64>,
     /// The start of the log for the window: the earliest log time of the first file with
@@ -321,6 +327,8 @@ impl<'f> Merge<'f> {
             filter,
             pending: VecDeque::new(),
             frontier: 0,
+            latest: None,
+            lateness: 0,
             last: None,
             t0: None,
             window: None,
@@ -418,11 +426,18 @@ impl<'f> Merge<'f> {
             }
             Some(_) => {}
         }
+        for m in &messages {
+            match self.latest {
+                Some(l) if m.log_time < l => self.lateness = self.lateness.max(l - m.log_time),
+                _ => self.latest = Some(m.log_time),
+            }
+        }
         // Stable: equal log times keep the write order.
         messages.sort_by_key(|m| m.log_time);
-        if min > self.frontier {
-            self.release(Some(min), channels, on)?;
-            self.frontier = min;
+        let frontier = min.saturating_sub(self.lateness);
+        if frontier > self.frontier {
+            self.release(Some(frontier), channels, on)?;
+            self.frontier = frontier;
         }
         // Below the frontier (a chunk going back in time): before everything pending.
         let early = messages.partition_point(|m| m.log_time < self.frontier);
@@ -591,13 +606,16 @@ fn walk(files: &[PathBuf], topics: Option<&[String]>, tx: &SyncSender<Fed>) {
 /// of its own that reads a few chunks ahead of `on` (which is called on the caller's thread),
 /// with the chunks decompressed on one more thread per core
 /// ([`LogReader::decompress_ahead`]). Only the messages that a message not yet read could
-/// still precede are held: the *frontier* is the largest earliest log time (over every topic) of the chunks read
-/// so far; every message held below it is final and handed over, the others wait, sorted, for
-/// the next chunk or the end of the last file. This relies on the chunks' earliest log times
-/// not decreasing, which is how the recorder writes them: a `/samples` batch (stamped with its
-/// first frame) is written after the `/control` cycles it spans, so a chunk's messages are not
-/// in log-time order, but a batch spans far less than a chunk; and a rotated file goes on
-/// where the previous one ended, possibly slightly before its last message. Memory is then
+/// still precede are held: the *frontier* is the largest earliest log time (over every topic) of
+/// the chunks read so far, less the largest *lateness* seen so far (how far below the latest log
+/// time read a message has come, in file and write order); every message held below it is
+/// final and handed over, the others wait, sorted, for the next chunk or the end of the last
+/// file. This relies on no message coming later than the lateness already seen, which is how
+/// the recorder writes: a `/samples` batch (stamped with its first frame) is written after the
+/// `/control` cycles it spans, so the lateness is one batch's span from the first batch on,
+/// whether or not a chunk is shorter than a batch (a chunk closed by the flush timer after a
+/// slow stretch of the plant, or the first of a rotated file); and a rotated file goes on where
+/// the previous one ended, possibly slightly before its last message. Memory is then
 /// about one chunk's messages of the selected topics, a few chunks in flight and the reader's
 /// one chunk decompressed, whatever the length of the log.
 ///

@@ -336,9 +336,10 @@ proptest! {
     }
 }
 
-/// Of the random logs as the recorder writes them, few (those whose chunks hold a few
-/// messages, late by more than a chunk spans) go beyond the window: most are compared message
-/// by message. Of those far out of order, most do.
+/// Of the random logs as the recorder writes them, few (a message later than any seen before
+/// it) go beyond the window: most are compared message by message. Of those far out of order
+/// (lags up to 150× a clock step), most are still reordered in the window, whose lateness
+/// grows with the lags seen; some are not, and are warned of.
 #[test]
 fn most_random_logs_are_read_in_the_batch_order() {
     use proptest::strategy::ValueTree;
@@ -359,7 +360,7 @@ fn most_random_logs_are_read_in_the_batch_order() {
         let n = |k: &str| count.get(k).copied().unwrap_or(0);
         eprintln!("wild {wild}: {count:?}");
         if wild {
-            assert!(n("Warned") >= 20 && n("Reordered") >= 20, "{count:?}");
+            assert!(n("Warned") >= 5 && n("Reordered") >= 40, "{count:?}");
         } else {
             assert!(n("Reordered") >= 50 && n("Warned") <= 10, "{count:?}");
         }
@@ -446,6 +447,32 @@ fn late_messages_within_the_window_keep_the_batch_order() {
         end: Some(TimeBound::Relative(0.7)),
     };
     assert_eq!(compare(&files, &filter), Outcome::Same);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The recorder's pattern with chunks shorter than a batch's span (the flush timer closing
+/// chunks after a slow stretch of the plant, or the first chunk of a rotated file): a late
+/// message can then land a chunk after messages later than it, and still comes in the batch
+/// order, without a warning.
+#[test]
+fn late_messages_beyond_a_short_chunk_keep_the_batch_order() {
+    let mut a = Vec::new();
+    for i in 0..400u64 {
+        a.push((1, 1000 + i * 2));
+        if i % 10 == 9 {
+            // A batch of 20 ms, stamped with its first message's time, written after it.
+            a.push((0, 1000 + i * 2 - 18));
+        }
+    }
+    // ≈ 6 messages, 12 ms, a chunk.
+    let spec = FileSpec {
+        messages: a,
+        chunk: Some(300),
+        zstd: false,
+        keep_permille: 1000,
+    };
+    let (dir, files) = write_files(&[spec]);
+    assert_eq!(compare(&files, &Filter::default()), Outcome::Reordered);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
