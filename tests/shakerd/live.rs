@@ -195,9 +195,10 @@ fn a_foxglove_client_sees_the_log_live_and_commands_through_services() {
         "{m}"
     );
     let gamma = m["shakerd_gamma"].as_f64().unwrap();
+    let held = daemon::config::Config::embedded().unwrap().control.setpoint;
     assert!(
-        (gamma - 2.75).abs() < 0.2,
-        "Γ {gamma} far from the setpoint"
+        (gamma - held).abs() < 0.2,
+        "Γ {gamma} far from the setpoint {held}"
     );
 
     let setpoint = 2.6;

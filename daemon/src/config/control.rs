@@ -7,8 +7,9 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
     /// Γ setpoint (dimensionless) held after the soft start when the protocol is empty.
-    /// Default 2.75: where the embedded MD plant's fluid is metastable (its calibration in
-    /// `configs/sim.toml`; the paper's experiment runs at ≈ 2.3).
+    /// Default 2.29: where the paper's experiment holds it (App. A), and where the embedded
+    /// MD plant's fluid is metastable since its identification (`configs/sim.toml`;
+    /// `sim-plant/REPRODUCTION.md`, Sec. 4).
     pub setpoint: f64,
     /// Lowest setpoint the protocol or the API may ask for. Default 0.5.
     pub setpoint_min: f64,
@@ -40,7 +41,7 @@ pub struct ControlConfig {
 impl Default for ControlConfig {
     fn default() -> Self {
         ControlConfig {
-            setpoint: 2.75,
+            setpoint: 2.29,
             setpoint_min: 0.5,
             setpoint_max: 3.0,
             cycles_per_update: 1,
