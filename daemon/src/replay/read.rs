@@ -277,6 +277,11 @@ struct Late {
 /// The consumer: `read_log`'s callback.
 type On<'a> = dyn FnMut(LogEvent<'_>) -> Result<(), LogError> + 'a;
 
+/// The most the reorder window lags behind the chunks' earliest log times, ns: 5 s, fifty
+/// `/samples` batches. A file that goes back further (not one the recorder wrote) is read
+/// with a warning rather than held in memory whole.
+const MAX_LATENESS_NS: u64 = 5_000_000_000;
+
 /// The reorder window over all files (see [`read_log`]).
 struct Merge<'f> {
     filter: &'f Filter,
@@ -428,7 +433,9 @@ impl<'f> Merge<'f> {
         }
         for m in &messages {
             match self.latest {
-                Some(l) if m.log_time < l => self.lateness = self.lateness.max(l - m.log_time),
+                Some(l) if m.log_time < l => {
+                    self.lateness = self.lateness.max((l - m.log_time).min(MAX_LATENESS_NS));
+                }
                 _ => self.latest = Some(m.log_time),
             }
         }
@@ -615,9 +622,11 @@ fn walk(files: &[PathBuf], topics: Option<&[String]>, tx: &SyncSender<Fed>) {
 /// `/control` cycles it spans, so the lateness is one batch's span from the first batch on,
 /// whether or not a chunk is shorter than a batch (a chunk closed by the flush timer after a
 /// slow stretch of the plant, or the first of a rotated file); and a rotated file goes on where
-/// the previous one ended, possibly slightly before its last message. Memory is then
-/// about one chunk's messages of the selected topics, a few chunks in flight and the reader's
-/// one chunk decompressed, whatever the length of the log.
+/// the previous one ended, possibly slightly before its last message. The lateness counted is
+/// at most 5 s, which bounds what is held. Memory is then about one chunk's messages of the
+/// selected topics and those of one lateness (one `/samples` batch's span for the recorder's
+/// logs), a few chunks in flight and the reader's one chunk decompressed, whatever the length
+/// of the log.
 ///
 /// The messages come in the order of reading everything first and sorting by log time, equal
 /// times in file order and, within a file, in write order. A chunk that goes back in time is

@@ -476,6 +476,60 @@ fn late_messages_beyond_a_short_chunk_keep_the_batch_order() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The window's lateness is bounded: after a message 6 s late, the window lags by 5 s, not 6: a
+/// later one 2 s late is reordered, one 5.5 s late is handed over out of order (not lost), as
+/// the first was, with the file's warning.
+#[test]
+fn the_reorder_window_lags_at_most_five_seconds() {
+    let mut a: Vec<(usize, u64)> = (0..3000u64).map(|i| (1, 10_000 + i * 5)).collect();
+    // At 15 s: one message stamped 6 s earlier; at 17.5 s, one 2 s earlier; at 22 s, one
+    // 5.5 s earlier (which a 6 s window would still reach).
+    a.insert(1000, (0, 15_000 - 6_000));
+    a.insert(1501, (0, 17_500 - 2_000));
+    a.insert(2402, (0, 22_000 - 5_500));
+    let spec = FileSpec {
+        messages: a,
+        chunk: Some(2000),
+        zstd: false,
+        keep_permille: 1000,
+    };
+    let (dir, files) = write_files(&[spec]);
+    let g = got(|on| read_log(&files, &Filter::default(), on));
+    assert!(g.result.is_ok(), "{:?}", g.result);
+    assert_eq!(g.messages.len(), 3003);
+    // One warning for the file, at its first message beyond the window.
+    assert!(
+        g.warnings[0].contains("from log time 1009.000 s"),
+        "{:?}",
+        g.warnings
+    );
+    let ms_of = |m: &Seen| (m.2 - BASE_NS) / 1_000_000;
+    let ms: Vec<u64> = g.messages.iter().map(ms_of).collect();
+    // The 5.5 s late one is handed over after later messages: the window did not reach it.
+    let late = |m: &Seen| m.0 == "/a";
+    let k = g
+        .messages
+        .iter()
+        .position(|m| late(m) && ms_of(m) == 16_500)
+        .unwrap();
+    assert!(
+        ms[..k].iter().any(|&t| t > 16_500),
+        "{:?}",
+        &ms[k - 2..k + 2]
+    );
+    // Apart from those two, every message is in log-time order: the 2 s late one too.
+    let rest: Vec<u64> = g
+        .messages
+        .iter()
+        .filter(|m| !(late(m) && [9_000, 16_500].contains(&ms_of(m))))
+        .map(ms_of)
+        .collect();
+    assert_eq!(rest.len(), 3001);
+    assert!(rest.windows(2).all(|w| w[0] <= w[1]), "out of order");
+    assert_eq!(compare(&files, &Filter::default()), Outcome::Warned);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A first file whose later chunk goes back before its first: a relative window stays
 /// relative to the start as read when the first message was due, with a warning; the summary
 /// has the file's earliest log time.
