@@ -404,8 +404,6 @@ fn a_closed_loop_campaign_sums_the_runs_stages_into_tau_of_gamma() {
     let c = plan_run_collect(&file, &dir);
     let points = c["tables"]["points"].as_array().expect("points");
     assert_eq!(points.len(), 2, "{c}");
-    let tasks = cellsim_ok(&["campaign", "status", s(&dir), "--json"]);
-    let tasks = json(&tasks);
     for p in points {
         let setpoint = p["point"]["control.setpoint"].as_f64().unwrap();
         // The summaries of this point's runs, as shakerd wrote them.
@@ -415,7 +413,7 @@ fn a_closed_loop_campaign_sums_the_runs_stages_into_tau_of_gamma() {
             if r["task"]["point"]["control.setpoint"].as_f64() == Some(setpoint) {
                 let run = dir.join(format!("runs/task-{id:06}/attempt-0/summary.json"));
                 let text = std::fs::read_to_string(&run)
-                    .unwrap_or_else(|e| panic!("{}: {e} ({tasks})", run.display()));
+                    .unwrap_or_else(|e| panic!("{}: {e}", run.display()));
                 summaries.push(json(&text));
             }
         }
