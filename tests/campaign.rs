@@ -1,7 +1,7 @@
 //! `cellsim campaign` as a user runs it, on this machine: plan, run, status, collect; the
 //! results equal those of the single-run commands; bad input is an error that names the
 //! file, key or task; a task stopped by SIGUSR1 resumes from its checkpoint and ends with
-//! the same bits as one never stopped.
+//! the same bits as one never stopped; a stopped closed-loop campaign stops its shakerd run.
 //!
 //! The Slurm executor is tested against a real one-node cluster in `campaign_slurm.rs`.
 
@@ -473,4 +473,92 @@ fn a_closed_loop_campaign_sums_the_runs_stages_into_tau_of_gamma() {
         text.contains("⟨τ⟩ T") && text.contains("control.setpoint=2.9"),
         "{text}"
     );
+}
+
+/// The shakerd runs of live processes whose command line names `dir`: their pids.
+fn shakerd_pids_under(dir: &std::path::Path) -> Vec<u32> {
+    let needle = dir.to_string_lossy().into_owned();
+    let Ok(procs) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    procs
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| {
+            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let cmd = String::from_utf8_lossy(&cmd);
+            let exe = cmd.split('\0').next().unwrap_or("");
+            exe.ends_with("shakerd") && cmd.contains(&needle)
+        })
+        .collect()
+}
+
+/// A signal to a closed-loop campaign reaches the shakerd run it started: the run soft-stops
+/// with the plant's drive at zero, the campaign exits 75 with no shakerd left running and
+/// the task neither done nor failed; run again, it starts over in a new attempt and keeps the
+/// first one's log.
+#[test]
+fn a_stopped_closed_loop_campaign_stops_its_shakerd_run_with_the_drive_off() {
+    let t = Scratch::new();
+    let duration = 3000.0;
+    let file = t.write(
+        "stop.toml",
+        &format!(
+            "name = \"stop\"\nprotocol = \"closed-loop\"\nparams = \"sim\"\n\
+             [settings]\nduration = {duration}\n[grid]\n\"control.setpoint\" = [2.29]\n"
+        ),
+    );
+    let dir = t.path("stop");
+    cellsim_ok(&["campaign", "plan", s(&file), "--dir", s(&dir)]);
+    for attempt in 0..2 {
+        let run_dir = dir.join(format!("runs/task-000000/attempt-{attempt}"));
+        let mut child = spawn_cellsim(&["campaign", "run", s(&dir)]);
+        // shakerd is running once its log has a file in the attempt's folder.
+        let mut pids = Vec::new();
+        wait_for(
+            Duration::from_secs(120),
+            "a running shakerd with a log",
+            || {
+                pids = shakerd_pids_under(&run_dir);
+                let logged = std::fs::read_dir(&run_dir).is_ok_and(|d| {
+                    d.filter_map(Result::ok)
+                        .any(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+                });
+                !pids.is_empty() && logged
+            },
+        );
+        signal(&child, "TERM");
+        let mut status = None;
+        wait_for(Duration::from_secs(60), "the campaign's exit", || {
+            status = child.try_wait().unwrap();
+            status.is_some()
+        });
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(status.unwrap().code(), Some(75), "{err}");
+        assert!(err.contains("stopped without a checkpoint"), "{err}");
+        assert!(
+            shakerd_pids_under(&run_dir).is_empty(),
+            "shakerd outlived the campaign (pids {pids:?})"
+        );
+        // What the run itself reported: a soft stop, the plant's drive at zero after it,
+        // long before its duration.
+        let summary = run_dir.join("summary-stopped.json");
+        let sum = json(&std::fs::read_to_string(&summary).expect("the stopped run's summary"));
+        let events: Vec<&str> = sum["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(Value::as_str)
+            .collect();
+        assert!(events.contains(&"stop_requested"), "{events:?}");
+        assert_eq!(sum["plant_drive_after_exit_v"].as_f64(), Some(0.0), "{sum}");
+        assert!(sum["device_s"].as_f64().unwrap() < duration / 2.0, "{sum}");
+        let st = json(&cellsim_ok(&["campaign", "status", s(&dir), "--json"]));
+        assert_eq!(st["done"], 0, "{st}");
+        assert_eq!(st["failed"], 0, "{st}");
+        assert_eq!(st["pending"], 1, "{st}");
+    }
+    // The second attempt started over beside the first, whose log is still there.
+    let first = dir.join("runs/task-000000/attempt-0/summary-stopped.json");
+    assert!(first.exists(), "{}", first.display());
 }

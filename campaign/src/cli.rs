@@ -150,6 +150,10 @@ pub fn main(args: CampaignArgs, runner: &dyn Runner) -> Result<u8, CampaignError
                     "task {} stopped with a checkpoint at {progress} periods: run it again to resume",
                     a.id
                 ),
+                Outcome::Stopped => eprintln!(
+                    "task {} stopped without a checkpoint: run it again to start it over",
+                    a.id
+                ),
                 Outcome::Failed(m) => eprintln!("task {} failed: {m}", a.id),
             }
             Ok(outcome.exit_code())
@@ -258,17 +262,19 @@ fn run_local(a: &RunArgs, runner: &dyn Runner) -> Result<u8, CampaignError> {
         Outcome::Interrupted { progress } => {
             eprintln!("task {id} stopped with a checkpoint at {progress} periods")
         }
+        Outcome::Stopped => eprintln!("task {id} stopped without a checkpoint (starts over)"),
         Outcome::Failed(m) => eprintln!("task {id} failed: {m}"),
         Outcome::AlreadyDone => {}
     };
     let r = crate::local::run_local(&store, &meta, runner, a.jobs, &stop, &progress)?;
     println!(
-        "{} tasks: {} done now, {} done before, {} failed, {} stopped with a checkpoint, {} not started",
+        "{} tasks: {} done now, {} done before, {} failed, {} stopped with a checkpoint, {} stopped to start over, {} not started",
         meta.tasks,
         r.done,
         r.already_done,
         r.failed.len(),
         r.interrupted,
+        r.stopped,
         r.not_started
     );
     for (id, m) in &r.failed {

@@ -2,7 +2,8 @@
 //! through [`execute`] in this process.
 //!
 //! A signal (SIGINT, SIGTERM, SIGUSR1) makes the running tasks save their checkpoints and
-//! stop; tasks not yet started are left pending. Running it again resumes them.
+//! stop (a task that cannot checkpoint stops and starts over next time); tasks not yet
+//! started are left pending. Running it again resumes them.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
@@ -22,6 +23,8 @@ pub struct LocalReport {
     pub already_done: usize,
     /// Tasks stopped with a checkpoint.
     pub interrupted: usize,
+    /// Tasks stopped without one (they start over when run again).
+    pub stopped: usize,
     /// Tasks not started because of a stop.
     pub not_started: usize,
     /// Failed tasks: (id, reason).
@@ -76,6 +79,7 @@ pub fn run_local(
                             Outcome::Done { .. } => r.done += 1,
                             Outcome::AlreadyDone => r.already_done += 1,
                             Outcome::Interrupted { .. } => r.interrupted += 1,
+                            Outcome::Stopped => r.stopped += 1,
                             Outcome::Failed(m) => r.failed.push((id, m)),
                         }
                     }

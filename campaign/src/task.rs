@@ -49,6 +49,9 @@ pub enum TaskError {
         /// Progress saved.
         progress: u64,
     },
+    /// Stopped by a signal with nothing to resume from (a run that cannot be checkpointed,
+    /// such as a `shakerd` run): the next attempt starts the task over.
+    Stopped,
     /// Failed, with the reason.
     Failed(String),
 }
@@ -153,17 +156,19 @@ pub enum Outcome {
         /// Periods saved.
         progress: u64,
     },
+    /// Stopped by a signal without a checkpoint: run again, the task starts over.
+    Stopped,
     /// Failed; the error record says why.
     Failed(String),
 }
 
 impl Outcome {
-    /// The exit status of `campaign task`: 0 done, 75 (EX_TEMPFAIL) interrupted with a
-    /// checkpoint — run it again to resume —, 1 failed.
+    /// The exit status of `campaign task`: 0 done, 75 (EX_TEMPFAIL) stopped by a signal —
+    /// run it again to resume from the checkpoint or start over —, 1 failed.
     pub fn exit_code(&self) -> u8 {
         match self {
             Outcome::Done { .. } | Outcome::AlreadyDone => 0,
-            Outcome::Interrupted { .. } => 75,
+            Outcome::Interrupted { .. } | Outcome::Stopped => 75,
             Outcome::Failed(_) => 1,
         }
     }
@@ -284,6 +289,7 @@ pub fn execute_task(
             }
             Ok(Outcome::Interrupted { progress })
         }
+        Ok(Err(TaskError::Stopped)) => Ok(Outcome::Stopped),
         Ok(Err(TaskError::Failed(msg))) => fail(msg, resumed_from),
         Err(panic) => {
             let msg = panic

@@ -14,9 +14,12 @@
 //!
 //! Closed-loop tasks run `shakerd` (found beside this program, or named by `$SHAKERD`) as a
 //! child process with the task's config, so that cellsim does not link the daemon.
+//! A stop (SIGTERM, SIGUSR1, SIGINT to cellsim) is passed on to that run as SIGTERM, its
+//! soft stop; the task then ends as stopped, without a result, and starts over when run again.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::{Duration, Instant};
 
 use campaign::{Protocol, Runner, Task, TaskContext, TaskError};
 use serde::{Deserialize, Serialize};
@@ -377,6 +380,87 @@ const UNSAFE_ENDINGS: [&str; 6] = [
 ];
 
 /// `shakerd run` on the task's config, in the task's run folder.
+/// What a child run left: its output, and its exit status unless the task was stopped.
+struct ChildOutput {
+    /// `None` when a stop request ended the child.
+    status: Option<std::process::ExitStatus>,
+    stdout: Vec<u8>,
+    stderr: Vec<u8>,
+}
+
+/// How often a running child is checked against the stop flag.
+const STOP_POLL: Duration = Duration::from_millis(100);
+/// How long a child has to end after SIGTERM before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(30);
+
+/// Runs `cmd` to its end, its output captured, or until `ctx` says stop: then the child
+/// gets SIGTERM (shakerd's soft stop: drive to zero, log closed), and SIGKILL if it has not
+/// ended within [`STOP_GRACE`]. A signal to the campaign thus reaches the run it started
+/// (Slurm's USR1 before a time limit, `kill`, preemption).
+fn run_stoppable(cmd: &mut Command, ctx: &TaskContext<'_>) -> std::io::Result<ChildOutput> {
+    use std::io::Read;
+    use std::process::Stdio;
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            if let Some(mut p) = pipe {
+                // A read error leaves what was read so far.
+                let _ = p.read_to_end(&mut buf);
+            }
+            buf
+        })
+    };
+    let stdout = drain(
+        child
+            .stdout
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let stderr = drain(
+        child
+            .stderr
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let mut term_sent: Option<Instant> = None;
+    let status = loop {
+        // The child is reaped only here, so its pid cannot have been reused when it is
+        // signalled below.
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        match term_sent {
+            None if ctx.stop_requested() => {
+                let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+                // ESRCH: it has just ended; the next try_wait reaps it.
+                let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+                term_sent = Some(Instant::now());
+            }
+            Some(t) if t.elapsed() > STOP_GRACE => {
+                child.kill()?;
+                break child.wait()?;
+            }
+            _ => {}
+        }
+        std::thread::sleep(STOP_POLL);
+    };
+    let join = |h: std::thread::JoinHandle<Vec<u8>>| h.join().unwrap_or_default();
+    Ok(ChildOutput {
+        status: if term_sent.is_some() {
+            None
+        } else {
+            Some(status)
+        },
+        stdout: join(stdout),
+        stderr: join(stderr),
+    })
+}
+
 fn closed_loop(task: &Task, ctx: &TaskContext<'_>) -> Result<serde_json::Value, TaskError> {
     let dir = ctx.run_dir()?;
     let mut params = task.params.clone();
@@ -398,8 +482,8 @@ fn closed_loop(task: &Task, ctx: &TaskContext<'_>) -> Result<serde_json::Value, 
         .unwrap_or_else(|| dir.join("attempt"));
     std::fs::create_dir_all(&attempt)?;
     let exe = shakerd();
-    let out = Command::new(&exe)
-        .arg("run")
+    let mut cmd = Command::new(&exe);
+    cmd.arg("run")
         .arg("--config")
         .arg(&config)
         .arg("--duration")
@@ -408,10 +492,24 @@ fn closed_loop(task: &Task, ctx: &TaskContext<'_>) -> Result<serde_json::Value, 
         .arg(&attempt)
         .arg("--name")
         .arg(format!("task-{:06}", task.id))
-        .arg("--json")
-        .output()
+        .arg("--json");
+    let out = run_stoppable(&mut cmd, ctx)
         .map_err(|e| format!("running {}: {e} (set $SHAKERD)", exe.display()))?;
     std::fs::write(attempt.join("stderr.txt"), &out.stderr)?;
+    let Some(status) = out.status else {
+        // Stopped by a signal: shakerd made the drive safe and ended early. The run is no
+        // data point, and a shakerd run cannot be resumed, so the next attempt starts over;
+        // its summary stays beside its log.
+        if !out.stdout.is_empty() {
+            std::fs::write(attempt.join("summary-stopped.json"), &out.stdout)?;
+        }
+        return Err(TaskError::Stopped);
+    };
+    let out = std::process::Output {
+        status,
+        stdout: out.stdout,
+        stderr: out.stderr,
+    };
     let summary: Result<serde_json::Value, _> = serde_json::from_slice(&out.stdout);
     match (out.status.success(), summary) {
         (true, Ok(s)) => {
