@@ -18,10 +18,11 @@ pub struct ControlConfig {
     pub setpoint_max: f64,
     /// The PID runs every this many drive cycles, on their mean Γ. Default 1.
     pub cycles_per_update: u32,
-    /// Proportional gain, in V per unit Γ error. Default 1.0 V: tuned on the embedded MD
-    /// plant (≈ 0.8 Γ/V behind a constant-power amplifier with a 0.5 s power loop) over
-    /// 300 s with transitions: Γ std 0.45 % of the setpoint (kp 0.5, ti 0.15 s gave 0.65 %;
-    /// kp 1.5 oscillated).
+    /// Proportional gain, in V per unit Γ error. Default 1.0 V: tuned by hand on an earlier
+    /// calibration of the embedded MD plant (kp 1.5 oscillated). On today's (Γ = 2.29, 300 s
+    /// with transitions, 4 seeds) it gives a Γ std of 0.21–0.27 % of the setpoint; the
+    /// relay's Ziegler–Nichols gains (`shakerd tune`: kp 0.684, ti 0.0476 s) 0.21–0.22 %
+    /// (README, "Tuning the loop").
     pub kp: f64,
     /// Integral time, in s; `0` = no integral action. Default 0.1 s.
     pub ti_s: f64,
