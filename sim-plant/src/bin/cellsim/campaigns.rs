@@ -379,7 +379,6 @@ const UNSAFE_ENDINGS: [&str; 6] = [
     "reconnect_gave_up",
 ];
 
-/// `shakerd run` on the task's config, in the task's run folder.
 /// What a child run left: its output, and its exit status unless the task was stopped.
 struct ChildOutput {
     /// `None` when a stop request ended the child.
@@ -405,28 +404,18 @@ fn run_stoppable(cmd: &mut Command, ctx: &TaskContext<'_>) -> std::io::Result<Ch
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()?;
-    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+    /// Reads a pipe to its end on a thread of its own (a read error keeps what was read).
+    fn drain<R: Read + Send + 'static>(pipe: Option<R>) -> std::thread::JoinHandle<Vec<u8>> {
         std::thread::spawn(move || {
             let mut buf = Vec::new();
             if let Some(mut p) = pipe {
-                // A read error leaves what was read so far.
                 let _ = p.read_to_end(&mut buf);
             }
             buf
         })
-    };
-    let stdout = drain(
-        child
-            .stdout
-            .take()
-            .map(|p| Box::new(p) as Box<dyn Read + Send>),
-    );
-    let stderr = drain(
-        child
-            .stderr
-            .take()
-            .map(|p| Box::new(p) as Box<dyn Read + Send>),
-    );
+    }
+    let stdout = drain(child.stdout.take());
+    let stderr = drain(child.stderr.take());
     let mut term_sent: Option<Instant> = None;
     let status = loop {
         // The child is reaped only here, so its pid cannot have been reused when it is
@@ -461,6 +450,7 @@ fn run_stoppable(cmd: &mut Command, ctx: &TaskContext<'_>) -> std::io::Result<Ch
     })
 }
 
+/// `shakerd run` on the task's config, in the task's run folder.
 fn closed_loop(task: &Task, ctx: &TaskContext<'_>) -> Result<serde_json::Value, TaskError> {
     let dir = ctx.run_dir()?;
     let mut params = task.params.clone();
