@@ -1595,6 +1595,23 @@ fn truth_between(truth: &[(f64, u64, f64)], t0: f64, t1: f64) -> Vec<f64> {
         .collect()
 }
 
+/// The mean period, in s, of `x` (one value per drive period of 1/70 s) from its upward
+/// crossings of its mean with hysteresis `h`; `None` with fewer than two crossings.
+fn mean_period_by_crossings(x: &[f64], h: f64) -> Option<f64> {
+    let mean = x.iter().sum::<f64>() / x.len() as f64;
+    let (mut below, mut ups) = (false, Vec::new());
+    for (i, &v) in x.iter().enumerate() {
+        if v < mean - h {
+            below = true;
+        } else if below && v > mean + h {
+            ups.push(i);
+            below = false;
+        }
+    }
+    let (first, last) = (*ups.first()?, *ups.last()?);
+    (ups.len() >= 2).then(|| (last - first) as f64 / (ups.len() - 1) as f64 / 70.0)
+}
+
 /// The plant's true Γ over run-time stretches of the log `file` (from the instruments'
 /// truth log): the drive periods' Γ, how many fall in the first stretch, their mean, their
 /// standard deviation and the largest relative error to `setpoint`.
@@ -1685,10 +1702,15 @@ fn tune_finds_the_shakers_limit_cycle_through_the_instruments() {
     let w = &r["relay"]["relay_window_s"];
     let (t0, t1) = (w[0].as_f64().unwrap(), w[1].as_f64().unwrap());
     let g = truth_between(&read_truth(&truth_log), zero_s + t0 + 0.2, zero_s + t1);
-    let (rms, period_s) = util::band_near(&g, tu);
+    // Over ptys the relay's periods are whole drive cycles that vary (5–7 here), so the
+    // plant's period is its mean from its own crossings, not one spectral bin of a ~2 s window.
+    let (rms, _) = util::band_near(&g, tu);
+    let period_s = mean_period_by_crossings(&g, 0.25 * rms)
+        .unwrap_or_else(|| panic!("the shaker's Γ did not oscillate (rms {rms} near Tu)"));
+    println!("hil tune: the shaker's Γ: mean period {period_s:.4} s, rms {rms:.4} near Tu");
     assert!(
-        (period_s / tu - 1.0).abs() < 0.2,
-        "the shaker's Γ oscillated with period {period_s} s (rms {rms}), the relay reported {tu} s"
+        (period_s / tu - 1.0).abs() < 0.1,
+        "the shaker's Γ oscillated with mean period {period_s} s (rms {rms}), the relay reported {tu} s"
     );
     // And the run left the generator off.
     assert_generator_left_off(&hil);
