@@ -1608,8 +1608,10 @@ fn mean_period_by_crossings(x: &[f64], h: f64) -> Option<f64> {
             below = false;
         }
     }
-    let (first, last) = (*ups.first()?, *ups.last()?);
-    (ups.len() >= 2).then(|| (last - first) as f64 / (ups.len() - 1) as f64 / 70.0)
+    match ups[..] {
+        [first, .., last] => Some((last - first) as f64 / (ups.len() - 1) as f64 / 70.0),
+        _ => None,
+    }
 }
 
 /// The plant's true Γ over run-time stretches of the log `file` (from the instruments'

@@ -379,14 +379,6 @@ const UNSAFE_ENDINGS: [&str; 6] = [
     "reconnect_gave_up",
 ];
 
-/// What a child run left: its output, and its exit status unless the task was stopped.
-struct ChildOutput {
-    /// `None` when a stop request ended the child.
-    status: Option<std::process::ExitStatus>,
-    stdout: Vec<u8>,
-    stderr: Vec<u8>,
-}
-
 /// How often a running child is checked against the stop flag.
 const STOP_POLL: Duration = Duration::from_millis(100);
 /// How long a child has to end after SIGTERM before it is killed.
@@ -395,8 +387,12 @@ const STOP_GRACE: Duration = Duration::from_secs(30);
 /// Runs `cmd` to its end, its output captured, or until `ctx` says stop: then the child
 /// gets SIGTERM (shakerd's soft stop: drive to zero, log closed), and SIGKILL if it has not
 /// ended within [`STOP_GRACE`]. A signal to the campaign thus reaches the run it started
-/// (Slurm's USR1 before a time limit, `kill`, preemption).
-fn run_stoppable(cmd: &mut Command, ctx: &TaskContext<'_>) -> std::io::Result<ChildOutput> {
+/// (Slurm's USR1 before a time limit, `kill`, preemption). Returns the output and whether a
+/// stop ended the child.
+fn run_stoppable(
+    cmd: &mut Command,
+    ctx: &TaskContext<'_>,
+) -> std::io::Result<(std::process::Output, bool)> {
     use std::io::Read;
     use std::process::Stdio;
     let mut child = cmd
@@ -439,15 +435,12 @@ fn run_stoppable(cmd: &mut Command, ctx: &TaskContext<'_>) -> std::io::Result<Ch
         std::thread::sleep(STOP_POLL);
     };
     let join = |h: std::thread::JoinHandle<Vec<u8>>| h.join().unwrap_or_default();
-    Ok(ChildOutput {
-        status: if term_sent.is_some() {
-            None
-        } else {
-            Some(status)
-        },
+    let out = std::process::Output {
+        status,
         stdout: join(stdout),
         stderr: join(stderr),
-    })
+    };
+    Ok((out, term_sent.is_some()))
 }
 
 /// `shakerd run` on the task's config, in the task's run folder.
@@ -483,10 +476,10 @@ fn closed_loop(task: &Task, ctx: &TaskContext<'_>) -> Result<serde_json::Value, 
         .arg("--name")
         .arg(format!("task-{:06}", task.id))
         .arg("--json");
-    let out = run_stoppable(&mut cmd, ctx)
+    let (out, stopped) = run_stoppable(&mut cmd, ctx)
         .map_err(|e| format!("running {}: {e} (set $SHAKERD)", exe.display()))?;
     std::fs::write(attempt.join("stderr.txt"), &out.stderr)?;
-    let Some(status) = out.status else {
+    if stopped {
         // Stopped by a signal: shakerd made the drive safe and ended early. The run is no
         // data point, and a shakerd run cannot be resumed, so the next attempt starts over;
         // its summary stays beside its log.
@@ -494,12 +487,7 @@ fn closed_loop(task: &Task, ctx: &TaskContext<'_>) -> Result<serde_json::Value, 
             std::fs::write(attempt.join("summary-stopped.json"), &out.stdout)?;
         }
         return Err(TaskError::Stopped);
-    };
-    let out = std::process::Output {
-        status,
-        stdout: out.stdout,
-        stderr: out.stderr,
-    };
+    }
     let summary: Result<serde_json::Value, _> = serde_json::from_slice(&out.stdout);
     match (out.status.success(), summary) {
         (true, Ok(s)) => {
